@@ -1,0 +1,244 @@
+"""Classical baselines with the same interface as ours.
+
+Completion: ``fn(rgb uint8 HxWx3, depth float32 metres with 0 = missing) -> depth`` (every
+pixel filled). Super-resolution: ``fn(rgb_hr, depth_lr, scale) -> depth_hr`` on the sampling
+grid of :mod:`rgbd_repair.sampling`.
+
+Completion: nearest valid pixel; OpenCV inpainting (Telea, Navier-Stokes) on 16-bit
+millimetres (OpenCV's float path misbehaves on depth); an IP-Basic-style morphological fill
+(Ku et al. 2018); the NYU toolbox's colorization fill (Levin et al., a sparse linear solve
+guided by the colour image); the RealSense SDK's hole-filling modes.
+Super-resolution: nearest, bilinear, bicubic, joint bilateral upsampling (Kopf et al. 2007),
+guided-filter upsampling (He et al. 2010).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import scipy.ndimage as ndi
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+import torch
+
+from .sampling import upsample, upsample_torch
+
+__all__ = ["COMPLETION_BASELINES", "SR_BASELINES", "nearest_fill", "inpaint_telea", "inpaint_ns",
+           "ip_basic_fill", "colorization_fill", "realsense_fill", "joint_bilateral_upsample",
+           "guided_filter_upsample"]
+
+
+# ----------------------------------------------------------------------------- completion
+
+
+def nearest_fill(rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """Each missing pixel takes the value of the nearest valid pixel (Euclidean)."""
+    valid = depth > 0
+    if valid.all() or not valid.any():
+        return depth.copy()
+    _, (iy, ix) = ndi.distance_transform_edt(~valid, return_indices=True)
+    return depth[iy, ix].astype(np.float32)
+
+
+def _inpaint(depth: np.ndarray, flag: int, radius: int = 5) -> np.ndarray:
+    valid = depth > 0
+    if valid.all() or not valid.any():
+        return depth.copy()
+    mm = np.clip(np.rint(depth * 1000.0), 0, 65535).astype(np.uint16)
+    out = cv2.inpaint(mm, (~valid).astype(np.uint8), radius, flag).astype(np.float32) / 1000.0
+    return np.where(valid, depth, out).astype(np.float32)
+
+
+def inpaint_telea(rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """OpenCV's fast-marching inpainting (Telea 2004) on 16-bit millimetres."""
+    return _inpaint(depth, cv2.INPAINT_TELEA)
+
+
+def inpaint_ns(rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """OpenCV's Navier-Stokes inpainting on 16-bit millimetres."""
+    return _inpaint(depth, cv2.INPAINT_NS)
+
+
+def _diamond(n: int) -> np.ndarray:
+    r = n // 2
+    y, x = np.mgrid[-r : r + 1, -r : r + 1]
+    return (np.abs(x) + np.abs(y) <= r).astype(np.uint8)
+
+
+def ip_basic_fill(rgb: np.ndarray, depth: np.ndarray, max_depth: float = 10.0) -> np.ndarray:
+    """IP-Basic-style morphological fill (Ku et al. 2018), adapted to dense indoor depth: invert
+    (so dilation prefers near surfaces), dilate with a diamond, close, fill with growing
+    kernels, median and Gaussian blur, invert back. Measured pixels are kept."""
+    valid = depth > 0
+    if valid.all() or not valid.any():
+        return depth.copy()
+    inv = np.where(valid, max_depth + 0.1 - depth, 0).astype(np.float32)
+    d = cv2.dilate(inv, _diamond(5))
+    d = cv2.morphologyEx(d, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+    for k in (7, 15, 31, 61):
+        empty = d < 0.05
+        if not empty.any():
+            break
+        d[empty] = cv2.dilate(d, np.ones((k, k), np.uint8))[empty]
+    if (d < 0.05).any():  # anything still empty: nearest
+        d = nearest_fill(rgb, np.where(d < 0.05, 0, d).astype(np.float32))
+    d = cv2.medianBlur(d, 5)
+    d = cv2.GaussianBlur(d, (5, 5), 0)
+    out = np.where(d > 0.05, max_depth + 0.1 - d, 0).astype(np.float32)
+    return np.where(valid, depth, out).astype(np.float32)
+
+
+def colorization_fill(rgb: np.ndarray, depth: np.ndarray, alpha: float = 1.0) -> np.ndarray:
+    """The NYU toolbox's ``fill_depth_colorization`` (Levin et al. 2004): neighbouring pixels of
+    similar intensity get similar depth, solved as one sparse linear system (3x3 windows)."""
+    valid = depth > 0
+    if valid.all() or not valid.any():
+        return depth.copy()
+    h, w = depth.shape
+    gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float64) / 255.0
+    dmax = float(depth.max())
+    d = depth.astype(np.float64) / dmax
+    n = h * w
+    idx = np.arange(n).reshape(h, w)
+    offs = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)]
+    gp = np.pad(gray, 1, mode="edge")
+    ip = np.pad(idx, 1, constant_values=-1)
+    nb_g = np.stack([gp[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w] for dy, dx in offs])
+    nb_i = np.stack([ip[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w] for dy, dx in offs])
+    inside = nb_i >= 0
+    cnt = inside.sum(0) + 1
+    mean = (np.where(inside, nb_g, 0).sum(0) + gray) / cnt
+    var = (np.where(inside, (nb_g - mean) ** 2, 0).sum(0) + (gray - mean) ** 2) / cnt
+    c_var = np.maximum(var * 0.6, 2e-6)
+    # the toolbox also floors the variance by the minimum squared difference in the window
+    mgv = np.min(np.where(inside, (nb_g - gray) ** 2, np.inf), axis=0)
+    c_var = np.maximum(c_var, -mgv / np.log(0.01))
+    wts = np.where(inside, np.exp(-((nb_g - gray) ** 2) / c_var), 0.0)
+    wts /= np.maximum(wts.sum(0), 1e-12)
+    rows = np.broadcast_to(idx, nb_i.shape)[inside]
+    cols = nb_i[inside]
+    W = sp.csr_matrix((wts[inside], (rows, cols)), shape=(n, n))
+    A = sp.identity(n, format="csr") - W
+    g = valid.ravel().astype(np.float64) * alpha
+    G = sp.diags(g)
+    x = spla.spsolve((A + G).tocsc(), g * d.ravel())
+    out = (x.reshape(h, w) * dmax).astype(np.float32)
+    return np.where(valid, depth, np.maximum(out, 0)).astype(np.float32)
+
+
+def realsense_fill(rgb: np.ndarray, depth: np.ndarray, mode: str = "farthest") -> np.ndarray:
+    """The RealSense SDK hole-filling filter's modes: ``left`` (fill_from_left: each hole takes the
+    nearest valid value to its left in the row), ``farthest`` / ``nearest`` (farest_from_around /
+    nearest_from_around: repeatedly take the farthest / nearest valid 4-neighbour)."""
+    valid = depth > 0
+    if valid.all() or not valid.any():
+        return depth.copy()
+    if mode == "left":
+        h, w = depth.shape
+        cols = np.where(valid, np.arange(w)[None, :], 0)
+        last = np.maximum.accumulate(cols, axis=1)
+        out = np.take_along_axis(depth, last, axis=1)
+        # a row that starts with a hole has nothing on its left: take the first valid on its right
+        still = out <= 0
+        if still.any():
+            out = np.where(still, nearest_fill(rgb, np.where(still, 0, out).astype(np.float32)), out)
+        return out.astype(np.float32)
+    cross = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)
+    d = depth.astype(np.float32).copy()
+    for _ in range(4 * max(depth.shape)):
+        empty = d <= 0
+        if not empty.any():
+            break
+        if mode == "farthest":
+            nb = cv2.dilate(d, cross)
+        elif mode == "nearest":
+            nb = cv2.erode(np.where(empty, np.float32(1e9), d), cross)
+            nb = np.where(nb >= 1e9, 0, nb)
+        else:
+            raise ValueError(f"unknown RealSense hole-filling mode {mode!r}")
+        d = np.where(empty, nb, d)
+    return d
+
+
+COMPLETION_BASELINES = {
+    "nearest": nearest_fill,
+    "opencv_telea": inpaint_telea,
+    "opencv_ns": inpaint_ns,
+    "ip_basic": ip_basic_fill,
+    "colorization": colorization_fill,
+    "realsense_left": lambda rgb, d: realsense_fill(rgb, d, "left"),
+    "realsense_farthest": lambda rgb, d: realsense_fill(rgb, d, "farthest"),
+    "realsense_nearest": lambda rgb, d: realsense_fill(rgb, d, "nearest"),
+}
+
+
+# ----------------------------------------------------------------------------- super-resolution
+
+
+def _interp(mode: str):
+    def fn(rgb_hr: np.ndarray, depth_lr: np.ndarray, scale: int) -> np.ndarray:
+        return np.maximum(upsample(depth_lr, scale, mode), 0).astype(np.float32)
+
+    fn.__doc__ = f"{mode} interpolation at the true sample positions"
+    return fn
+
+
+def joint_bilateral_upsample(rgb_hr: np.ndarray, depth_lr: np.ndarray, scale: int, radius: int = 2,
+                             sigma_space: float = 1.0, sigma_range: float = 12.0) -> np.ndarray:
+    """Joint bilateral upsampling (Kopf et al. 2007): each output pixel averages the
+    low-resolution samples within ``radius`` low-resolution pixels, weighted by spatial
+    distance (in low-resolution pixels) and by the high-resolution colour difference between
+    the pixel and the sample's position. Missing samples get weight 0."""
+    H, W = depth_lr.shape[0] * scale, depth_lr.shape[1] * scale
+    rgb = torch.from_numpy(rgb_hr[:H, :W].astype(np.float32)).permute(2, 0, 1)
+    dl = torch.from_numpy(depth_lr.astype(np.float32))
+    h, w = dl.shape
+    ys = torch.arange(H, dtype=torch.float32) / scale
+    xs = torch.arange(W, dtype=torch.float32) / scale
+    y0, x0 = torch.floor(ys).long(), torch.floor(xs).long()
+    num = torch.zeros(H, W)
+    den = torch.zeros(H, W)
+    for dy in range(-radius + 1, radius + 1):
+        qy = (y0 + dy).clamp(0, h - 1)
+        wy = torch.exp(-((qy.float() - ys) ** 2) / (2 * sigma_space**2))
+        for dx in range(-radius + 1, radius + 1):
+            qx = (x0 + dx).clamp(0, w - 1)
+            wx = torch.exp(-((qx.float() - xs) ** 2) / (2 * sigma_space**2))
+            dq = dl[qy][:, qx]
+            cq = rgb[:, (qy * scale).clamp(max=H - 1)][:, :, (qx * scale).clamp(max=W - 1)]
+            diff = ((cq - rgb) ** 2).sum(0)
+            wgt = wy[:, None] * wx[None, :] * torch.exp(-diff / (2 * sigma_range**2)) * (dq > 0)
+            num += wgt * dq
+            den += wgt
+    out = torch.where(den > 1e-12, num / den.clamp_min(1e-12), torch.zeros_like(num))
+    base = upsample_torch(dl[None, None], scale, "nearest")[0, 0]
+    return torch.where(den > 1e-12, out, base).numpy().astype(np.float32)
+
+
+def _box(a: np.ndarray, r: int) -> np.ndarray:
+    return cv2.boxFilter(a, -1, (2 * r + 1, 2 * r + 1), normalize=True, borderType=cv2.BORDER_REFLECT)
+
+
+def guided_filter_upsample(rgb_hr: np.ndarray, depth_lr: np.ndarray, scale: int, radius: int | None = None,
+                           eps: float = 1e-4) -> np.ndarray:
+    """Guided-filter upsampling (He et al. 2010): bilinear up-sampling filtered by the guided
+    filter with the high-resolution gray image as guide (radius ``2 * scale`` by default)."""
+    r = 2 * scale if radius is None else radius
+    p = upsample(depth_lr, scale, "bilinear").astype(np.float64)
+    H, W = p.shape
+    I = cv2.cvtColor(rgb_hr[:H, :W], cv2.COLOR_RGB2GRAY).astype(np.float64) / 255.0
+    mI, mp = _box(I, r), _box(p, r)
+    cov = _box(I * p, r) - mI * mp
+    var = _box(I * I, r) - mI * mI
+    a = cov / (var + eps)
+    b = mp - a * mI
+    return np.maximum(_box(a, r) * I + _box(b, r), 0).astype(np.float32)
+
+
+SR_BASELINES = {
+    "nearest": _interp("nearest"),
+    "bilinear": _interp("bilinear"),
+    "bicubic": _interp("bicubic"),
+    "joint_bilateral": joint_bilateral_upsample,
+    "guided_filter": guided_filter_upsample,
+}

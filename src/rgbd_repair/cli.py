@@ -1,0 +1,512 @@
+"""The ``rgbd-repair`` command line.
+
+Every failure the user can fix is one line on stderr (``error: <file>: <problem>; <fix>``) and
+exit status 2; ``--debug`` shows the traceback instead. A frame's outputs are written only once
+all of them are computed, each atomically, and removed again if a later one cannot be written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from . import __version__
+from .errors import RgbdError
+
+EXIT_USAGE = 2
+EXIT_FAILED = 1
+
+_EPILOG = {
+    "repair": """examples:
+  rgbd-repair repair --rgb color.png --depth depth.png --out repaired.png
+  rgbd-repair repair --rgb color.png --depth depth.png --depth-format tum --scale 4 --out big.png
+  rgbd-repair repair --rgb-dir rgb/ --depth-dir depth/ --out-dir repaired/""",
+    "complete": """examples:
+  rgbd-repair complete --rgb color.png --depth depth.png --out filled.png --save-mask filled_mask.png
+  rgbd-repair complete --rgb c.jpg --depth d.png --depth-format realsense_l515 --out f.png --save-preview p.png""",
+    "refine": """examples:
+  rgbd-repair refine --rgb color.png --depth depth.png --out refined.png""",
+    "upsample": """examples:
+  rgbd-repair upsample --rgb color_640x480.png --depth depth_160x120.png --scale 4 --out depth_640x480.png""",
+    "pointcloud": """examples:
+  rgbd-repair pointcloud --rgb color.png --depth repaired.png --preset kinect_v1 --out cloud.ply
+  rgbd-repair pointcloud --rgb c.png --depth d.png --intrinsics cam.json --out cloud.ply --mesh mesh.ply
+  rgbd-repair pointcloud --rgb c.png --depth d.png --fx 525 --fy 525 --cx 319.5 --cy 239.5 --out cloud.ply""",
+    "demo": """examples:
+  rgbd-repair demo                 # writes into ./rgbd-repair-demo
+  rgbd-repair demo --out /tmp/demo""",
+    "export": """examples:
+  rgbd-repair export --model completion --out completion.onnx
+  rgbd-repair export --model cascade --scale 4 --out cascade_x4.onnx""",
+    "train": """examples:
+  rgbd-repair train completion --data ../shared/data --out runs/completion --config configs/completion_default.json
+  rgbd-repair train sr --data ../shared/data --out runs/sr_x4 --resume
+  torchrun --nproc_per_node 2 -m rgbd_repair.cli train completion --data ../shared/data --out runs/ddp""",
+    "formats": """examples:
+  rgbd-repair formats""",
+}
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _repairer(args):
+    from .repairer import Repairer
+
+    return Repairer.from_pretrained(args.weights, backend=args.backend)
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.resolve() == b.resolve() or (a.exists() and b.exists() and os.path.samefile(a, b))
+    except OSError:
+        return False
+
+
+def _refuse_overwrite(outputs: list[Path], inputs: list[Path]) -> None:
+    for o in outputs:
+        for i in inputs:
+            if _same_file(o, i):
+                raise RgbdError(f"{o}: is an input file; refusing to overwrite it, choose another output name")
+
+
+def _write_all(writes: list[tuple[Path, callable]]) -> None:
+    """Run every write; if one fails, remove the ones already written for this frame."""
+    done: list[Path] = []
+    try:
+        for path, fn in writes:
+            fn(path)
+            done.append(path)
+    except BaseException:
+        for p in done:
+            try:
+                p.unlink()
+            except OSError:
+                pass
+        raise
+
+
+def _mask_png(path: Path, mask) -> None:
+    import cv2
+    import numpy as np
+
+    from .io import write_bytes_atomic
+
+    ok, buf = cv2.imencode(".png", mask.astype(np.uint8) * 255)
+    write_bytes_atomic(path, buf.tobytes())
+
+
+def _process_frame(args, rep, rgb_path: Path, depth_path: Path, out: Path, mask_out: Path | None,
+                   preview_out: Path | None) -> dict:
+    from .io import get_format, read_depth, read_rgb, write_depth, write_rgb
+
+    fmt = get_format(args.depth_format)
+    out_fmt = get_format(args.out_format) if args.out_format else fmt
+    _refuse_overwrite([p for p in (out, mask_out, preview_out) if p], [rgb_path, depth_path])
+    rgb = read_rgb(rgb_path)
+    depth = read_depth(depth_path, fmt)
+    cmd = args.command
+    keep = args.keep_measured
+    if cmd == "upsample":
+        res = rep.upsample(rgb, depth, args.scale, keep_measured=keep)
+    elif cmd == "repair":
+        res = rep.repair(rgb, depth, scale=args.scale, keep_measured=keep)
+    else:
+        from .io import check_pair
+
+        check_pair(rgb, depth, rgb_path, depth_path)
+        res = getattr(rep, cmd)(rgb, depth, keep_measured=keep)
+    writes = [(out, lambda p: write_depth(p, res.depth, out_fmt))]
+    if mask_out:
+        writes.append((mask_out, lambda p: _mask_png(p, res.filled)))
+    if preview_out:
+        from .preview import depth_panel
+
+        panel = depth_panel(res.rgb, depth, res.depth, res.filled,
+                            raw_title="input depth" if res.scale == 1 else f"input depth (1/{res.scale})")
+        writes.append((preview_out, lambda p: write_rgb(p, panel)))
+    _write_all(writes)
+    return {"filled": int(res.filled.sum()), "size": f"{res.depth.shape[1]}x{res.depth.shape[0]}", **res.timings_ms}
+
+
+def _pairs_from_dirs(args) -> list[tuple[str, Path, Path]]:
+    exts = {".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff", ".npy", ".pfm"}
+    if args.associations:
+        assoc = Path(args.associations)
+        if not assoc.is_file():
+            raise RgbdError(f"{assoc}: no such association file")
+        root = assoc.parent
+        pairs = []
+        for n, line in enumerate(assoc.read_text().splitlines(), 1):
+            if not line.strip() or line.startswith("#"):
+                continue
+            parts = line.split()
+            if len(parts) < 4:
+                raise RgbdError(f"{assoc}:{n}: expected 'ts rgb_path ts depth_path' (TUM associate.py output)")
+            rgb_dir = Path(args.rgb_dir) if args.rgb_dir else root
+            depth_dir = Path(args.depth_dir) if args.depth_dir else root
+            pairs.append((Path(parts[3]).stem, rgb_dir / parts[1], depth_dir / parts[3]))
+        return pairs
+    rgb_dir, depth_dir = Path(args.rgb_dir), Path(args.depth_dir)
+    for d in (rgb_dir, depth_dir):
+        if not d.is_dir():
+            raise RgbdError(f"{d}: no such folder")
+    rgbs = {p.stem: p for p in sorted(rgb_dir.iterdir()) if p.suffix.lower() in exts}
+    depths = {p.stem: p for p in sorted(depth_dir.iterdir()) if p.suffix.lower() in exts}
+    common = sorted(set(rgbs) & set(depths))
+    if not common:
+        raise RgbdError(f"{rgb_dir} and {depth_dir}: no files with the same name stem; pair them or pass --associations")
+    return [(s, rgbs[s], depths[s]) for s in common]
+
+
+def _out_suffix(args) -> str:
+    from .io import get_format
+
+    fmt = get_format(args.out_format or args.depth_format)
+    return ".npy" if fmt.kind == "float" else ".png"
+
+
+def cmd_frames(args) -> int:
+    """repair / complete / refine / upsample, on one frame or a folder."""
+    if args.command in ("upsample",) and not args.scale:
+        raise RgbdError("upsample needs --scale (2, 4 or 8)")
+    folder = args.rgb_dir or args.depth_dir or args.associations
+    if folder:
+        if not args.out_dir:
+            raise RgbdError("folder mode needs --out-dir")
+        return _run_folder(args)
+    for name in ("rgb", "depth", "out"):
+        if not getattr(args, name):
+            raise RgbdError(f"give --{name} (or --rgb-dir/--depth-dir/--out-dir for a folder)")
+    for name in ("rgb", "depth"):
+        p = Path(getattr(args, name))
+        if not p.is_file():
+            raise RgbdError(f"{p}: no such file; check --{name}")
+    if args.command == "refine":
+        from .repairer import Repairer
+
+        rep = Repairer(backend=args.backend)
+    else:
+        rep = _repairer(args)
+    info = _process_frame(args, rep, Path(args.rgb), Path(args.depth), Path(args.out),
+                          Path(args.save_mask) if args.save_mask else None,
+                          Path(args.save_preview) if args.save_preview else None)
+    times = ", ".join(f"{k} {v:.0f} ms" for k, v in info.items() if k not in ("filled", "size"))
+    print(f"wrote {args.out} ({info['size']}, {info['filled']} pixels filled; {times})")
+    return 0
+
+
+def _run_folder(args) -> int:
+    from tqdm import tqdm
+
+    from .repairer import Repairer
+
+    pairs = _pairs_from_dirs(args)
+    out_dir = Path(args.out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RgbdError(f"{out_dir}: cannot create the output folder ({e.strerror})") from None
+    if not os.access(out_dir, os.W_OK):
+        raise RgbdError(f"{out_dir}: the output folder is not writable; choose another --out-dir")
+    rep = Repairer(backend=args.backend) if args.command == "refine" else _repairer(args)
+    suffix = _out_suffix(args)
+    failures: list[tuple[str, str]] = []
+    t0 = time.time()
+    bar = tqdm(pairs, unit="frame", desc=args.command, disable=args.quiet)
+    for stem, rgb_path, depth_path in bar:
+        out = out_dir / f"{stem}{suffix}"
+        mask_out = out_dir / f"{stem}_filled.png" if args.save_mask else None
+        prev_out = out_dir / f"{stem}_preview.png" if args.save_preview else None
+        try:
+            _process_frame(args, rep, rgb_path, depth_path, out, mask_out, prev_out)
+        except RgbdError as e:
+            failures.append((stem, str(e)))
+            bar.write(f"skipped {stem}: {e}")
+        except Exception as e:  # a frame that breaks anything else is reported and skipped too
+            if args.debug:
+                raise
+            failures.append((stem, f"{type(e).__name__}: {e}"))
+            bar.write(f"skipped {stem}: {type(e).__name__}: {e}")
+    bar.close()
+    n_ok = len(pairs) - len(failures)
+    dt = time.time() - t0
+    print(f"{n_ok} of {len(pairs)} frames written to {out_dir} ({n_ok / max(dt, 1e-9):.2f} frames/s)")
+    if failures:
+        print(f"{len(failures)} failed:", file=sys.stderr)
+        for stem, msg in failures:
+            print(f"  {stem}: {msg}", file=sys.stderr)
+        return EXIT_FAILED
+    return 0
+
+
+def cmd_pointcloud(args) -> int:
+    from .geometry import INTRINSICS_PRESETS, Intrinsics, load_intrinsics, poisson_mesh, to_point_cloud, write_ply
+    from .io import check_pair, read_depth, read_rgb
+
+    out = Path(args.out)
+    _refuse_overwrite([out] + ([Path(args.mesh)] if args.mesh else []), [Path(args.rgb), Path(args.depth)])
+    depth = read_depth(args.depth, args.depth_format)
+    rgb = read_rgb(args.rgb)
+    if args.intrinsics:
+        intr = load_intrinsics(args.intrinsics)
+    elif args.preset:
+        if args.preset not in INTRINSICS_PRESETS:
+            raise RgbdError(f"unknown intrinsics preset {args.preset!r}; one of {', '.join(INTRINSICS_PRESETS)}")
+        intr = INTRINSICS_PRESETS[args.preset]
+    elif None not in (args.fx, args.fy, args.cx, args.cy):
+        intr = Intrinsics(args.fx, args.fy, args.cx, args.cy)
+    else:
+        raise RgbdError("give the camera: --intrinsics cam.json, --preset NAME, or all of --fx --fy --cx --cy")
+    if args.scale and args.scale != 1:
+        intr = intr.scaled(args.scale)
+    elif intr.width and intr.width != depth.shape[1]:
+        s = depth.shape[1] / intr.width
+        if abs(s * intr.height - depth.shape[0]) > 0.5 or s not in (0.5, 2.0, 4.0, 8.0, 0.25):
+            raise RgbdError(f"{args.depth}: is {depth.shape[1]}x{depth.shape[0]} but the intrinsics are for "
+                            f"{intr.width}x{intr.height}; pass --scale for an up-sampled frame")
+        intr = intr.scaled(s)
+    if rgb.shape[:2] != depth.shape:
+        check_pair(rgb, depth, args.rgb, args.depth)
+    pts, cols = to_point_cloud(depth, rgb, intr)
+    if args.mesh:
+        from .geometry import _open3d
+
+        _open3d()  # say how to install Open3D before writing anything
+    write_ply(out, pts, cols)
+    msg = f"wrote {out} ({len(pts)} points, fx={intr.fx:g} fy={intr.fy:g} cx={intr.cx:g} cy={intr.cy:g})"
+    if args.mesh:
+        n = poisson_mesh(pts, cols, args.mesh)
+        msg += f" and {args.mesh} ({n} triangles)"
+    print(msg)
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from .geometry import to_point_cloud, write_ply
+    from .io import write_depth, write_rgb
+    from .metrics import depth_errors
+    from .preview import depth_panel
+    from .repairer import Repairer
+    from .synthetic import demo_frame
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    frame = demo_frame()
+    rep = Repairer.from_pretrained(args.weights, backend=args.backend)
+    res = rep.repair(frame.rgb, frame.depth_raw)
+    hidden = frame.depth_raw == 0
+    err = depth_errors(res.depth, frame.depth_true, hidden)
+    files = {
+        "colour": out / "rgb.png", "raw depth (uint16 mm)": out / "depth_raw.png",
+        "repaired depth (uint16 mm)": out / "depth_repaired.png", "filled pixels": out / "filled_mask.png",
+        "preview": out / "preview.png", "point cloud": out / "cloud_repaired.ply",
+    }
+    writes = [
+        (files["colour"], lambda p: write_rgb(p, frame.rgb)),
+        (files["raw depth (uint16 mm)"], lambda p: write_depth(p, frame.depth_raw, "uint16_mm")),
+        (files["repaired depth (uint16 mm)"], lambda p: write_depth(p, res.depth, "uint16_mm")),
+        (files["filled pixels"], lambda p: _mask_png(p, res.filled)),
+        (files["preview"], lambda p: write_rgb(p, depth_panel(frame.rgb, frame.depth_raw, res.depth, res.filled))),
+        (files["point cloud"], lambda p: write_ply(p, *to_point_cloud(res.depth, frame.rgb, frame.intrinsics))),
+    ]
+    line = ""
+    if 4 in rep.scales:
+        lr = frame.depth_raw[::4, ::4]
+        sr = rep.upsample(frame.rgb, lr, 4)
+        files["x4 super-resolution preview"] = out / "preview_x4.png"
+        writes.append((files["x4 super-resolution preview"],
+                       lambda p: write_rgb(p, depth_panel(frame.rgb, lr, sr.depth, None, "input 160x120", "x4 output"))))
+        e4 = depth_errors(sr.depth, frame.depth_true)
+        line = f"; x4 from 160x120: RMSE {e4['rmse'] * 100:.1f} cm over all pixels"
+    _write_all(writes)
+    print(f"rgbd-repair demo ({rep.name}): a rendered 640x480 room, {int(hidden.sum())} of {hidden.size} depth pixels missing")
+    print(f"filled every hole in {sum(res.timings_ms.values()):.0f} ms; hidden-pixel RMSE {err['rmse'] * 100:.1f} cm "
+          f"against the rendered truth{line}")
+    for k, p in files.items():
+        print(f"  {k:30s} {p}")
+    return 0
+
+
+def cmd_export(args) -> int:
+    from .export import Cascade, export_onnx
+    from .models import Refiner
+
+    out = Path(args.out)
+    if out.suffix.lower() != ".onnx":
+        raise RgbdError(f"{out}: the output should end in .onnx")
+    if args.model == "refiner":
+        model = Refiner()
+        kind = "refiner"
+    else:
+        rep = _repairer(args)
+        if args.model == "completion":
+            model, kind = rep.modules["completion"], "completion"
+        elif args.model == "sr":
+            rep._runner(f"sr_x{args.scale}")  # raises a clear error if that scale is not shipped
+            model, kind = rep.modules[f"sr_x{args.scale}"], "sr"
+        else:
+            sr = rep.modules.get(f"sr_x{args.scale}") if args.scale and args.scale > 1 else None
+            if args.scale and args.scale > 1 and sr is None:
+                rep._runner(f"sr_x{args.scale}")
+            model, kind = Cascade(rep.modules["completion"], Refiner(), sr), "cascade"
+        if model is None:
+            raise RgbdError(f"weights {args.weights} have no completion network")
+    export_onnx(kind, model, out)
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB, dynamic height and width)")
+    return 0
+
+
+def cmd_train(args) -> int:
+    from .training import load_config, train
+
+    cfg = load_config(args.config, task=args.task, data=args.data, out=args.out, steps=args.steps)
+    metrics = train(cfg, resume=args.resume, progress=not args.quiet)
+    print(json.dumps({"run": cfg.out, "validation": metrics}))
+    return 0
+
+
+def cmd_formats(args) -> int:
+    from .io import PRESETS, format_names
+
+    print("depth formats:")
+    for n in format_names():
+        if n not in PRESETS:
+            print(f"  {n}")
+    print("camera presets:")
+    for k, v in PRESETS.items():
+        print(f"  {k:16s} -> {v}")
+    return 0
+
+
+# ----------------------------------------------------------------------------- parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="rgbd-repair", description=(
+        "Repair raw RGB-D camera frames: fill depth holes, sharpen boundaries with the colour image, "
+        "raise the resolution. Depth is read and written in the file's own units (--depth-format)."),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="run 'rgbd-repair COMMAND --help' for each command's options and examples")
+    p.add_argument("--version", action="version", version=f"rgbd-repair {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    def add(name, help_):
+        sp = sub.add_parser(name, help=help_, description=help_, epilog=_EPILOG.get(name),
+                            formatter_class=argparse.RawDescriptionHelpFormatter)
+        sp.add_argument("--debug", action="store_true", help="show the traceback of an error")
+        return sp
+
+    def model_opts(sp):
+        sp.add_argument("--weights", default="default", help="shipped weight set name or a .safetensors path/folder (default: default)")
+        sp.add_argument("--backend", default="torch", choices=["torch", "onnxruntime"], help="inference engine (default: torch)")
+
+    for name, help_ in (("repair", "complete, refine and optionally super-resolve (--scale) a frame"),
+                        ("complete", "fill the depth holes (measured pixels kept)"),
+                        ("refine", "colour-guided joint bilateral refinement of depth"),
+                        ("upsample", "guided depth super-resolution: colour at the target size, depth --scale times smaller")):
+        sp = add(name, help_)
+        sp.add_argument("--rgb", help="colour image (PNG/JPEG; RGBA and grayscale accepted)")
+        sp.add_argument("--depth", help="depth image")
+        sp.add_argument("--out", help="output depth file")
+        sp.add_argument("--rgb-dir", help="folder mode: colour images, paired with depth by file stem")
+        sp.add_argument("--depth-dir", help="folder mode: depth images")
+        sp.add_argument("--out-dir", help="folder mode: output folder")
+        sp.add_argument("--associations", help="folder mode: TUM-style association file (ts rgb ts depth)")
+        sp.add_argument("--depth-format", default="uint16_mm", help="input depth format or camera preset (default: uint16_mm; see 'rgbd-repair formats')")
+        sp.add_argument("--out-format", help="output depth format (default: the input's)")
+        if name in ("repair", "upsample"):
+            sp.add_argument("--scale", type=int, default=None if name == "upsample" else 1, choices=[1, 2, 4, 8],
+                            help="super-resolution factor" + (" (required)" if name == "upsample" else " (default 1: none)"))
+        else:
+            sp.set_defaults(scale=1)
+        sp.add_argument("--keep-measured", action=argparse.BooleanOptionalAction, default=True,
+                        help="keep every measured pixel exactly (default) or return the raw network output")
+        sp.add_argument("--save-mask", help="also write the filled pixels as a PNG mask (folder mode: any value turns it on)")
+        sp.add_argument("--save-preview", help="also write a preview PNG (folder mode: any value turns it on)")
+        sp.add_argument("--quiet", action="store_true", help="no progress bar")
+        if name != "refine":
+            model_opts(sp)
+        else:
+            sp.add_argument("--backend", default="torch", choices=["torch", "onnxruntime"], help="inference engine")
+        sp.set_defaults(func=cmd_frames)
+
+    sp = add("pointcloud", "back-project a frame to a coloured binary PLY point cloud (and a Poisson mesh)")
+    sp.add_argument("--rgb", required=True)
+    sp.add_argument("--depth", required=True)
+    sp.add_argument("--depth-format", default="uint16_mm")
+    sp.add_argument("--intrinsics", help="JSON: Open3D's (width, height, intrinsic_matrix) or fx, fy, cx, cy")
+    sp.add_argument("--preset", help="nominal intrinsics of a camera (kinect_v1, tum, nyu, sun3d, redwood, realsense_d435, ...)")
+    for k in ("fx", "fy", "cx", "cy"):
+        sp.add_argument(f"--{k}", type=float)
+    sp.add_argument("--scale", type=float, default=None, help="the depth is this many times the intrinsics' resolution (after super-resolution)")
+    sp.add_argument("--out", required=True, help="output .ply")
+    sp.add_argument("--mesh", help="also write a Poisson surface mesh (.ply); needs the 'mesh' extra (Open3D)")
+    sp.set_defaults(func=cmd_pointcloud)
+
+    sp = add("demo", "run the whole cascade on a built-in rendered frame and write the results")
+    sp.add_argument("--out", default="rgbd-repair-demo", help="output folder (default: ./rgbd-repair-demo)")
+    model_opts(sp)
+    sp.set_defaults(func=cmd_demo)
+
+    sp = add("export", "export a network (or the whole cascade) to ONNX with dynamic height and width")
+    sp.add_argument("--model", required=True, choices=["completion", "refiner", "sr", "cascade"])
+    sp.add_argument("--out", required=True)
+    sp.add_argument("--scale", type=int, default=4, help="super-resolution scale for sr / cascade (cascade: 1 = none)")
+    model_opts(sp)
+    sp.set_defaults(func=cmd_export)
+
+    sp = add("train", "train the completion or super-resolution network on the shared frames")
+    sp.add_argument("task", choices=["completion", "sr"])
+    sp.add_argument("--data", required=True, help="folder with index.csv (e.g. ../shared/data)")
+    sp.add_argument("--out", required=True, help="run folder (config, checkpoint, log, best weights)")
+    sp.add_argument("--config", help="JSON training config (see configs/)")
+    sp.add_argument("--steps", type=int, help="override the number of steps")
+    sp.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
+    sp.add_argument("--quiet", action="store_true")
+    sp.set_defaults(func=cmd_train)
+
+    sp = add("formats", "list the depth formats and camera presets")
+    sp.set_defaults(func=cmd_formats)
+
+    from .evaluation import add_evaluate_parser  # noqa: PLC0415
+    add_evaluate_parser(add)
+    from .bench import add_bench_parser  # noqa: PLC0415
+    add_bench_parser(add)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not args.command:
+        parser.print_help()
+        return EXIT_USAGE
+    try:
+        return args.func(args)
+    except RgbdError as e:
+        if args.debug:
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # output piped into head & co.
+        return 0
+    except MemoryError:
+        print("error: out of memory; process a smaller frame or crop it", file=sys.stderr)
+        return EXIT_FAILED
+    except Exception as e:  # noqa: BLE001 - last resort: one line, no traceback
+        if args.debug:
+            raise
+        print(f"error: unexpected {type(e).__name__}: {e} (rerun with --debug for the traceback)", file=sys.stderr)
+        return EXIT_FAILED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,326 @@
+"""``rgbd-repair evaluate``: ours and every baseline on the same frames and the same holes.
+
+Completion protocol (SPEC "Where we aim"): a frame's own hole map is shrunk 8x (nearest),
+shifted by a few cells, dilated once or twice and grown back; the measured pixels it covers are
+hidden and scored. NYU-v2 frames are hole-filled, so they borrow the hole map of a sensor frame
+of the test sources (TUM, SUN3D, Redwood; in turn). The seed fixes every hole.
+
+Super-resolution protocol: the low-resolution input is ``--downsample`` (nearest: every
+``scale``-th pixel; bilinear / bicubic: that kernel then the same grid) of the reference; the
+colour image stays at full resolution; scores over valid reference pixels after a 6-pixel
+border crop (RMSE in cm; Middlebury also on its 0..255 disparity scale).
+
+Writes ``results.json`` (method -> source -> metric), ``results.md``, ``per_frame.csv``, an
+error histogram per method and side-by-side panels for the first frames.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .baselines import COMPLETION_BASELINES, SR_BASELINES, nearest_fill
+from .errors import RgbdError
+from .holes import evaluation_holes
+from .io import Frame, read_depth, read_index, read_rgb, write_bytes_atomic, write_rgb
+from .metrics import (depth_errors, middlebury_disparity_rmse, normalised_mae, psnr, region_errors,
+                      rmse_cm_cropped, summarise)
+from .sampling import DOWNSAMPLERS, downsample
+
+__all__ = ["evaluate_completion", "evaluate_sr", "add_evaluate_parser", "COMPLETION_SOURCES", "SR_SOURCES"]
+
+COMPLETION_SOURCES = ("nyuv2", "tum_fr1_xyz", "sun3d", "redwood")
+SR_SOURCES = ("nyuv2", "middlebury")
+HOLE_DONORS = ("tum_fr1_xyz", "sun3d", "redwood")
+PANEL_FRAMES = 3
+
+
+def _frames(data: str | Path, split: str, sources, limit: int | None) -> list[Frame]:
+    frames = []
+    for s in sources:
+        fs = read_index(data, source=s, split=split)
+        if limit:
+            # spread the frames over the sequence rather than taking the first few
+            fs = [fs[i] for i in np.linspace(0, len(fs) - 1, min(limit, len(fs))).round().astype(int)] if fs else []
+        frames += fs
+    if not frames:
+        raise RgbdError(f"{data}: no frames of {', '.join(sources)} in split {split!r}")
+    return frames
+
+
+def _ours_completion(weights: str, backend: str):
+    from .repairer import Repairer
+
+    rep = Repairer.from_pretrained(weights, backend=backend)
+    return {
+        "ours_complete": lambda rgb, d: rep.complete(rgb, d).depth,
+        "ours_complete_refine": lambda rgb, d: rep.repair(rgb, d).depth,
+    }
+
+
+def _ours_sr(weights: str, backend: str):
+    from .repairer import Repairer
+
+    rep = Repairer.from_pretrained(weights, backend=backend)
+    return {"ours": lambda rgb, d, s: rep.upsample(rgb, d, s).depth}
+
+
+def _write_md(path: Path, title: str, table: dict, metrics: list[tuple[str, str]], notes: list[str]) -> str:
+    lines = [f"## {title}", ""]
+    for source, by_method in table.items():
+        lines += [f"### {source}", "", "| method | " + " | ".join(h for _, h in metrics) + " | ms/frame |",
+                  "|---|" + "---|" * (len(metrics) + 1)]
+        best = {}
+        for key, _ in metrics:
+            vals = [m[key] for m in by_method.values() if key in m and np.isfinite(m[key])]
+            if vals:
+                best[key] = max(vals) if key.startswith("delta") or key.startswith("psnr") else min(vals)
+        for name, m in by_method.items():
+            cells = []
+            for key, _ in metrics:
+                v = m.get(key, float("nan"))
+                s = "-" if not np.isfinite(v) else (f"{v:.4f}" if abs(v) < 10 else f"{v:.2f}")
+                cells.append(f"**{s}**" if key in best and v == best[key] else s)
+            lines.append(f"| {name} | " + " | ".join(cells) + f" | {m.get('ms_per_frame', float('nan')):.0f} |")
+        lines.append("")
+    lines += notes
+    text = "\n".join(lines) + "\n"
+    write_bytes_atomic(path, text.encode())
+    return text
+
+
+def _histogram(path: Path, errors: dict[str, np.ndarray], xlabel: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=110)
+    allv = np.concatenate([e for e in errors.values() if e.size] or [np.zeros(1)])
+    top = float(np.percentile(allv, 99)) if allv.size else 1.0
+    bins = np.linspace(0, max(top, 1e-6), 60)
+    for name, e in errors.items():
+        if e.size:
+            ax.hist(np.clip(e, 0, top), bins=bins, histtype="step", density=True, label=name, linewidth=1.3)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("density")
+    ax.set_yscale("log")
+    ax.legend(fontsize=7)
+    ax.set_title("distribution of absolute errors")
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def _panel(path: Path, rgb, raw, gt, outputs: dict[str, np.ndarray], scored: np.ndarray) -> None:
+    from .preview import colorbar, colorize, depth_range, error_panel, _fit_height, _titled
+
+    h = gt.shape[0]
+    vmin, vmax = depth_range(gt)
+    top = [_titled(_fit_height(rgb, h), "colour"), _titled(_fit_height(colorize(raw, vmin, vmax), h), "input")]
+    top += [_titled(colorize(o, vmin, vmax), n) for n, o in outputs.items()]
+    top.append(_titled(colorbar(h, vmin, vmax), ""))
+    errs = [(n, np.where(scored, np.abs(o - gt), 0)) for n, o in outputs.items()]
+    emax = float(np.percentile(np.concatenate([e[scored] for _, e in errs]), 99)) if scored.any() else 1.0
+    rows = [np.concatenate(top, 1), error_panel(errs, max(emax, 1e-3))]
+    width = max(r.shape[1] for r in rows)
+    rows = [np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0)), constant_values=255) for r in rows]
+    write_rgb(path, np.concatenate(rows, 0))
+
+
+def _hole_donors(data, split: str, seed: int) -> list[np.ndarray]:
+    donors = []
+    for s in HOLE_DONORS:
+        for f in read_index(data, source=s, split=split):
+            donors.append(read_depth(f.depth_path, f.depth_format, validate=False) == 0)
+    return donors
+
+
+def evaluate_completion(data, split: str = "test", sources=COMPLETION_SOURCES, limit: int | None = None,
+                        out: str | Path = "eval_completion", weights: str | None = "default", backend: str = "torch",
+                        methods: list[str] | None = None, seed: int = 0, progress: bool = True) -> dict:
+    """Completion scores per method and source; writes the files in ``out`` and returns the table."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    frames = _frames(data, split, sources, limit)
+    fns = dict(_ours_completion(weights, backend)) if weights else {}
+    fns.update(COMPLETION_BASELINES)
+    if methods:
+        unknown = set(methods) - set(fns)
+        if unknown:
+            raise RgbdError(f"unknown methods {sorted(unknown)}; known: {sorted(fns)}")
+        fns = {k: v for k, v in fns.items() if k in methods}
+    donors = _hole_donors(data, split, seed) if any(f.source == "nyuv2" for f in frames) else []
+    per_frame, errors, times = [], {m: [] for m in fns}, {m: [] for m in fns}
+    bysrc: dict[str, dict[str, list[dict]]] = {}
+    for i, f in enumerate(tqdm(frames, desc="evaluate completion", unit="frame", disable=not progress)):
+        rgb, gt = read_rgb(f.rgb_path), read_depth(f.depth_path, f.depth_format)
+        rng = np.random.default_rng([seed, i])
+        own = gt == 0
+        if not own.any() or own.mean() < 0.005:
+            own = donors[int(rng.integers(len(donors)))] if donors else own
+            if own.shape != gt.shape:
+                import cv2
+
+                own = cv2.resize(own.astype(np.uint8), gt.shape[::-1], interpolation=cv2.INTER_NEAREST).astype(bool)
+        hidden = evaluation_holes(own, rng) & (gt > 0)
+        raw = np.where(hidden, 0, gt).astype(np.float32)
+        outputs = {}
+        for m, fn in fns.items():
+            t = time.perf_counter()
+            pred = fn(rgb, raw)
+            times[m].append(1e3 * (time.perf_counter() - t))
+            outputs[m] = pred
+            r = region_errors(pred, gt, hidden)
+            row = {"source": f.source, "frame": f.frame, "method": m, "ms": times[m][-1],
+                   "norm_mae_hidden": normalised_mae(pred, gt, hidden), "psnr_hidden": psnr(pred, gt, hidden)}
+            for region, e in r.items():
+                for k, v in e.items():
+                    row[f"{k}_{region}"] = v
+            per_frame.append(row)
+            bysrc.setdefault(f.source, {}).setdefault(m, []).append(row)
+            errors[m].append(np.abs(pred[hidden] - gt[hidden]))
+        if i < PANEL_FRAMES:
+            _panel(out / f"panel_{f.source}_{f.frame}.png", rgb, raw, gt, outputs, hidden)
+    table = _aggregate(bysrc, times_by_method=None)
+    _finish(out, "completion", table, per_frame, errors, "absolute error on hidden pixels (m)",
+            [("rmse_hidden", "RMSE hidden (m)"), ("mae_hidden", "MAE hidden (m)"), ("rel_hidden", "REL hidden"),
+             ("delta1_hidden", "δ<1.25"), ("delta2_hidden", "δ<1.25²"), ("delta3_hidden", "δ<1.25³"),
+             ("norm_mae_hidden", "paper norm. MAE"), ("norm_mae_hidden_max", "max"), ("norm_mae_hidden_min", "min"),
+             ("rmse_observed", "RMSE observed"), ("rmse_all", "RMSE all")],
+            [f"Frames: split {split}, {len(frames)} frames, seed {seed}. Hidden = measured pixels under the grown hole map; "
+             "observed = the other measured pixels; all = both. 'paper norm. MAE' is the paper's metric: MAE of depth "
+             "scaled to [0, 1] by each frame's min..max, averaged over frames (max/min over frames)."])
+    return table
+
+
+def _aggregate(bysrc: dict, times_by_method=None) -> dict:
+    table: dict[str, dict[str, dict[str, float]]] = {}
+    for src, by_m in list(bysrc.items()) + [("all sources", _merge(bysrc))]:
+        table[src] = {}
+        for m, rows in by_m.items():
+            agg = {}
+            keys = [k for k in rows[0] if k not in ("source", "frame", "method", "ms") and not k.startswith("count")]
+            for k in keys:
+                s = summarise([r[k] for r in rows])
+                agg[k] = s["mean"]
+                agg[f"{k}_max"], agg[f"{k}_min"] = s["max"], s["min"]
+            agg["ms_per_frame"] = float(np.median([r["ms"] for r in rows]))
+            agg["frames"] = len(rows)
+            table[src][m] = agg
+    return table
+
+
+def _merge(bysrc: dict) -> dict:
+    merged: dict[str, list] = {}
+    for by_m in bysrc.values():
+        for m, rows in by_m.items():
+            merged.setdefault(m, []).extend(rows)
+    return merged
+
+
+def _finish(out: Path, task: str, table: dict, per_frame: list[dict], errors: dict, xlabel: str, md_metrics, notes) -> None:
+    write_bytes_atomic(out / "results.json", json.dumps({"task": task, "results": table}, indent=1, default=float).encode())
+    keys = sorted({k for r in per_frame for k in r}, key=lambda k: (k not in ("source", "frame", "method", "ms"), k))
+    import io as _io
+
+    buf = _io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=keys)
+    w.writeheader()
+    w.writerows(per_frame)
+    write_bytes_atomic(out / "per_frame.csv", buf.getvalue().encode())
+    _write_md(out / "results.md", f"{task} results", table, md_metrics, notes)
+    _histogram(out / "error_histogram.png", {m: np.concatenate(v) if v else np.zeros(0) for m, v in errors.items()}, xlabel)
+
+
+def evaluate_sr(data, split: str = "test", sources=SR_SOURCES, scale: int = 4, downsampler: str = "nearest",
+                limit: int | None = None, out: str | Path = "eval_sr", weights: str | None = "default",
+                backend: str = "torch", methods: list[str] | None = None, progress: bool = True) -> dict:
+    """Super-resolution scores per method and source; writes the files in ``out``."""
+    from tqdm import tqdm
+
+    if downsampler not in DOWNSAMPLERS:
+        raise RgbdError(f"unknown --downsample {downsampler!r}; use one of {DOWNSAMPLERS}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    frames = _frames(data, split, sources, limit)
+    fns = dict(_ours_sr(weights, backend)) if weights else {}
+    fns.update(SR_BASELINES)
+    if methods:
+        fns = {k: v for k, v in fns.items() if k in methods}
+    per_frame, errors = [], {m: [] for m in fns}
+    bysrc: dict = {}
+    for i, f in enumerate(tqdm(frames, desc=f"evaluate sr x{scale}", unit="frame", disable=not progress)):
+        rgb, gt = read_rgb(f.rgb_path), read_depth(f.depth_path, f.depth_format)
+        h, w = (gt.shape[0] // scale) * scale, (gt.shape[1] // scale) * scale
+        rgb, gt = rgb[:h, :w], gt[:h, :w]
+        lr = downsample(gt, scale, downsampler, depth=True)
+        outputs = {}
+        for m, fn in fns.items():
+            inp = lr if m == "ours" else (nearest_fill(None, lr) if (lr == 0).any() else lr)
+            t = time.perf_counter()
+            pred = fn(rgb, inp, scale)
+            ms = 1e3 * (time.perf_counter() - t)
+            outputs[m] = pred
+            b = 6
+            crop = np.zeros_like(gt, dtype=bool)
+            crop[b:-b, b:-b] = True
+            e = depth_errors(pred, gt, crop)
+            row = {"source": f.source, "frame": f.frame, "method": m, "ms": ms, "rmse_cm": rmse_cm_cropped(pred, gt),
+                   "mae_cm": 100 * e["mae"], "rel": e["rel"], "delta1": e["delta1"],
+                   "psnr_db": psnr(pred, gt, crop)}
+            if f.depth_format.startswith("middlebury"):
+                row["disp_rmse"] = middlebury_disparity_rmse(pred, gt, int(f.depth_format.rsplit("dmin", 1)[1]))
+            per_frame.append(row)
+            bysrc.setdefault(f.source, {}).setdefault(m, []).append(row)
+            errors[m].append(100 * np.abs(pred[crop & (gt > 0)] - gt[crop & (gt > 0)]))
+        if i < PANEL_FRAMES:
+            _panel(out / f"panel_{f.source}_{f.frame}.png", rgb, lr, gt, outputs, gt > 0)
+    table = _aggregate(bysrc)
+    _finish(out, f"super-resolution x{scale} ({downsampler} down-sampling)", table, per_frame, errors,
+            "absolute error (cm)",
+            [("rmse_cm", "RMSE (cm)"), ("rmse_cm_max", "worst RMSE"), ("mae_cm", "MAE (cm)"), ("rel", "REL"),
+             ("delta1", "δ<1.25"), ("psnr_db", "PSNR (dB, peak 10 m)"), ("disp_rmse", "Middlebury disp. RMSE")],
+            [f"Frames: split {split}, {len(frames)} frames. Low resolution: {downsampler} down-sampling by {scale} "
+             "onto the every-{scale}th-pixel grid; 6-pixel border crop; valid reference pixels only."])
+    return table
+
+
+def add_evaluate_parser(add) -> None:
+    sp = add("evaluate", "score ours and the classical baselines on the shared frames (same frames, same holes)")
+    sp.add_argument("--task", required=True, choices=["completion", "sr"])
+    sp.add_argument("--data", required=True, help="folder with index.csv (e.g. ../shared/data)")
+    sp.add_argument("--split", default="test")
+    sp.add_argument("--source", action="append", help="restrict to a source (repeatable)")
+    sp.add_argument("--scale", type=int, default=4, choices=[2, 4, 8])
+    sp.add_argument("--downsample", default="nearest", choices=list(DOWNSAMPLERS))
+    sp.add_argument("--limit", type=int, help="at most this many frames per source (spread over the sequence)")
+    sp.add_argument("--methods", help="comma-separated subset of methods")
+    sp.add_argument("--weights", default="default", help="our weights (name or path); 'none' to run baselines only")
+    sp.add_argument("--backend", default="torch", choices=["torch", "onnxruntime"])
+    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--out", required=True, help="output folder")
+    sp.add_argument("--quiet", action="store_true")
+    sp.set_defaults(func=_cmd_evaluate)
+
+
+def _cmd_evaluate(args) -> int:
+    weights = None if args.weights == "none" else args.weights
+    methods = args.methods.split(",") if args.methods else None
+    if args.task == "completion":
+        evaluate_completion(args.data, args.split, tuple(args.source or COMPLETION_SOURCES), args.limit, args.out,
+                            weights, args.backend, methods, args.seed, not args.quiet)
+    else:
+        evaluate_sr(args.data, args.split, tuple(args.source or SR_SOURCES), args.scale, args.downsample, args.limit,
+                    args.out, weights, args.backend, methods, not args.quiet)
+    print((Path(args.out) / "results.md").read_text())
+    print(f"wrote {args.out}/results.json, results.md, per_frame.csv, error_histogram.png and panels")
+    return 0

@@ -1,0 +1,86 @@
+"""ONNX export that keeps the masked operators, with dynamic height and width.
+
+Graphs (inputs -> outputs, batch 1 or more, any H and W):
+
+* ``completion``: ``depth`` (B,1,H,W) metres, ``mask`` (B,1,H,W) -> ``depth``
+* ``refiner``: ``depth`` (B,1,H,W) metres, ``rgb`` (B,3,H,W) 0..255 -> ``depth``
+* ``sr``: ``rgbd`` (B,4,h,w) normalised -> ``rgbd`` (B,4,s*h,s*w)
+* ``cascade``: ``depth``, ``rgb`` -> ``depth`` (completed, measured pixels kept, refined) and,
+  with a super-resolution net, ``rgbd`` at s times the size.
+
+The TorchScript-based exporter is used: it traces these models in about 2 s and the region- and
+depth-adaptive convolutions become plain Conv, Mul, Div and Slice nodes that any runtime runs.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import warnings
+from pathlib import Path
+
+import torch
+from torch import Tensor, nn
+
+from .models import to_rgbd
+
+__all__ = ["Cascade", "export_onnx", "OPSET"]
+
+OPSET = 17
+
+
+class Cascade(nn.Module):
+    """Completion -> measured pixels kept -> refinement (-> super-resolution) as one graph."""
+
+    def __init__(self, completion: nn.Module, refiner: nn.Module, sr: nn.Module | None = None) -> None:
+        super().__init__()
+        self.completion, self.refiner, self.sr = completion, refiner, sr
+
+    def forward(self, depth: Tensor, rgb: Tensor):
+        mask = (depth > 0).to(depth.dtype)
+        filled = self.completion(depth, mask)
+        filled = torch.where(mask > 0, depth, filled.clamp_min(1e-3))
+        refined = self.refiner(filled, rgb)
+        refined = torch.where(mask > 0, depth, refined)
+        if self.sr is None:
+            return refined
+        return refined, self.sr(to_rgbd(rgb, refined))
+
+
+def _example(kind: str, model: nn.Module) -> tuple[tuple[Tensor, ...], list[str], list[str]]:
+    h, w = 64, 96
+    d = torch.rand(1, 1, h, w) * 4 + 0.5
+    m = (torch.rand(1, 1, h, w) > 0.3).float()
+    rgb = torch.rand(1, 3, h, w) * 255
+    if kind == "completion":
+        return (d * m, m), ["depth", "mask"], ["depth_out"]
+    if kind == "refiner":
+        return (d, rgb), ["depth", "rgb"], ["depth_out"]
+    if kind == "sr":
+        return (torch.rand(1, 4, 16, 24),), ["rgbd"], ["rgbd_out"]
+    if kind == "cascade":
+        outs = ["depth_out"] + (["rgbd_out"] if getattr(model, "sr", None) is not None else [])
+        return (d * m, rgb), ["depth", "rgb"], outs
+    raise ValueError(f"unknown graph kind {kind!r}")
+
+
+def export_onnx(kind: str, model: nn.Module, path: str | os.PathLike | None = None) -> bytes:
+    """Export ``model`` as graph ``kind`` with dynamic batch, height and width.
+
+    Returns the serialised model; also writes it atomically to ``path`` when given.
+    """
+    args, in_names, out_names = _example(kind, model)
+    axes = {n: {0: "batch", 2: "height", 3: "width"} for n in in_names}
+    axes.update({n: {0: "batch", 2: "out_height", 3: "out_width"} for n in out_names})
+    buf = io.BytesIO()
+    model = model.eval()
+    with warnings.catch_warnings(), torch.no_grad():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(model, args, buf, dynamo=False, input_names=in_names, output_names=out_names,
+                          dynamic_axes=axes, opset_version=OPSET)
+    data = buf.getvalue()
+    if path is not None:
+        from .io import write_bytes_atomic
+
+        write_bytes_atomic(Path(path), data)
+    return data

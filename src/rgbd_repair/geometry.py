@@ -1,0 +1,151 @@
+"""Camera intrinsics, back-projection to coloured point clouds, PLY files and Poisson meshes.
+
+Back-projection is the pinhole model the camera SDKs and Open3D use: a pixel ``(u, v)`` with
+depth ``z`` (metres along the optical axis, not along the ray) maps to
+``X = (u - cx) z / fx, Y = (v - cy) z / fy, Z = z``.
+
+Intrinsics after super-resolution by ``s``: low-resolution pixel ``i`` sits at output pixel
+``i * s`` (the sampling convention of :mod:`rgbd_repair.sampling`), so ``fx, fy, cx, cy`` all
+multiply by ``s`` exactly (:meth:`Intrinsics.scaled`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from .errors import RgbdError
+from .io import write_bytes_atomic
+
+__all__ = ["Intrinsics", "INTRINSICS_PRESETS", "load_intrinsics", "to_point_cloud", "write_ply", "poisson_mesh"]
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int | None = None
+    height: int | None = None
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1]], dtype=np.float64)
+
+    def scaled(self, s: float) -> "Intrinsics":
+        """Intrinsics of the same camera at ``s`` times the resolution (see the module doc)."""
+        return replace(self, fx=self.fx * s, fy=self.fy * s, cx=self.cx * s, cy=self.cy * s,
+                       width=None if self.width is None else int(round(self.width * s)),
+                       height=None if self.height is None else int(round(self.height * s)))
+
+    @classmethod
+    def from_K(cls, K: np.ndarray, width: int | None = None, height: int | None = None) -> "Intrinsics":
+        K = np.asarray(K, dtype=np.float64)
+        if K.shape != (3, 3):
+            raise RgbdError(f"intrinsic matrix must be 3x3, got {K.shape}")
+        return cls(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), width, height)
+
+
+# Nominal 640x480 intrinsics; a calibrated unit differs by a few pixels.
+INTRINSICS_PRESETS: dict[str, Intrinsics] = {
+    "kinect_v1": Intrinsics(525.0, 525.0, 319.5, 239.5, 640, 480),
+    "primesense": Intrinsics(525.0, 525.0, 319.5, 239.5, 640, 480),
+    "redwood": Intrinsics(525.0, 525.0, 319.5, 239.5, 640, 480),
+    "xtion": Intrinsics(570.342, 570.342, 320.0, 240.0, 640, 480),
+    "sun3d": Intrinsics(570.342, 570.342, 320.0, 240.0, 640, 480),
+    "tum": Intrinsics(517.3, 516.5, 318.6, 255.3, 640, 480),
+    "tum_fr1": Intrinsics(517.3, 516.5, 318.6, 255.3, 640, 480),
+    "nyu": Intrinsics(518.8579, 519.4696, 325.5824, 253.7362, 640, 480),
+    "7scenes": Intrinsics(585.0, 585.0, 320.0, 240.0, 640, 480),
+    "realsense_d435": Intrinsics(615.0, 615.0, 320.0, 240.0, 640, 480),
+}
+
+
+def load_intrinsics(path: str | os.PathLike) -> Intrinsics:
+    """Intrinsics from JSON: Open3D's format (``width``, ``height``, ``intrinsic_matrix`` as 9
+    numbers, column-major as Open3D writes it) or ``{"fx", "fy", "cx", "cy"}``."""
+    path = Path(path)
+    try:
+        obj = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise RgbdError(f"{path}: no such intrinsics file") from None
+    except (OSError, json.JSONDecodeError) as e:
+        raise RgbdError(f"{path}: not a readable JSON file ({e})") from None
+    if "intrinsic_matrix" in obj:
+        m = np.asarray(obj["intrinsic_matrix"], dtype=np.float64)
+        if m.size != 9:
+            raise RgbdError(f"{path}: intrinsic_matrix must have 9 numbers, got {m.size}")
+        K = m.reshape(3, 3).T if m.ndim == 1 else m  # Open3D stores it column-major
+        return Intrinsics.from_K(K, obj.get("width"), obj.get("height"))
+    try:
+        return Intrinsics(float(obj["fx"]), float(obj["fy"]), float(obj["cx"]), float(obj["cy"]),
+                          obj.get("width"), obj.get("height"))
+    except KeyError as e:
+        raise RgbdError(f"{path}: missing {e}; give Open3D's intrinsic_matrix or fx, fy, cx, cy") from None
+
+
+def to_point_cloud(depth: np.ndarray, rgb: np.ndarray | None, K, as_open3d: bool = False):
+    """One point per valid pixel (depth > 0): ``(points (N,3) float32 metres, colours (N,3) uint8)``.
+
+    ``K`` is a 3x3 matrix or :class:`Intrinsics`. With ``as_open3d=True`` an
+    ``open3d.geometry.PointCloud`` is returned instead (Open3D must be installed).
+    """
+    intr = K if isinstance(K, Intrinsics) else Intrinsics.from_K(K)
+    if rgb is not None and rgb.shape[:2] != depth.shape:
+        raise RgbdError(f"colour {rgb.shape[1]}x{rgb.shape[0]} and depth {depth.shape[1]}x{depth.shape[0]} differ in size")
+    v, u = np.nonzero(depth > 0)
+    z = depth[v, u].astype(np.float64)
+    pts = np.stack([(u - intr.cx) * z / intr.fx, (v - intr.cy) * z / intr.fy, z], 1).astype(np.float32)
+    cols = rgb[v, u].astype(np.uint8) if rgb is not None else np.full((len(z), 3), 200, np.uint8)
+    if not as_open3d:
+        return pts, cols
+    o3d = _open3d()
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
+    pc.colors = o3d.utility.Vector3dVector(cols.astype(np.float64) / 255.0)
+    return pc
+
+
+def write_ply(path: str | os.PathLike, points: np.ndarray, colors: np.ndarray | None = None) -> None:
+    """Binary little-endian PLY with float x, y, z and uchar red, green, blue; atomic."""
+    n = len(points)
+    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    if colors is not None:
+        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    rec = np.empty(n, dtype=fields)
+    rec["x"], rec["y"], rec["z"] = points[:, 0], points[:, 1], points[:, 2]
+    if colors is not None:
+        rec["red"], rec["green"], rec["blue"] = colors[:, 0], colors[:, 1], colors[:, 2]
+    props = "".join(f"property {'float' if t == '<f4' else 'uchar'} {name}\n" for name, t in fields)
+    header = f"ply\nformat binary_little_endian 1.0\ncomment made by rgbd-repair\nelement vertex {n}\n{props}end_header\n"
+    write_bytes_atomic(path, header.encode() + rec.tobytes())
+
+
+def _open3d():
+    try:
+        import open3d as o3d  # noqa: PLC0415
+    except ImportError:
+        raise RgbdError("meshes need Open3D: pip install 'rgbd-repair[mesh]' (or pip install open3d)") from None
+    return o3d
+
+
+def poisson_mesh(points: np.ndarray, colors: np.ndarray, path: str | os.PathLike, depth: int = 9) -> int:
+    """Poisson surface reconstruction through Open3D; writes a PLY mesh, returns its triangle count."""
+    o3d = _open3d()
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
+    pc.colors = o3d.utility.Vector3dVector(colors.astype(np.float64) / 255.0)
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.05, max_nn=30))
+    pc.orient_normals_towards_camera_location(np.zeros(3))
+    mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pc, depth=depth)
+    dens = np.asarray(dens)
+    mesh.remove_vertices_by_mask(dens < np.quantile(dens, 0.02))
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    if not o3d.io.write_triangle_mesh(str(tmp), mesh):
+        raise RgbdError(f"{path}: Open3D could not write the mesh")
+    os.replace(tmp, path)
+    return len(mesh.triangles)

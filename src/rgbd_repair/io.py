@@ -1,0 +1,545 @@
+"""RGB-D file I/O with explicit depth units.
+
+Inside the library depth is always ``float32`` metres with ``0`` meaning *missing*.
+On disk it is whatever the camera or dataset wrote; a :class:`DepthFormat` names that
+encoding, and :func:`read_depth` / :func:`write_depth` convert both ways. Integer formats
+round-trip bit-exactly (read, then write, gives the same file values).
+
+Format names (see :func:`get_format`):
+
+==========================  ==============================================================
+``uint16_mm``               16-bit PNG/PGM, millimetres (Kinect v1, RealSense D400, Xtion,
+                            Azure Kinect, Redwood, 7-Scenes, SUN3D). 65535 reads as missing.
+``uint16_tum_5000``         16-bit, metres = value / 5000 (TUM RGB-D).
+``uint16_scale<N>``         16-bit, ``N`` units per metre, e.g. ``uint16_scale4000``
+                            (RealSense L515, 0.25 mm), ``uint16_scale10000`` (Kinect v2
+                            exports in 0.1 mm). Append ``_m65535`` to read 65535 as missing.
+``uint8_nyu_10m``           8-bit NYU toolbox filled depth, metres = value * 10 / 255.
+``middlebury_disp8_dmin<N>`` 8-bit Middlebury 2006 disparity (half size) with the scene's
+                            dmin ``N``: depth mm = 3740 * 160 / (value + N); 0 = unknown.
+``sunrgbd_png``             SUN RGB-D 16-bit PNG with the 3-bit rotation, millimetres.
+``float_m``                 ``.npy`` or ``.pfm`` float metres; 0 = missing.
+==========================  ==============================================================
+
+Camera presets (``kinect_v1``, ``realsense_d400``, ``tum`` ...) map to these names; see
+:data:`PRESETS`. 16-bit PGM files are accepted by every 16-bit format; their byte order
+(big-endian as the PGM standard says, or little-endian as some tools write) is detected.
+
+Colour: :func:`read_rgb` returns ``uint8`` HxWx3 in RGB order. An alpha channel is dropped,
+a grayscale image is replicated to three channels, and 16-bit colour is scaled to 8 bits.
+
+All writes are atomic: the bytes go to a temporary file in the target folder, which is then
+renamed over the target, so an interrupted run never leaves a half-written file.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import re
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+import cv2
+import numpy as np
+
+from .errors import RgbdError
+
+__all__ = [
+    "DepthFormat",
+    "PRESETS",
+    "get_format",
+    "format_names",
+    "read_depth",
+    "write_depth",
+    "read_rgb",
+    "write_rgb",
+    "write_bytes_atomic",
+    "check_pair",
+    "validate_depth",
+    "Frame",
+    "read_index",
+]
+
+MIDDLEBURY_FOCAL_BASELINE_MM = 3740.0 * 160.0
+
+# A median valid depth outside this range almost always means the wrong scale.
+PLAUSIBLE_RANGE_M = (0.01, 50.0)
+
+
+@dataclass(frozen=True)
+class DepthFormat:
+    """How one depth encoding maps stored values to metres.
+
+    ``kind`` is one of ``"scale"`` (metres = value / units_per_metre), ``"middlebury"``
+    (disparity with ``dmin``), ``"sunrgbd"`` (bit-rotated millimetres) or ``"float"``.
+    """
+
+    name: str
+    kind: str
+    bits: int  # 8 or 16 for integer formats, 32 for float
+    units_per_metre: float = 1.0
+    missing_65535: bool = False
+    dmin: int = 0
+
+    def to_metres(self, raw: np.ndarray) -> np.ndarray:
+        if self.kind == "float":
+            return raw.astype(np.float32)
+        v = raw.astype(np.float64)
+        if self.kind == "scale":
+            d = v / self.units_per_metre
+            if self.missing_65535:
+                d[raw == 65535] = 0.0
+        elif self.kind == "middlebury":
+            d = np.where(raw > 0, MIDDLEBURY_FOCAL_BASELINE_MM / (v + self.dmin) / 1000.0, 0.0)
+        elif self.kind == "sunrgbd":
+            r = raw.astype(np.uint32)
+            mm = ((r >> 3) | (r << 13)) & 0xFFFF
+            d = mm.astype(np.float64) / 1000.0
+        else:  # pragma: no cover - construction guards this
+            raise AssertionError(self.kind)
+        return d.astype(np.float32)
+
+    def from_metres(self, depth_m: np.ndarray) -> np.ndarray:
+        d = np.asarray(depth_m, dtype=np.float64)
+        valid = d > 0
+        if self.kind == "float":
+            return np.where(valid, d, 0.0).astype(np.float32)
+        dtype = np.uint8 if self.bits == 8 else np.uint16
+        top = np.iinfo(dtype).max
+        if self.kind == "scale":
+            v = np.rint(d * self.units_per_metre)
+            # keep the sentinel free for "missing" when the format reserves it
+            v = np.clip(v, 0, top - 1 if self.missing_65535 else top)
+        elif self.kind == "middlebury":
+            with np.errstate(divide="ignore"):
+                v = np.rint(MIDDLEBURY_FOCAL_BASELINE_MM / np.where(valid, d * 1000.0, 1.0) - self.dmin)
+            v = np.clip(v, 1, 255)
+        elif self.kind == "sunrgbd":
+            mm = np.clip(np.rint(d * 1000.0), 0, 8191).astype(np.uint32)
+            v = ((mm << 3) | (mm >> 13)) & 0xFFFF
+        else:  # pragma: no cover
+            raise AssertionError(self.kind)
+        return np.where(valid, v, 0).astype(dtype)
+
+    @property
+    def step_m(self) -> float:
+        """The size of one stored step near 1 m, a bound on the quantisation error."""
+        if self.kind == "scale":
+            return 1.0 / self.units_per_metre
+        if self.kind == "sunrgbd":
+            return 1e-3
+        if self.kind == "middlebury":
+            return 1.0 / (MIDDLEBURY_FOCAL_BASELINE_MM / 1000.0)
+        return 0.0
+
+
+PRESETS: dict[str, str] = {
+    "kinect_v1": "uint16_mm",
+    "kinect_v2": "uint16_scale10000",
+    "azure_kinect": "uint16_mm",
+    "realsense_d400": "uint16_mm",
+    "realsense_l515": "uint16_scale4000",
+    "xtion": "uint16_mm",
+    "primesense": "uint16_mm",
+    "redwood": "uint16_mm",
+    "7scenes": "uint16_mm",
+    "sun3d": "uint16_mm",
+    "tum": "uint16_tum_5000",
+    "nyu": "uint8_nyu_10m",
+    "sunrgbd": "sunrgbd_png",
+}
+
+_FIXED: dict[str, DepthFormat] = {
+    "uint16_mm": DepthFormat("uint16_mm", "scale", 16, 1000.0, missing_65535=True),
+    "uint16_tum_5000": DepthFormat("uint16_tum_5000", "scale", 16, 5000.0),
+    "uint8_nyu_10m": DepthFormat("uint8_nyu_10m", "scale", 8, 25.5),
+    "sunrgbd_png": DepthFormat("sunrgbd_png", "sunrgbd", 16),
+    "float_m": DepthFormat("float_m", "float", 32),
+}
+_ALIASES = {"pfm": "float_m", "npy": "float_m", "pgm16_mm": "uint16_mm", "mm": "uint16_mm"}
+_SCALE_RE = re.compile(r"^uint16_scale(\d+(?:\.\d+)?)(_m65535)?$")
+_MIDDLEBURY_RE = re.compile(r"^middlebury_disp8_dmin(\d+)$")
+
+
+def format_names() -> list[str]:
+    """Every accepted name pattern and preset, for help texts and error messages."""
+    return [*_FIXED, "uint16_scale<N>[_m65535]", "middlebury_disp8_dmin<N>", *PRESETS]
+
+
+def get_format(name: str | DepthFormat) -> DepthFormat:
+    """Resolve a format name, a camera preset, or pass a :class:`DepthFormat` through."""
+    if isinstance(name, DepthFormat):
+        return name
+    key = str(name).strip().lower()
+    key = PRESETS.get(key, key)
+    key = _ALIASES.get(key, key)
+    if key in _FIXED:
+        return _FIXED[key]
+    m = _SCALE_RE.match(key)
+    if m:
+        upm = float(m.group(1))
+        if upm <= 0:
+            raise RgbdError(f"depth format {name!r}: units per metre must be positive")
+        return DepthFormat(key, "scale", 16, upm, missing_65535=bool(m.group(2)))
+    m = _MIDDLEBURY_RE.match(key)
+    if m:
+        return DepthFormat(key, "middlebury", 8, dmin=int(m.group(1)))
+    raise RgbdError(
+        f"unknown depth format {name!r}; use one of: {', '.join(format_names())}"
+    )
+
+
+# ----------------------------------------------------------------------------- raw readers
+
+
+def _read_bytes(path: Path) -> bytes:
+    if not path.exists():
+        raise RgbdError(f"{path}: no such file; check the path")
+    if path.is_dir():
+        raise RgbdError(f"{path}: is a folder, not an image file; give a file (or use the --*-dir options)")
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise RgbdError(f"{path}: cannot be read ({e.strerror}); check its permissions") from None
+    if not data:
+        raise RgbdError(f"{path}: the file is empty; re-export it from the camera")
+    return data
+
+
+def _parse_pgm(data: bytes, path: Path) -> np.ndarray:
+    """Binary PGM (P5). 16-bit samples: byte order detected (standard is big-endian)."""
+    tokens: list[bytes] = []
+    i = 2
+    while len(tokens) < 3:
+        while i < len(data) and data[i : i + 1].isspace():
+            i += 1
+        if i < len(data) and data[i : i + 1] == b"#":
+            while i < len(data) and data[i : i + 1] not in (b"\n", b"\r"):
+                i += 1
+            continue
+        j = i
+        while j < len(data) and not data[j : j + 1].isspace():
+            j += 1
+        if j == i:
+            raise RgbdError(f"{path}: truncated PGM header; the file is damaged")
+        tokens.append(data[i:j])
+        i = j
+    i += 1  # the single whitespace after maxval
+    try:
+        w, h, maxval = (int(t) for t in tokens)
+    except ValueError:
+        raise RgbdError(f"{path}: malformed PGM header; the file is damaged") from None
+    nbytes = 2 if maxval > 255 else 1
+    need = w * h * nbytes
+    if len(data) - i < need:
+        raise RgbdError(f"{path}: truncated PGM (expected {need} bytes of pixels, found {len(data) - i})")
+    buf = data[i : i + need]
+    if nbytes == 1:
+        return np.frombuffer(buf, np.uint8).reshape(h, w).copy()
+    big = np.frombuffer(buf, ">u2").reshape(h, w).astype(np.uint16)
+    little = np.frombuffer(buf, "<u2").reshape(h, w).astype(np.uint16)
+    # Depth in sensor units is small and smooth: the wrong byte order scatters the values
+    # over the whole 16-bit range. Pick the order with the smaller typical valid value.
+    def typical(a: np.ndarray) -> float:
+        v = a[(a > 0) & (a < 65535)]
+        return float(np.median(v)) if v.size else 0.0
+
+    return little if typical(little) < typical(big) else big
+
+
+def _parse_pfm(data: bytes, path: Path) -> np.ndarray:
+    try:
+        header, rest = data.split(b"\n", 1)
+        dims, rest = rest.split(b"\n", 1)
+        scale_line, rest = rest.split(b"\n", 1)
+        channels = {b"Pf": 1, b"PF": 3}[header.strip()]
+        w, h = (int(t) for t in dims.split())
+        scale = float(scale_line)
+    except (ValueError, KeyError):
+        raise RgbdError(f"{path}: not a valid PFM file (bad header)") from None
+    dt = "<f4" if scale < 0 else ">f4"
+    need = w * h * channels * 4
+    if len(rest) < need:
+        raise RgbdError(f"{path}: truncated PFM (expected {need} bytes of pixels, found {len(rest)})")
+    a = np.frombuffer(rest[:need], dt).reshape(h, w, channels)[::-1, :, 0]
+    return a.astype(np.float32)
+
+
+def _decode_image(data: bytes, path: Path) -> np.ndarray:
+    if data[:2] == b"P5":
+        return _parse_pgm(data, path)
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise RgbdError(f"{path}: not a readable image (truncated or not PNG/JPEG/PGM); re-export the file")
+    return img
+
+
+def read_depth_raw(path: str | os.PathLike) -> np.ndarray:
+    """The stored values of a depth file, unscaled (integers for PNG/PGM, float for PFM/NPY)."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    data = _read_bytes(path)
+    if suffix == ".npy":
+        import io as _io
+
+        try:
+            a = np.load(_io.BytesIO(data), allow_pickle=False)
+        except Exception:
+            raise RgbdError(f"{path}: not a readable .npy array (truncated?)") from None
+        if a.ndim == 3 and a.shape[2] == 1:
+            a = a[:, :, 0]
+        if a.ndim != 2:
+            raise RgbdError(f"{path}: a depth .npy must be 2-D (H, W); this one has shape {a.shape}")
+        return a
+    if suffix == ".pfm" or data[:2] in (b"Pf", b"PF"):
+        return _parse_pfm(data, path)
+    img = _decode_image(data, path)
+    if img.ndim == 3:
+        if not all(np.array_equal(img[..., 0], img[..., c]) for c in range(1, img.shape[2])):
+            raise RgbdError(
+                f"{path}: has {img.shape[2]} different channels; a depth image has one "
+                "(is this the colour image? swap --rgb and --depth)"
+            )
+        img = img[..., 0]
+    return img
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+def _suggest_scale(raw: np.ndarray) -> str:
+    v = raw[raw > 0].astype(np.float64)
+    if v.size == 0:
+        return ""
+    med = float(np.median(v))
+    for name, upm in (("uint16_mm", 1000.0), ("uint16_tum_5000", 5000.0), ("uint16_scale10000", 10000.0),
+                      ("uint16_scale4000", 4000.0), ("float_m", 1.0), ("uint8_nyu_10m", 25.5)):
+        if 0.3 <= med / upm <= 10.0:
+            return f"; the stored values (median {med:g}) fit --depth-format {name} ({med / upm:.2f} m)"
+    return f"; the stored values have median {med:g}"
+
+
+def validate_depth(depth_m: np.ndarray, path: str | os.PathLike = "<array>", fmt: DepthFormat | None = None,
+                   raw: np.ndarray | None = None) -> None:
+    """Raise :class:`RgbdError` for depth that cannot be right: NaN/inf/negative, no valid
+    pixel, or a typical valid depth outside 1 cm .. 50 m (the wrong scale)."""
+    if not np.all(np.isfinite(depth_m)):
+        n = int(np.size(depth_m) - np.isfinite(depth_m).sum())
+        raise RgbdError(f"{path}: {n} NaN or infinite depth values; mark missing pixels with 0 instead")
+    if np.any(depth_m < 0):
+        n = int((depth_m < 0).sum())
+        raise RgbdError(f"{path}: {n} negative depth values; depth must be >= 0 with 0 = missing")
+    valid = depth_m > 0
+    if not valid.any():
+        raise RgbdError(f"{path}: no valid depth pixel (all are 0 = missing); check the file and --depth-format")
+    med = float(np.median(depth_m[valid]))
+    lo, hi = PLAUSIBLE_RANGE_M
+    if not lo <= med <= hi:
+        hint = _suggest_scale(raw) if raw is not None else ""
+        name = fmt.name if fmt is not None else "the given format"
+        raise RgbdError(
+            f"{path}: typical depth {med:.4g} m under {name} is implausible (expected {lo}..{hi} m); "
+            f"likely the wrong scale{hint}"
+        )
+
+
+def read_depth(path: str | os.PathLike, fmt: str | DepthFormat, validate: bool = True) -> np.ndarray:
+    """Read a depth file as float32 metres (HxW, 0 = missing).
+
+    Raises :class:`RgbdError` naming the file, the problem and the fix when the file is
+    missing, unreadable, of a bit depth the format does not use, or implausible after scaling.
+    """
+    f = get_format(fmt)
+    path = Path(path)
+    raw = read_depth_raw(path)
+    if f.kind == "float":
+        if raw.dtype.kind != "f":
+            raise RgbdError(
+                f"{path}: holds {raw.dtype} integers but format float_m expects float metres (.npy/.pfm); "
+                "use an integer format such as uint16_mm"
+            )
+    else:
+        if raw.dtype.kind == "f":
+            raise RgbdError(f"{path}: holds float values but format {f.name} is integer; use --depth-format float_m")
+        want = np.uint8 if f.bits == 8 else np.uint16
+        if raw.dtype != want:
+            bits = raw.dtype.itemsize * 8
+            if f.bits == 16 and bits == 8:
+                fix = "8-bit depth is usually NYU's filled depth (uint8_nyu_10m) or a Middlebury disparity (middlebury_disp8_dmin<N>)"
+            else:
+                fix = "16-bit depth is usually millimetres (uint16_mm) or TUM's value/5000 (uint16_tum_5000)"
+            raise RgbdError(f"{path}: is a {bits}-bit image but format {f.name} expects {f.bits}-bit; {fix}")
+    depth = f.to_metres(raw)
+    if validate:
+        validate_depth(depth, path, f, raw)
+    return depth
+
+
+def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename."""
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise RgbdError(f"{path}: the output folder {folder} does not exist; create it first")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    except OSError as e:
+        raise RgbdError(f"{path}: cannot write in {folder} ({e.strerror}); choose a writable folder") from None
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def _encode_image(path: Path, img: np.ndarray) -> bytes:
+    suffix = path.suffix.lower()
+    if suffix == ".pgm":
+        h, w = img.shape[:2]
+        maxval = 65535 if img.dtype == np.uint16 else 255
+        body = img.astype(">u2").tobytes() if img.dtype == np.uint16 else img.tobytes()
+        return f"P5\n{w} {h}\n{maxval}\n".encode() + body
+    if suffix not in (".png", ".tif", ".tiff") and img.dtype == np.uint16:
+        raise RgbdError(f"{path}: 16-bit depth needs a .png, .pgm or .tiff file name")
+    ok, buf = cv2.imencode(suffix or ".png", img)
+    if not ok:
+        raise RgbdError(f"{path}: OpenCV cannot encode {suffix!r} files; use .png")
+    return buf.tobytes()
+
+
+def write_depth(path: str | os.PathLike, depth_m: np.ndarray, fmt: str | DepthFormat) -> None:
+    """Write float metres (0 = missing) in ``fmt``, atomically. The file type follows the
+    extension: .png/.pgm for integer formats, .npy/.pfm for ``float_m``."""
+    f = get_format(fmt)
+    path = Path(path)
+    depth_m = np.asarray(depth_m)
+    if depth_m.ndim != 2:
+        raise RgbdError(f"{path}: depth to write must be 2-D (H, W), got shape {depth_m.shape}")
+    if not np.all(np.isfinite(depth_m)):
+        raise RgbdError(f"{path}: refusing to write NaN or infinite depth; mark missing pixels with 0")
+    enc = f.from_metres(depth_m)
+    suffix = path.suffix.lower()
+    if f.kind == "float":
+        if suffix == ".npy":
+            import io as _io
+
+            b = _io.BytesIO()
+            np.save(b, enc.astype(np.float32))
+            data = b.getvalue()
+        elif suffix == ".pfm":
+            h, w = enc.shape
+            data = f"Pf\n{w} {h}\n-1.0\n".encode() + enc[::-1].astype("<f4").tobytes()
+        else:
+            raise RgbdError(f"{path}: format float_m is written as .npy or .pfm; change the extension")
+    else:
+        if suffix not in (".png", ".pgm", ".tif", ".tiff"):
+            raise RgbdError(f"{path}: integer depth format {f.name} is written as .png or .pgm; change the extension")
+        data = _encode_image(path, enc)
+    write_bytes_atomic(path, data)
+
+
+# ----------------------------------------------------------------------------- colour
+
+
+def read_rgb(path: str | os.PathLike) -> np.ndarray:
+    """Read a colour image as uint8 HxWx3 RGB. Alpha is dropped, grayscale replicated,
+    16-bit colour scaled to 8 bits."""
+    path = Path(path)
+    img = _decode_image(_read_bytes(path), path)
+    if img.dtype == np.uint16:
+        img = (img >> 8).astype(np.uint8)
+    elif img.dtype != np.uint8:
+        raise RgbdError(f"{path}: colour image has unsupported sample type {img.dtype}; save it as 8-bit PNG or JPEG")
+    if img.ndim == 2:
+        return np.repeat(img[:, :, None], 3, axis=2)
+    if img.shape[2] == 4:
+        img = img[:, :, :3]
+    elif img.shape[2] == 1:
+        return np.repeat(img, 3, axis=2)
+    return np.ascontiguousarray(img[:, :, ::-1])
+
+
+def write_rgb(path: str | os.PathLike, rgb: np.ndarray) -> None:
+    """Write uint8 HxWx3 RGB atomically (PNG or JPEG by extension)."""
+    path = Path(path)
+    rgb = np.asarray(rgb)
+    if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise RgbdError(f"{path}: colour to write must be uint8 HxWx3, got {rgb.dtype} {rgb.shape}")
+    write_bytes_atomic(path, _encode_image(path, np.ascontiguousarray(rgb[:, :, ::-1])))
+
+
+def check_pair(rgb: np.ndarray, depth: np.ndarray, rgb_path: object = "rgb", depth_path: object = "depth") -> None:
+    """Raise when colour and depth do not have the same height and width."""
+    if rgb.shape[:2] != depth.shape[:2]:
+        raise RgbdError(
+            f"{depth_path}: depth is {depth.shape[1]}x{depth.shape[0]} but colour {rgb_path} is "
+            f"{rgb.shape[1]}x{rgb.shape[0]}; register/resize them to the same size "
+            "(for super-resolution use the upsample command with --scale)"
+        )
+
+
+# ----------------------------------------------------------------------------- dataset index
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One row of ``index.csv``: a frame's files, depth format, intrinsics and split."""
+
+    source: str
+    split: str
+    frame: str
+    rgb_path: Path
+    depth_path: Path
+    depth_format: str
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    registered: bool
+    holes: bool
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1]], dtype=np.float64)
+
+    @property
+    def key(self) -> str:
+        return f"{self.source}/{self.frame}"
+
+    def load(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(rgb uint8 HxWx3, depth float32 metres)``."""
+        return read_rgb(self.rgb_path), read_depth(self.depth_path, self.depth_format)
+
+
+def read_index(data_dir: str | os.PathLike, source: str | None = None, split: str | None = None) -> list[Frame]:
+    """Frames listed in ``<data_dir>/index.csv``, optionally filtered by source and split."""
+    data_dir = Path(data_dir)
+    index = data_dir / "index.csv"
+    if not index.is_file():
+        raise RgbdError(f"{index}: no index.csv in the data folder; pass the folder that holds it (e.g. ../shared/data)")
+    frames = []
+    with open(index, newline="") as fh:
+        for row in csv.DictReader(fh):
+            if source is not None and row["source"] != source:
+                continue
+            if split is not None and row["split"] != split:
+                continue
+            frames.append(
+                Frame(
+                    source=row["source"], split=row["split"], frame=row["frame"],
+                    rgb_path=data_dir / row["rgb"], depth_path=data_dir / row["depth"],
+                    depth_format=row["depth_format"],
+                    fx=float(row["fx"]), fy=float(row["fy"]), cx=float(row["cx"]), cy=float(row["cy"]),
+                    registered=row["registered"].strip().lower() == "yes",
+                    holes=row["holes"].strip().lower() == "yes",
+                )
+            )
+    return frames

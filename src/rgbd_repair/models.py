@@ -1,0 +1,200 @@
+"""The three cascaded modules of the method (SPEC 2, 3, 5) as PyTorch modules.
+
+Units at the module boundary:
+
+* :class:`CompletionNet` takes and returns depth in **metres** (0 = missing). Inside, depth is
+  divided by :data:`DEPTH_SCALE_M` (10 m, so indoor depth lies in [0, 1]) and the output is
+  multiplied back by the same constant: the normalisation is fixed, not per image, so the same
+  stored value always means the same distance and the inverse is exact.
+* :class:`Refiner` works in metres with colour on 0..255.
+* :class:`SuperResolutionNet` works on the *normalised RGB-D* form of :func:`to_rgbd` /
+  :func:`from_rgbd`: channels 0-2 colour / 255, channel 3 depth / :data:`DEPTH_SCALE_M`.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .ops import (DEFAULT_DEPTH_THRESHOLD, DepthAdaptiveConv2d, JointBilateralFilter, RegionAdaptiveConv2d,
+                  depth_adaptive_masks)
+from .sampling import upsample_torch
+
+__all__ = ["DEPTH_SCALE_M", "CompletionNet", "Refiner", "SuperResolutionNet", "to_rgbd", "from_rgbd",
+           "build_model", "count_parameters"]
+
+DEPTH_SCALE_M = 10.0
+_SLOPE = 0.1
+
+
+def to_rgbd(rgb: Tensor, depth_m: Tensor) -> Tensor:
+    """(B,3,H,W) colour on 0..255 and (B,1,H,W) metres -> (B,4,H,W) normalised RGB-D."""
+    return torch.cat([rgb / 255.0, depth_m / DEPTH_SCALE_M], dim=1)
+
+
+def from_rgbd(rgbd: Tensor) -> tuple[Tensor, Tensor]:
+    """Inverse of :func:`to_rgbd`: colour on 0..255 (not rounded) and depth in metres."""
+    return rgbd[:, :3] * 255.0, rgbd[:, 3:4] * DEPTH_SCALE_M
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
+
+
+class _EncoderStage(nn.Module):
+    def __init__(self, cin: int, cout: int, k: int) -> None:
+        super().__init__()
+        self.conv = RegionAdaptiveConv2d(cin, cout, k, stride=2)
+        self.bn = nn.BatchNorm2d(cout)
+
+    def forward(self, x: Tensor, m: Tensor) -> tuple[Tensor, Tensor]:
+        y, m = self.conv(x, m)
+        return F.leaky_relu(self.bn(y), _SLOPE), m
+
+
+def _concat(a: Tensor, ma: Tensor, b: Tensor, mb: Tensor) -> tuple[Tensor, Tensor]:
+    """Concatenate two feature maps and their (single-channel) masks as a per-channel mask."""
+    m = torch.cat([ma.expand(-1, a.shape[1], -1, -1), mb.expand(-1, b.shape[1], -1, -1)], 1)
+    return torch.cat([a, b], 1), m
+
+
+class CompletionNet(nn.Module):
+    """UNet of region-adaptive convolutions that fills depth holes (SPEC 2).
+
+    ``forward(depth, mask) -> depth``: (B, 1, H, W) metres and validity (1 = measured), any H
+    and W (padded to a multiple of 32 inside, cropped back). The output is the raw network
+    estimate everywhere; :class:`rgbd_repair.Repairer` puts the measured pixels back.
+
+    Encoder: AConv1-5 (kernels 7, 5, 3, 3, 3; 16, 32, 64, 128, 128 channels; stride 2) with
+    batch norm and LeakyReLU(0.1). Decoder: nearest up-sampling of features and masks,
+    concatenation with the encoder skip, 3x3 region-adaptive convolution and LeakyReLU
+    (AConv6-9: 128, 64, 64, 16), then up-sampling to full size, concatenation with the input
+    depth and its mask, and AConv10 to one channel.
+    """
+
+    def __init__(self, encoder_channels=(16, 32, 64, 128, 128), encoder_kernels=(7, 5, 3, 3, 3),
+                 decoder_channels=(128, 64, 64, 16)) -> None:
+        super().__init__()
+        assert len(encoder_channels) == len(encoder_kernels) == len(decoder_channels) + 1
+        self.config = dict(encoder_channels=list(encoder_channels), encoder_kernels=list(encoder_kernels),
+                           decoder_channels=list(decoder_channels))
+        self.multiple = 2 ** len(encoder_channels)
+        cins = [1, *encoder_channels[:-1]]
+        self.encoder = nn.ModuleList(_EncoderStage(ci, co, k) for ci, co, k in zip(cins, encoder_channels, encoder_kernels))
+        dec = []
+        cin = encoder_channels[-1]
+        skips = list(reversed(encoder_channels[:-1]))
+        for skip, cout in zip(skips, decoder_channels):
+            dec.append(RegionAdaptiveConv2d(cin + skip, cout, 3))
+            cin = cout
+        self.decoder = nn.ModuleList(dec)
+        self.head = RegionAdaptiveConv2d(cin + 1, 1, 3)
+
+    def forward(self, depth: Tensor, mask: Tensor) -> Tensor:
+        h, w = depth.shape[-2:]
+        ph, pw = (-h) % self.multiple, (-w) % self.multiple
+        mask = mask.to(depth.dtype)
+        x0 = F.pad(depth * mask / DEPTH_SCALE_M, (0, pw, 0, ph))
+        m0 = F.pad(mask, (0, pw, 0, ph))
+        feats = []
+        x, m = x0, m0
+        for stage in self.encoder:
+            feats.append((x, m))
+            x, m = stage(x, m)
+        for conv, (sx, sm) in zip(self.decoder, reversed(feats[1:])):
+            x = F.interpolate(x, scale_factor=2.0, mode="nearest")
+            m = F.interpolate(m, scale_factor=2.0, mode="nearest")
+            x, mc = _concat(x, m, sx, sm)
+            x, m = conv(x, mc)
+            x = F.leaky_relu(x, _SLOPE)
+        x = F.interpolate(x, scale_factor=2.0, mode="nearest")
+        m = F.interpolate(m, scale_factor=2.0, mode="nearest")
+        x, mc = _concat(x, m, x0, m0)
+        y, _ = self.head(x, mc)
+        return y[:, :, :h, :w] * DEPTH_SCALE_M
+
+
+class Refiner(nn.Module):
+    """Joint bilateral refinement (SPEC 3) as a layer with no learned parameters:
+    ``forward(depth, rgb) -> depth`` with depth (B,1,H,W) metres and rgb (B,3,H,W) on 0..255."""
+
+    def __init__(self, window: int = 9, sigma_space: float = 7.0, sigma_range: float = 5.0) -> None:
+        super().__init__()
+        self.config = dict(window=window, sigma_space=sigma_space, sigma_range=sigma_range)
+        self.filter = JointBilateralFilter(window, sigma_space, sigma_range)
+
+    def forward(self, depth: Tensor, rgb: Tensor) -> Tensor:
+        return self.filter(depth, rgb)
+
+
+class _DenseBlock(nn.Module):
+    def __init__(self, cin: int, growth: int) -> None:
+        super().__init__()
+        self.conv1 = DepthAdaptiveConv2d(cin, growth, 3)
+        self.conv2 = DepthAdaptiveConv2d(growth, growth, 3)
+
+    def forward(self, x: Tensor, masks: Tensor) -> Tensor:
+        y = F.leaky_relu(self.conv1(x, masks), _SLOPE)
+        y = F.leaky_relu(self.conv2(y, masks), _SLOPE)
+        return torch.cat([x, y], 1)
+
+
+class SuperResolutionNet(nn.Module):
+    """Super-resolution of RGB-D by ``scale`` (2, 4 or 8) with depth-adaptive convolutions (SPEC 5).
+
+    ``forward(rgbd) -> rgbd``: (B, 4, h, w) normalised RGB-D (see :func:`to_rgbd`) to
+    (B, 4, scale*h, scale*w). The depth-adaptive masks are computed once from the input depth
+    and shared by every feature-extraction layer (AConv0, the 5 dense blocks, AConv6).
+    Up-sampling: 3x3 convolution to ``max(128, 8 * scale^2)`` channels (128 as in the paper at
+    x2 and x4; more at x8 so that 8 channels remain after the shuffle), pixel shuffle, 1x1
+    convolution to 4 channels, tanh.
+
+    ``residual=True`` (our default, a deviation from the paper) adds the tanh output to the
+    input up-sampled bilinearly on the sampling grid, so the network learns the correction to
+    interpolation rather than the whole image; with little training it starts from bilinear
+    quality instead of from zero. ``residual=False`` is the paper's form.
+    """
+
+    def __init__(self, scale: int = 4, features: int = 64, growth: int = 64, blocks: int = 5,
+                 threshold: float = DEFAULT_DEPTH_THRESHOLD, residual: bool = True) -> None:
+        super().__init__()
+        if scale not in (2, 4, 8):
+            raise ValueError(f"scale must be 2, 4 or 8, got {scale}")
+        self.scale, self.threshold, self.residual = scale, threshold, residual
+        self.config = dict(scale=scale, features=features, growth=growth, blocks=blocks, threshold=threshold,
+                           residual=residual)
+        self.conv0 = DepthAdaptiveConv2d(4, features, 3)
+        self.blocks = nn.ModuleList(_DenseBlock(features + i * growth, growth) for i in range(blocks))
+        self.conv6 = DepthAdaptiveConv2d(features + blocks * growth, features, 3)
+        up = max(128, 8 * scale * scale)
+        self.conv7 = nn.Conv2d(2 * features, up, 3, padding=1)
+        self.shuffle = nn.PixelShuffle(scale)
+        self.out = nn.Conv2d(up // (scale * scale), 4, 1)
+        if residual:  # start exactly at the interpolation
+            nn.init.zeros_(self.out.weight)
+            nn.init.zeros_(self.out.bias)
+
+    def forward(self, rgbd: Tensor) -> Tensor:
+        masks = depth_adaptive_masks(rgbd[:, 3:4], 3, self.threshold)
+        x0 = F.leaky_relu(self.conv0(rgbd, masks), _SLOPE)
+        x = x0
+        for block in self.blocks:
+            x = block(x, masks)
+        x = F.leaky_relu(self.conv6(x, masks), _SLOPE)
+        x = torch.cat([x, x0], 1)
+        x = F.leaky_relu(self.shuffle(self.conv7(x)), _SLOPE)
+        y = torch.tanh(self.out(x))
+        if self.residual:
+            y = y + upsample_torch(rgbd, self.scale, "bilinear")
+        return y
+
+
+_ARCHS = {"completion": CompletionNet, "sr": SuperResolutionNet, "refiner": Refiner}
+
+
+def build_model(arch: str, **kwargs) -> nn.Module:
+    """Build a model by architecture name (``completion``, ``sr``, ``refiner``) and arguments."""
+    if arch not in _ARCHS:
+        raise ValueError(f"unknown architecture {arch!r}; one of {sorted(_ARCHS)}")
+    return _ARCHS[arch](**kwargs)

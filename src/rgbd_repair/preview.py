@@ -1,0 +1,89 @@
+"""Preview images: colour-mapped depth with a colour bar in metres, raw beside repaired, the
+filled pixels outlined, and for super-resolution the low-resolution input beside the output."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+__all__ = ["colorize", "colorbar", "depth_panel", "error_panel"]
+
+_FONT = cv2.FONT_HERSHEY_SIMPLEX
+
+
+def depth_range(*depths: np.ndarray) -> tuple[float, float]:
+    vals = np.concatenate([d[d > 0].ravel() for d in depths if (d > 0).any()] or [np.array([0.5, 5.0])])
+    lo, hi = np.percentile(vals, [1, 99])
+    return float(lo), float(max(hi, lo + 1e-3))
+
+
+def colorize(depth: np.ndarray, vmin: float, vmax: float, cmap: int = cv2.COLORMAP_TURBO) -> np.ndarray:
+    """HxW metres -> HxWx3 uint8 RGB; missing (0) pixels are black."""
+    t = np.clip((depth - vmin) / max(vmax - vmin, 1e-9), 0, 1)
+    img = cv2.applyColorMap((t * 255).astype(np.uint8), cmap)[:, :, ::-1].copy()
+    img[depth <= 0] = 0
+    return img
+
+
+def colorbar(height: int, vmin: float, vmax: float, unit: str = "m", cmap: int = cv2.COLORMAP_TURBO) -> np.ndarray:
+    """A vertical colour bar with five labelled ticks."""
+    w = 70
+    bar = np.zeros((height, w, 3), np.uint8) + 255
+    ramp = np.linspace(1, 0, height - 20)[:, None]
+    col = cv2.applyColorMap((ramp * 255).astype(np.uint8), cmap)[:, :, ::-1]
+    bar[10 : height - 10, 4:20] = np.repeat(col, 16, axis=1)
+    for i in range(5):
+        f = i / 4
+        y = int(10 + (1 - f) * (height - 21))
+        cv2.putText(bar, f"{vmin + f * (vmax - vmin):.2f}", (22, y + 4), _FONT, 0.35, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(bar, unit, (22, height - 1), _FONT, 0.35, (0, 0, 0), 1, cv2.LINE_AA)
+    return bar
+
+
+def _titled(img: np.ndarray, title: str) -> np.ndarray:
+    out = np.full((img.shape[0] + 22, img.shape[1], 3), 255, np.uint8)
+    out[22:] = img
+    cv2.putText(out, title, (4, 16), _FONT, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    return out
+
+
+def _fit_height(img: np.ndarray, h: int) -> np.ndarray:
+    if img.shape[0] == h:
+        return img
+    w = int(round(img.shape[1] * h / img.shape[0]))
+    return cv2.resize(img, (w, h), interpolation=cv2.INTER_NEAREST)
+
+
+def outline(img: np.ndarray, mask: np.ndarray, color=(255, 255, 255)) -> np.ndarray:
+    out = img.copy()
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+    cv2.drawContours(out, contours, -1, color, 1)
+    return out
+
+
+def depth_panel(rgb: np.ndarray | None, raw: np.ndarray, repaired: np.ndarray, filled: np.ndarray | None = None,
+                raw_title: str = "raw depth", out_title: str = "repaired") -> np.ndarray:
+    """RGB | raw depth | repaired depth (filled pixels outlined) | colour bar, at the output's height.
+    A smaller ``raw`` (super-resolution input) is shown enlarged by pixel repetition."""
+    vmin, vmax = depth_range(raw, repaired)
+    h = repaired.shape[0]
+    tiles = []
+    if rgb is not None:
+        tiles.append(_titled(_fit_height(rgb, h), "colour"))
+    tiles.append(_titled(_fit_height(colorize(raw, vmin, vmax), h), raw_title))
+    rep = colorize(repaired, vmin, vmax)
+    if filled is not None and filled.any():
+        rep = outline(rep, filled)
+        out_title += " (filled outlined)"
+    tiles.append(_titled(rep, out_title))
+    tiles.append(_titled(colorbar(h, vmin, vmax), ""))
+    return np.concatenate(tiles, axis=1)
+
+
+def error_panel(tiles: list[tuple[str, np.ndarray]], vmax: float) -> np.ndarray:
+    """Absolute-error maps (metres) on one shared colour scale 0..vmax, with its colour bar."""
+    h = tiles[0][1].shape[0]
+    imgs = [_titled(colorize(np.where(np.isfinite(e), e, 0) + 1e-9 * (e == 0), 0.0, vmax, cv2.COLORMAP_INFERNO), t)
+            for t, e in tiles]
+    imgs.append(_titled(colorbar(h, 0.0, vmax, "m err", cv2.COLORMAP_INFERNO), ""))
+    return np.concatenate(imgs, axis=1)

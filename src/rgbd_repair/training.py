@@ -1,0 +1,315 @@
+"""Training of CompletionNet and SuperResolutionNet: resumable, logged, data-parallel.
+
+``rgbd-repair train completion|sr --data DIR --out RUN_DIR [--config FILE] [--resume]``.
+
+The run folder holds ``config.json`` (the resolved configuration), ``checkpoint.pt`` (one
+file, overwritten: model, optimiser, step, wall time), ``best.safetensors`` (the weights with
+the best validation score, with their config and score as metadata) and ``log.jsonl`` (one
+JSON object a line: ``kind`` = ``train`` or ``val``; plot it with any tool).
+
+Samples are a pure function of ``(seed, sample number)`` and the model has no randomness, so
+``--resume`` continues a run exactly: the same weights as if it had never stopped.
+
+Data-parallel: launch with ``torchrun --nproc_per_node N -m rgbd_repair.cli train ...``; every
+rank computes ``batch / N`` of each step's samples and DistributedDataParallel averages the
+gradients (gloo on CPU, NCCL on GPU). Rank 0 validates, logs and saves.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+import torch.nn.functional as F
+from safetensors.torch import save_file
+from torch.nn.parallel import DistributedDataParallel
+
+from .data import CompletionPairs, SRPairs, collate, hole_bank, training_frames
+from .errors import RgbdError
+from .holes import HoleGenerator
+from .io import read_depth, read_rgb
+from .metrics import depth_errors, rmse_cm_cropped
+from .models import DEPTH_SCALE_M, build_model, from_rgbd, to_rgbd
+from .sampling import downsample, upsample
+
+__all__ = ["TrainConfig", "load_config", "train"]
+
+TASK_ARCH = {"completion": "completion", "sr": "sr"}
+
+
+@dataclass
+class TrainConfig:
+    """Training settings; defaults follow the SPEC (Adam, lr 1e-4, batch 4 / 8, loss weights)."""
+
+    task: str = "completion"
+    data: str = "../shared/data"
+    out: str = "runs/completion"
+    steps: int = 20000
+    batch: int = 0                  # 0: 4 for completion, 8 for sr
+    lr: float = 1e-4
+    lr_schedule: str = "constant"   # or "cosine" (to lr * lr_min_factor at the last step)
+    lr_min_factor: float = 0.1
+    crop: int = 0                   # 0: 256 for completion, 128 (high-res) for sr
+    scale: int = 4
+    w_valid: float = 1.0
+    w_invalid: float = 6.0
+    val_every: int = 500
+    val_frames: int = 12
+    ckpt_every: int = 100
+    log_every: int = 10
+    seed: int = 0
+    threads: int = 0                # 0: PyTorch's default
+    max_minutes: float = 0.0        # 0: no limit; else stop (and save) after this wall time
+    model: dict = field(default_factory=dict)
+
+    def resolved(self) -> "TrainConfig":
+        c = TrainConfig(**asdict(self))
+        if c.task not in TASK_ARCH:
+            raise RgbdError(f"unknown training task {c.task!r}; use completion or sr")
+        if c.batch <= 0:
+            c.batch = 4 if c.task == "completion" else 8
+        if c.crop <= 0:
+            c.crop = 256 if c.task == "completion" else 128
+        if c.task == "sr":
+            c.model = {"scale": c.scale, **c.model}
+            c.scale = int(c.model["scale"])
+        return c
+
+
+def load_config(path: str | Path | None, **overrides) -> TrainConfig:
+    """A :class:`TrainConfig` from a JSON file (unknown keys are an error), then ``overrides``."""
+    values: dict = {}
+    if path is not None:
+        try:
+            values = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise RgbdError(f"{path}: cannot read the training config ({e}); give a JSON object") from None
+    names = {f.name for f in fields(TrainConfig)}
+    unknown = set(values) - names
+    if unknown:
+        raise RgbdError(f"{path}: unknown config keys {sorted(unknown)}; known: {sorted(names)}")
+    values.update({k: v for k, v in overrides.items() if v is not None})
+    return TrainConfig(**values).resolved()
+
+
+def _lr_at(cfg: TrainConfig, step: int) -> float:
+    if cfg.lr_schedule == "cosine":
+        t = min(step / max(cfg.steps - 1, 1), 1.0)
+        lo = cfg.lr * cfg.lr_min_factor
+        return lo + 0.5 * (cfg.lr - lo) * (1 + math.cos(math.pi * t))
+    return cfg.lr
+
+
+def completion_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, w_valid: float,
+                    w_invalid: float) -> torch.Tensor:
+    """``w_valid * MSE(valid) + w_invalid * MSE(hidden)`` on depth / DEPTH_SCALE_M."""
+    err = ((pred - target) / DEPTH_SCALE_M) ** 2
+    known = target > 0
+    valid = (mask > 0) & known
+    hidden = (mask <= 0) & known
+    lv = err[valid].mean() if valid.any() else err.sum() * 0
+    lh = err[hidden].mean() if hidden.any() else err.sum() * 0
+    return w_valid * lv + w_invalid * lh
+
+
+def _atomic_torch_save(obj, path: Path) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+class _Validator:
+    """Fixed validation frames (held out from training) with fixed holes / down-sampling."""
+
+    def __init__(self, cfg: TrainConfig, frames, bank) -> None:
+        self.cfg = cfg
+        self.items = []
+        gen = HoleGenerator(bank)
+        for i, f in enumerate(frames[: cfg.val_frames]):
+            rgb, ref = read_rgb(f.rgb_path), read_depth(f.depth_path, f.depth_format)
+            if cfg.task == "completion":
+                hidden = gen(ref, rgb, np.random.default_rng([cfg.seed + 1, i]))
+                self.items.append((rgb, ref, hidden))
+            else:
+                s = cfg.scale
+                h, w = (ref.shape[0] // s) * s, (ref.shape[1] // s) * s
+                self.items.append((rgb[:h, :w], ref[:h, :w], None))
+        self.baseline = self._bilinear() if cfg.task == "sr" else None
+
+    def _bilinear(self) -> float:
+        s = self.cfg.scale
+        return float(np.mean([rmse_cm_cropped(upsample(ref[::s, ::s], s, "bilinear"), ref) for _, ref, _ in self.items]))
+
+    @torch.no_grad()
+    def __call__(self, model, device) -> dict[str, float]:
+        model.eval()
+        out: dict[str, list[float]] = {}
+        for rgb, ref, hidden in self.items:
+            if self.cfg.task == "completion":
+                mask = torch.from_numpy((~hidden).astype(np.float32))[None, None].to(device)
+                d = torch.from_numpy(ref)[None, None].to(device) * mask
+                pred = model(d, mask)[0, 0].cpu().numpy()
+                e = depth_errors(pred, ref, hidden)
+                for k in ("rmse", "mae", "rel", "delta1"):
+                    out.setdefault(f"hidden_{k}", []).append(e[k])
+            else:
+                s = self.cfg.scale
+                lr = np.concatenate([downsample(rgb, s).astype(np.float32), downsample(ref, s)[:, :, None]], 2)
+                x = torch.from_numpy(lr).permute(2, 0, 1)[None].to(device)
+                y = model(to_rgbd(x[:, :3], x[:, 3:]))
+                pred = from_rgbd(y)[1][0, 0].cpu().numpy()
+                out.setdefault("rmse_cm", []).append(rmse_cm_cropped(pred, ref))
+        model.train()
+        res = {k: float(np.mean(v)) for k, v in out.items()}
+        if self.baseline is not None:
+            res["bilinear_rmse_cm"] = self.baseline
+        return res
+
+    @property
+    def key(self) -> str:
+        return "hidden_rmse" if self.cfg.task == "completion" else "rmse_cm"
+
+
+def _write_log(path: Path, row: dict) -> None:
+    with open(path, "a") as fh:
+        fh.write(json.dumps(row) + "\n")
+
+
+def _truncate_log(path: Path, step: int) -> None:
+    if not path.exists():
+        return
+    rows = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["step"] <= step]
+    path.write_text("".join(r + "\n" for r in rows))
+
+
+def save_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig, step: int, metrics: dict) -> None:
+    """Weights as safetensors, with the architecture, its arguments, step and metrics as metadata."""
+    meta = {"arch": TASK_ARCH[cfg.task], "arch_args": json.dumps(cfg.model), "step": str(step),
+            "metrics": json.dumps(metrics), "config": json.dumps(asdict(cfg))}
+    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    tmp = path.with_suffix(".tmp")
+    save_file(tensors, str(tmp), metadata=meta)
+    os.replace(tmp, path)
+
+
+def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict:
+    """Run (or resume) training as configured; returns the last validation metrics."""
+    cfg = cfg.resolved()
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0"))) if torch.cuda.is_available() else torch.device("cpu")
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    if cfg.batch % world:
+        raise RgbdError(f"batch {cfg.batch} must be divisible by the number of processes {world}")
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    run = Path(cfg.out)
+    ckpt_path, log_path = run / "checkpoint.pt", run / "log.jsonl"
+    if rank == 0:
+        run.mkdir(parents=True, exist_ok=True)
+        if not resume and ckpt_path.exists():
+            raise RgbdError(f"{run}: already holds a run; pass --resume to continue it or choose another --out")
+        (run / "config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
+
+    torch.manual_seed(cfg.seed)
+    model = build_model(TASK_ARCH[cfg.task], **cfg.model).to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    start, elapsed, best = 0, 0.0, float("inf")
+    if resume:
+        if not ckpt_path.exists():
+            raise RgbdError(f"{ckpt_path}: nothing to resume; start without --resume")
+        ck = torch.load(ckpt_path, map_location=device, weights_only=False)
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        start, elapsed, best = ck["step"], ck["elapsed_s"], ck.get("best", float("inf"))
+        if rank == 0:
+            _truncate_log(log_path, start)
+    ddp = DistributedDataParallel(model) if world > 1 else model
+
+    train_frames, val_frames = training_frames(cfg.data)
+    bank = hole_bank(cfg.data) if cfg.task == "completion" else []
+    if cfg.task == "completion":
+        pairs = CompletionPairs(train_frames, HoleGenerator(bank), (cfg.crop, cfg.crop), cfg.seed)
+    else:
+        pairs = SRPairs(train_frames, cfg.scale, (cfg.crop, cfg.crop), seed=cfg.seed)
+    validator = _Validator(cfg, val_frames, bank) if rank == 0 else None
+
+    stop = {"now": False}
+    old = signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True)) if rank == 0 else None
+
+    def save(step: int) -> None:
+        _atomic_torch_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
+                            "elapsed_s": elapsed, "best": best, "config": asdict(cfg)}, ckpt_path)
+
+    bar = None
+    if rank == 0 and progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.steps, initial=start, desc=f"train {cfg.task}", unit="step", mininterval=2.0,
+                   dynamic_ncols=True)
+    last_val: dict = {}
+    t_window, n_window = time.time(), 0
+    t_prev = time.time()
+    step = start
+    model.train()
+    while step < cfg.steps:
+        lr = _lr_at(cfg, step)
+        for g in opt.param_groups:
+            g["lr"] = lr
+        ids = list(range(step * cfg.batch, (step + 1) * cfg.batch))[rank::world]
+        b = {k: v.to(device) for k, v in collate([pairs.sample(i) for i in ids]).items()}
+        if cfg.task == "completion":
+            pred = ddp(b["depth"], b["mask"])
+            loss = completion_loss(pred, b["target"], b["mask"], cfg.w_valid, cfg.w_invalid)
+        else:
+            pred = ddp(to_rgbd(b["lr"][:, :3], b["lr"][:, 3:]))
+            loss = F.mse_loss(pred, to_rgbd(b["hr"][:, :3], b["hr"][:, 3:]))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        step += 1
+        now = time.time()
+        elapsed += now - t_prev
+        t_prev = now
+        n_window += cfg.batch
+        if rank == 0:
+            sps = n_window / max(now - t_window, 1e-9)
+            if bar is not None:
+                bar.set_postfix(loss=f"{loss.item():.5f}", samples_s=f"{sps:.1f}", refresh=False)
+                bar.update(1)
+            if step % cfg.log_every == 0:
+                _write_log(log_path, {"kind": "train", "step": step, "loss": loss.item(), "lr": lr,
+                                      "samples_per_s": sps, "elapsed_s": elapsed})
+                t_window, n_window = now, 0
+            if step % cfg.val_every == 0 or step == cfg.steps:
+                last_val = validator(model, device)
+                _write_log(log_path, {"kind": "val", "step": step, "elapsed_s": elapsed, **last_val})
+                if last_val[validator.key] < best:
+                    best = last_val[validator.key]
+                    save_weights(model, run / "best.safetensors", cfg, step, last_val)
+            out_of_time = cfg.max_minutes > 0 and elapsed >= cfg.max_minutes * 60
+            if step % cfg.ckpt_every == 0 or step == cfg.steps or stop["now"] or out_of_time:
+                save(step)
+            if stop["now"] or out_of_time:
+                break
+        if world > 1:
+            flag = torch.tensor([1.0 if (rank == 0 and (stop["now"] or (cfg.max_minutes > 0 and elapsed >= cfg.max_minutes * 60))) else 0.0], device=device)
+            dist.broadcast(flag, 0)
+            if flag.item() > 0:
+                break
+    if bar is not None:
+        bar.close()
+    if old is not None:
+        signal.signal(signal.SIGTERM, old)
+    if world > 1:
+        dist.barrier()
+    return last_val

@@ -1,0 +1,117 @@
+"""Shipped weights: a registry of named, versioned sets, each file a safetensors inside the package.
+
+A *weight set* (``"default"``, later ``"realtime"``) names one file per module: ``completion``
+and ``sr_x<N>`` for each super-resolution scale. Each file's safetensors metadata carries the
+architecture and its arguments (config and weights travel together, as in
+segmentation_models_pytorch), so a file also loads on its own by path. The registry
+(``weights/registry.json``) adds what a user needs to choose: the training data, recipe, steps,
+wall time, validation metrics, file sizes and sha256 sums, which :func:`load_state` checks.
+
+Nothing is downloaded. A name that is not in the registry is an error that lists what is.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from safetensors import safe_open
+from safetensors.torch import load_file
+
+from .errors import RgbdError
+from .models import build_model
+
+__all__ = ["WEIGHTS_DIR", "WeightFile", "WeightSet", "registry", "get_weight_set", "load_module", "sha256_of"]
+
+WEIGHTS_DIR = Path(__file__).parent / "weights"
+_REGISTRY = WEIGHTS_DIR / "registry.json"
+
+
+@dataclass(frozen=True)
+class WeightFile:
+    module: str          # "completion", "sr_x4", ...
+    filename: str
+    arch: str
+    arch_args: dict
+    sha256: str
+    size_bytes: int
+    metrics: dict = field(default_factory=dict)
+
+    @property
+    def path(self) -> Path:
+        return WEIGHTS_DIR / self.filename
+
+
+@dataclass(frozen=True)
+class WeightSet:
+    """One named, versioned set of weights with its model card metadata."""
+
+    name: str
+    version: str
+    description: str
+    files: dict[str, WeightFile]
+    training: dict = field(default_factory=dict)
+    metrics: dict = field(default_factory=dict)
+
+    @property
+    def scales(self) -> list[int]:
+        return sorted(int(k[4:]) for k in self.files if k.startswith("sr_x"))
+
+
+def registry() -> dict[str, WeightSet]:
+    """Every shipped weight set by name (empty until trained weights are shipped)."""
+    if not _REGISTRY.exists():
+        return {}
+    raw = json.loads(_REGISTRY.read_text())
+    out = {}
+    for name, e in raw.items():
+        files = {m: WeightFile(module=m, **f) for m, f in e["files"].items()}
+        out[name] = WeightSet(name=name, version=e["version"], description=e["description"], files=files,
+                              training=e.get("training", {}), metrics=e.get("metrics", {}))
+    return out
+
+
+def get_weight_set(name: str) -> WeightSet:
+    reg = registry()
+    if name not in reg:
+        have = ", ".join(sorted(reg)) or "none yet"
+        raise RgbdError(f"no shipped weights named {name!r} (shipped: {have}); pass a .safetensors path or a folder of them")
+    return reg[name]
+
+
+def sha256_of(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def read_metadata(path: str | Path) -> dict:
+    """The architecture (``arch``) and arguments (``arch_args``) stored in a weights file."""
+    path = Path(path)
+    if not path.is_file():
+        raise RgbdError(f"{path}: no such weights file")
+    try:
+        with safe_open(str(path), "pt") as fh:
+            meta = fh.metadata() or {}
+    except Exception as e:
+        raise RgbdError(f"{path}: not a readable safetensors file ({e})") from None
+    if "arch" not in meta:
+        raise RgbdError(f"{path}: safetensors file without 'arch' metadata; save it with rgbd-repair's training")
+    return {"arch": meta["arch"], "arch_args": json.loads(meta.get("arch_args", "{}")),
+            "metrics": json.loads(meta.get("metrics", "{}"))}
+
+
+def load_module(path: str | Path, expected_sha256: str | None = None, device: str = "cpu") -> torch.nn.Module:
+    """Build the module a weights file describes and load its weights (eval mode)."""
+    path = Path(path)
+    if expected_sha256 is not None and sha256_of(path) != expected_sha256:
+        raise RgbdError(f"{path}: sha256 does not match the registry; the installed file is damaged, reinstall the package")
+    meta = read_metadata(path)
+    model = build_model(meta["arch"], **meta["arch_args"])
+    model.load_state_dict(load_file(str(path), device=device))
+    return model.to(device).eval()

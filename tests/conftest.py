@@ -1,0 +1,90 @@
+"""Shared fixtures: small generated frames, a tiny generated dataset in index.csv form, and
+randomly initialised weight files (test-only; never shipped)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from rgbd_repair.synthetic import demo_frame
+
+SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+def shared_data_or_skip() -> Path:
+    if not (SHARED_DATA / "index.csv").is_file():
+        pytest.skip(f"shared RGB-D frames not found at {SHARED_DATA} (data tests need ../shared/data)")
+    return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def small_frame():
+    """A rendered 96x72 room with sensor-like holes."""
+    return demo_frame(96, 72)
+
+
+@pytest.fixture()
+def frame_files(tmp_path, small_frame):
+    """The small frame written as a colour PNG and a 16-bit millimetre depth PNG."""
+    from rgbd_repair.io import write_depth, write_rgb
+
+    rgb, depth = tmp_path / "rgb.png", tmp_path / "depth.png"
+    write_rgb(rgb, small_frame.rgb)
+    write_depth(depth, small_frame.depth_raw, "uint16_mm")
+    return rgb, depth
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory):
+    """A generated stand-in for ../shared/data: 48 'nyuv2' train frames (8-bit filled depth),
+    6 '7scenes_redkitchen' train frames (16-bit with holes), 4 'tum_fr1_xyz' test frames."""
+    root = tmp_path_factory.mktemp("data")
+    rows = ["source,split,frame,rgb,depth,depth_format,fx,fy,cx,cy,registered,holes"]
+    rng = np.random.default_rng(0)
+    for src, split, n, fmt in (("nyuv2", "train", 48, "uint8_nyu_10m"), ("7scenes_redkitchen", "train", 6, "uint16_mm"),
+                               ("tum_fr1_xyz", "test", 4, "uint16_tum_5000")):
+        (root / src / "rgb").mkdir(parents=True)
+        (root / src / "depth").mkdir(parents=True)
+        for i in range(n):
+            f = demo_frame(96, 72, seed=i)
+            shift = int(rng.integers(0, 20))
+            rgb = np.roll(f.rgb, shift, axis=1)
+            if fmt == "uint8_nyu_10m":
+                d = np.clip(np.rint(np.roll(f.depth_true, shift, axis=1) * 25.5), 1, 255).astype(np.uint8)
+            else:
+                scale = 1000 if fmt == "uint16_mm" else 5000
+                d = np.rint(np.roll(f.depth_raw, shift, axis=1) * scale).astype(np.uint16)
+            cv2.imwrite(str(root / src / "rgb" / f"{i:04d}.png"), rgb[:, :, ::-1])
+            cv2.imwrite(str(root / src / "depth" / f"{i:04d}.png"), d)
+            rows.append(f"{src},{split},{i:04d},{src}/rgb/{i:04d}.png,{src}/depth/{i:04d}.png,{fmt},"
+                        "52.5,52.5,47.5,35.5,yes,{}".format("no" if fmt == "uint8_nyu_10m" else "yes"))
+    (root / "index.csv").write_text("\n".join(rows) + "\n")
+    return root
+
+
+def _save_random(path: Path, arch: str, args: dict, seed: int) -> None:
+    from rgbd_repair.models import build_model
+    from rgbd_repair.training import TrainConfig, save_weights
+
+    torch.manual_seed(seed)
+    model = build_model(arch, **args)
+    if arch == "completion":  # give batch norm plausible statistics
+        with torch.no_grad():
+            for m in model.modules():
+                if isinstance(m, torch.nn.BatchNorm2d):
+                    m.running_var.fill_(0.05)
+    cfg = TrainConfig(task="completion" if arch == "completion" else "sr", model=args)
+    save_weights(model, path, cfg, 0, {})
+
+
+@pytest.fixture(scope="session")
+def random_weights(tmp_path_factory) -> Path:
+    """A folder with randomly initialised completion and x4 super-resolution weights."""
+    d = tmp_path_factory.mktemp("weights")
+    _save_random(d / "completion.safetensors", "completion", {}, 0)
+    _save_random(d / "sr_x4.safetensors", "sr", {"scale": 4}, 1)
+    return d
