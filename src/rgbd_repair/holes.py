@@ -60,7 +60,8 @@ def shadow_band_holes(depth: np.ndarray, rng: np.random.Generator, min_jump_m: f
     kernel = np.ones((1, w), np.uint8)
     anchor = (w - 1, 0) if right else (0, 0)
     band = cv2.dilate(jump.astype(np.uint8), kernel, anchor=anchor).astype(bool)
-    near = cv2.erode(d, kernel, anchor=anchor)  # nearest depth within the band's reach
+    # the nearest depth within the band's reach, one pixel further to include the occluder
+    near = cv2.erode(d, np.ones((1, w + 1), np.uint8), anchor=(w, 0) if right else (0, 0))
     return band & (d > near + min_jump_m * 0.5)
 
 

@@ -313,10 +313,12 @@ def _suggest_scale(raw: np.ndarray) -> str:
     if v.size == 0:
         return ""
     med = float(np.median(v))
-    for name, upm in (("uint16_mm", 1000.0), ("uint16_tum_5000", 5000.0), ("uint16_scale10000", 10000.0),
-                      ("uint16_scale4000", 4000.0), ("float_m", 1.0), ("uint8_nyu_10m", 25.5)):
-        if 0.3 <= med / upm <= 10.0:
-            return f"; the stored values (median {med:g}) fit --depth-format {name} ({med / upm:.2f} m)"
+    cands = [("uint16_mm", 1000.0), ("uint16_tum_5000", 5000.0), ("uint16_scale10000", 10000.0),
+             ("uint16_scale4000", 4000.0), ("float_m", 1.0), ("uint8_nyu_10m", 25.5)]
+    # the scale that puts the typical depth nearest 2 m, a typical indoor distance
+    name, upm = min(cands, key=lambda c: abs(np.log(med / c[1] / 2.0)))
+    if 0.2 <= med / upm <= 15.0:
+        return f"; the stored values (median {med:g}) fit --depth-format {name} ({med / upm:.2f} m)"
     return f"; the stored values have median {med:g}"
 
 
@@ -369,7 +371,7 @@ def read_depth(path: str | os.PathLike, fmt: str | DepthFormat, validate: bool =
                 fix = "8-bit depth is usually NYU's filled depth (uint8_nyu_10m) or a Middlebury disparity (middlebury_disp8_dmin<N>)"
             else:
                 fix = "16-bit depth is usually millimetres (uint16_mm) or TUM's value/5000 (uint16_tum_5000)"
-            raise RgbdError(f"{path}: is a {bits}-bit image but format {f.name} expects {f.bits}-bit; {fix}")
+            raise RgbdError(f"{path}: holds {bits}-bit values but format {f.name} expects {f.bits}-bit; {fix}")
     depth = f.to_metres(raw)
     if validate:
         validate_depth(depth, path, f, raw)
@@ -499,12 +501,12 @@ class Frame:
     rgb_path: Path
     depth_path: Path
     depth_format: str
-    fx: float
+    fx: float  # NaN where the index gives no intrinsics (Middlebury)
     fy: float
     cx: float
     cy: float
     registered: bool
-    holes: bool
+    holes: bool  # False only where the index says "no" (dense references)
 
     @property
     def K(self) -> np.ndarray:
@@ -517,6 +519,10 @@ class Frame:
     def load(self) -> tuple[np.ndarray, np.ndarray]:
         """``(rgb uint8 HxWx3, depth float32 metres)``."""
         return read_rgb(self.rgb_path), read_depth(self.depth_path, self.depth_format)
+
+
+def _num(v: str) -> float:
+    return float(v) if v and v.strip() else float("nan")
 
 
 def read_index(data_dir: str | os.PathLike, source: str | None = None, split: str | None = None) -> list[Frame]:
@@ -537,9 +543,9 @@ def read_index(data_dir: str | os.PathLike, source: str | None = None, split: st
                     source=row["source"], split=row["split"], frame=row["frame"],
                     rgb_path=data_dir / row["rgb"], depth_path=data_dir / row["depth"],
                     depth_format=row["depth_format"],
-                    fx=float(row["fx"]), fy=float(row["fy"]), cx=float(row["cx"]), cy=float(row["cy"]),
+                    fx=_num(row["fx"]), fy=_num(row["fy"]), cx=_num(row["cx"]), cy=_num(row["cy"]),
                     registered=row["registered"].strip().lower() == "yes",
-                    holes=row["holes"].strip().lower() == "yes",
+                    holes=row["holes"].strip().lower() != "no",
                 )
             )
     return frames

@@ -200,8 +200,9 @@ def save_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig, step: int
     os.replace(tmp, path)
 
 
-def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict:
-    """Run (or resume) training as configured; returns the last validation metrics."""
+def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_model: bool = False):
+    """Run (or resume) training as configured; returns the last validation metrics (or, with
+    ``return_model``, the trained module)."""
     cfg = cfg.resolved()
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
@@ -312,4 +313,4 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> dict
         signal.signal(signal.SIGTERM, old)
     if world > 1:
         dist.barrier()
-    return last_val
+    return model if return_model else last_val

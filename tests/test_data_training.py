@@ -1,0 +1,132 @@
+"""Hole generator, sampling grid, training pairs, exact resume and two-process data parallelism."""
+
+import json
+import os
+import socket
+
+import numpy as np
+import pytest
+import torch
+import torch.multiprocessing as mp
+
+from rgbd_repair.data import CompletionPairs, SRPairs, hole_bank, training_frames
+from rgbd_repair.errors import RgbdError
+from rgbd_repair.holes import HoleGenerator, evaluation_holes, grow_hole_map, shadow_band_holes
+from rgbd_repair.io import read_index
+from rgbd_repair.sampling import downsample, upsample
+from rgbd_repair.training import load_config, train
+
+
+def test_grow_hole_map_grows_and_stays_in_frame():
+    holes = np.zeros((64, 80), bool)
+    holes[30:34, 40:44] = True
+    rng = np.random.default_rng(0)
+    grown = [grow_hole_map(holes, np.random.default_rng(0), dilations=n, max_shift_cells=0) for n in range(4)]
+    sizes = [g.sum() for g in grown]
+    assert all(g.shape == holes.shape for g in grown)
+    assert sizes == sorted(sizes) and sizes[3] > sizes[0] >= holes.sum()
+    assert evaluation_holes(holes, rng).shape == holes.shape
+
+
+def test_hole_generator_is_seeded_and_bounded(small_frame):
+    bank = [small_frame.depth_raw == 0]
+    gen = HoleGenerator(bank)
+    a = gen(small_frame.depth_true, small_frame.rgb, np.random.default_rng(5))
+    b = gen(small_frame.depth_true, small_frame.rgb, np.random.default_rng(5))
+    assert np.array_equal(a, b) and a.shape == small_frame.depth_true.shape
+    for seed in range(20):
+        m = gen(small_frame.depth_true, small_frame.rgb, np.random.default_rng(seed))
+        assert 0.02 <= m.mean() <= 0.6 + 0.2  # the floor fallback may add a little past the cap
+
+
+def test_shadow_bands_lie_on_the_far_side():
+    d = np.full((10, 60), 3.0, np.float32)
+    d[:, 20:40] = 1.0  # a near object in front of a far wall
+    for seed in range(4):
+        band = shadow_band_holes(d, np.random.default_rng(seed), width=5)
+        assert band.sum() == 50 and (d[band] == 3.0).all()  # one 5-pixel band, on the wall only
+        assert band[:, 40:45].all() or band[:, 15:20].all()
+
+
+def test_sampling_grid_is_aligned():
+    ramp = np.tile(np.arange(32, dtype=np.float32), (8, 1))
+    lr = downsample(ramp, 4, "nearest")
+    np.testing.assert_array_equal(lr[0], np.arange(0, 32, 4))
+    up = upsample(lr, 4, "bilinear")
+    np.testing.assert_allclose(up[:, :29], ramp[:, :29], atol=1e-4)  # exact up to the last sample
+    for method in ("bilinear", "bicubic"):
+        np.testing.assert_allclose(downsample(ramp, 4, method)[:, 2:-2], lr[:, 2:-2], atol=1e-3)  # away from the border
+    holes = np.ones((8, 8), np.float32)
+    holes[:4] = 0
+    assert (downsample(holes, 2, "bilinear", depth=True)[:1] == 0).all()
+
+
+def test_test_split_frames_cannot_enter_training(tiny_dataset):
+    test_frames = read_index(tiny_dataset, split="test")
+    with pytest.raises(RgbdError, match="outside the train split"):
+        CompletionPairs(test_frames, HoleGenerator())
+    with pytest.raises(RgbdError, match="outside the train split"):
+        SRPairs(test_frames)
+    train, val = training_frames(tiny_dataset)
+    assert all(f.split == "train" for f in train + val) and not set(f.key for f in train) & set(f.key for f in val)
+
+
+def test_pairs_are_deterministic(tiny_dataset):
+    train, _ = training_frames(tiny_dataset)
+    pairs = CompletionPairs(train, HoleGenerator(hole_bank(tiny_dataset)), (48, 64), seed=3)
+    a, b = pairs.sample(7), pairs.sample(7)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert a["depth"].shape == (1, 48, 64) and ((a["depth"] > 0) == (a["mask"] > 0)).all()
+    assert torch.equal(a["depth"][a["mask"] > 0], a["target"][a["mask"] > 0])
+    sr = SRPairs(train, 4, (32, 48), seed=3).sample(2)
+    assert sr["lr"].shape == (4, 8, 12) and sr["hr"].shape == (4, 32, 48)
+
+
+def _cfg(data, out, **kw):
+    base = dict(data=str(data), out=str(out), steps=4, crop=32, batch=2, val_every=2, val_frames=2, ckpt_every=1,
+                log_every=1, threads=1)
+    base.update(kw)
+    return load_config(None, **base)
+
+
+@pytest.mark.parametrize("task", ["completion", "sr"])
+def test_resume_continues_exactly(tiny_dataset, tmp_path, task):
+    full = train(_cfg(tiny_dataset, tmp_path / "a", task=task), progress=False)
+    train(_cfg(tiny_dataset, tmp_path / "b", task=task, steps=2), progress=False)
+    train(_cfg(tiny_dataset, tmp_path / "b", task=task), resume=True, progress=False)
+    a = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=False)["model"]
+    b = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=False)["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    rows = [json.loads(x) for x in (tmp_path / "b" / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows if r["kind"] == "train"] == [1, 2, 3, 4]
+    assert (tmp_path / "b" / "best.safetensors").exists() and (tmp_path / "b" / "config.json").exists()
+    assert full, "validation metrics are returned"
+    with pytest.raises(RgbdError, match="already holds a run"):
+        train(_cfg(tiny_dataset, tmp_path / "a", task=task), progress=False)
+
+
+def _ddp_worker(rank, world, port, data, out):
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), WORLD_SIZE=str(world), RANK=str(rank),
+                      LOCAL_RANK=str(rank))
+    torch.set_num_threads(1)
+    from rgbd_repair.training import train as run
+
+    result = run(_cfg(data, out, task="completion", steps=3, batch=4, val_every=100), progress=False, return_model=True)
+    torch.save(dict(result.named_parameters()), os.path.join(out, f"rank{rank}.pt"))
+    torch.distributed.destroy_process_group()
+
+
+def test_two_process_data_parallel_weights_stay_identical(tiny_dataset, tmp_path):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "ddp"
+    out.mkdir()
+    mp.spawn(_ddp_worker, args=(2, port, str(tiny_dataset), str(out)), nprocs=2, join=True)
+    a = torch.load(out / "rank0.pt")
+    b = torch.load(out / "rank1.pt")
+    # every learned parameter is identical (batch-norm running statistics are rank 0's, as
+    # DistributedDataParallel broadcasts them from rank 0 before each forward; rank 0 saves)
+    assert len(a) == 30 and all(torch.equal(a[k], b[k]) for k in a)
+    start = torch.load(out / "checkpoint.pt", weights_only=False)
+    assert start["step"] == 3

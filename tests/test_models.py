@@ -1,0 +1,156 @@
+"""The networks, the Repairer cascade, the weights registry and ONNX parity."""
+
+import numpy as np
+import pytest
+import torch
+
+from rgbd_repair import Repairer, RgbdError
+from rgbd_repair.export import Cascade, export_onnx
+from rgbd_repair.models import CompletionNet, Refiner, SuperResolutionNet, count_parameters, to_rgbd
+from rgbd_repair.sampling import upsample_torch
+
+
+def test_parameter_counts_beside_the_spec_tables(capsys):
+    c = CompletionNet()
+    counts = {"completion": count_parameters(c), "sr_x2": count_parameters(SuperResolutionNet(2)),
+              "sr_x4": count_parameters(SuperResolutionNet(4)), "sr_x8": count_parameters(SuperResolutionNet(8)),
+              "refiner": count_parameters(Refiner())}
+    with capsys.disabled():
+        print("\nparameters:", counts)
+    # SPEC 2: encoder 1-16-32-64-128-128 (k 7,5,3,3,3), decoder 128,64,64,16, head 1 (+ batch norm)
+    convs = [(1, 16, 7), (16, 32, 5), (32, 64, 3), (64, 128, 3), (128, 128, 3),
+             (256, 128, 3), (192, 64, 3), (96, 64, 3), (80, 16, 3), (17, 1, 3)]
+    expected = sum(ci * co * k * k + co for ci, co, k in convs) + 2 * (16 + 32 + 64 + 128 + 128)
+    assert counts["completion"] == expected
+    assert counts["refiner"] == 0
+
+
+@pytest.mark.parametrize("hw", [(97, 131), (479, 641), (1, 1), (3, 5)])
+def test_completion_any_size(hw):
+    net = CompletionNet().eval()
+    d = torch.rand(1, 1, *hw) * 3 + 0.5
+    m = (torch.rand(1, 1, *hw) > 0.3).float()
+    m.view(-1)[0] = 1
+    with torch.no_grad():
+        y = net(d * m, m)
+    assert y.shape == (1, 1, *hw) and torch.isfinite(y).all()
+
+
+@pytest.mark.parametrize("scale", [2, 4, 8])
+def test_sr_shapes_and_residual_start(scale):
+    net = SuperResolutionNet(scale).eval()
+    x = torch.rand(2, 4, 7, 9)
+    with torch.no_grad():
+        y = net(x)
+    assert y.shape == (2, 4, 7 * scale, 9 * scale)
+    # the residual form starts exactly at bilinear interpolation on the sampling grid
+    assert torch.allclose(y, upsample_torch(x, scale, "bilinear"), atol=1e-6)
+    assert SuperResolutionNet(scale, residual=False)(x).abs().max() <= 1.0
+
+
+def test_hole_larger_than_the_receptive_field_is_filled(random_weights):
+    rep = Repairer.from_pretrained(random_weights)
+    rgb = np.zeros((200, 260, 3), np.uint8)
+    depth = np.full((200, 260), 2.0, np.float32)
+    depth[:, 20:250] = 0  # a 230-pixel-wide hole, wider than the encoder's reach
+    out = rep.complete(rgb, depth)
+    assert (out.depth > 0).all() and np.isfinite(out.depth).all()
+    assert out.filled.sum() == (depth == 0).sum()
+
+
+def test_measured_pixels_preserved_bit_exactly_and_deterministic(random_weights, small_frame):
+    rep = Repairer.from_pretrained(random_weights)
+    a = rep.complete(small_frame.rgb, small_frame.depth_raw)
+    b = rep.complete(small_frame.rgb, small_frame.depth_raw)
+    m = small_frame.depth_raw > 0
+    assert np.array_equal(a.depth[m], small_frame.depth_raw[m])
+    assert np.array_equal(a.depth, b.depth)
+    r = rep.repair(small_frame.rgb, small_frame.depth_raw)
+    assert np.array_equal(r.depth[m], small_frame.depth_raw[m]) and (r.depth > 0).all()
+    raw = rep.complete(small_frame.rgb, small_frame.depth_raw, keep_measured=False)
+    assert not np.array_equal(raw.depth[m], small_frame.depth_raw[m])
+
+
+def test_upsample_keeps_measured_low_resolution_pixels(random_weights, small_frame):
+    rep = Repairer.from_pretrained(random_weights)
+    lr = small_frame.depth_raw[::4, ::4].copy()
+    out = rep.upsample(small_frame.rgb, lr, 4)
+    assert out.depth.shape == small_frame.depth_raw.shape and out.rgb.shape == small_frame.rgb.shape
+    m = lr > 0
+    assert np.array_equal(out.depth[::4, ::4][m], lr[m])
+    rep2 = rep.repair(small_frame.rgb[::4, ::4].copy(), lr, scale=4)
+    assert rep2.depth.shape == small_frame.depth_raw.shape and rep2.rgb.dtype == np.uint8
+    with pytest.raises(RgbdError, match="must be 96x72"):
+        rep.upsample(small_frame.rgb[:70], lr, 4)
+    with pytest.raises(RgbdError, match="no super-resolution x2"):
+        rep.upsample(small_frame.rgb, small_frame.depth_raw[::2, ::2].copy(), 2)
+
+
+def test_repairer_rejects_bad_arrays(random_weights):
+    rep = Repairer.from_pretrained(random_weights)
+    rgb = np.zeros((4, 5, 3), np.uint8)
+    with pytest.raises(RgbdError, match="float32"):
+        rep.complete(rgb, np.ones((4, 5), np.float64))
+    with pytest.raises(RgbdError, match="no valid pixel"):
+        rep.complete(rgb, np.zeros((4, 5), np.float32))
+    with pytest.raises(RgbdError, match="depth is 6x4 but colour"):
+        rep.complete(rgb, np.ones((4, 6), np.float32))
+    with pytest.raises(RgbdError, match="NaN"):
+        rep.complete(rgb, np.full((4, 5), np.nan, np.float32))
+
+
+def test_unknown_weights_name_is_clear():
+    with pytest.raises(RgbdError, match="no shipped weights named 'nope'"):
+        Repairer.from_pretrained("nope")
+
+
+def test_registry_entries_match_their_files():
+    from rgbd_repair.weights import registry, sha256_of
+
+    for name, ws in registry().items():
+        for wf in ws.files.values():
+            assert wf.path.is_file(), (name, wf.filename)
+            assert wf.path.stat().st_size == wf.size_bytes
+            assert sha256_of(wf.path) == wf.sha256
+        assert Repairer.from_pretrained(name).modules["completion"] is not None
+
+
+def _ort(data):
+    import onnxruntime as ort
+
+    return ort.InferenceSession(data, providers=["CPUExecutionProvider"])
+
+
+@pytest.mark.parametrize("kind", ["completion", "refiner", "sr", "cascade"])
+def test_onnx_matches_torch_at_untraced_sizes(kind, random_weights):
+    from rgbd_repair.weights import load_module
+
+    comp = load_module(random_weights / "completion.safetensors")
+    sr = load_module(random_weights / "sr_x4.safetensors")
+    with torch.no_grad():  # make the residual branch non-trivial
+        sr.out.weight.normal_(0, 0.05)
+    model = {"completion": comp, "refiner": Refiner(), "sr": sr, "cascade": Cascade(comp, Refiner(), sr)}[kind]
+    sess = _ort(export_onnx(kind, model))
+    for h, w in ((37, 53), (80, 120)):
+        d = torch.rand(1, 1, h, w) * 3 + 0.5
+        d[torch.rand_like(d) < 0.3] = 0
+        rgb = torch.rand(1, 3, h, w) * 255
+        if kind == "completion":
+            feeds = {"depth": d, "mask": (d > 0).float()}
+        elif kind == "sr":
+            feeds = {"rgbd": to_rgbd(rgb, d)}
+        else:
+            feeds = {"depth": d, "rgb": rgb}
+        out = sess.run(None, {k: v.numpy() for k, v in feeds.items()})
+        with torch.no_grad():
+            ref = model(*feeds.values())
+        ref = ref if isinstance(ref, tuple) else (ref,)
+        for o, r in zip(out, ref):
+            assert o.shape == tuple(r.shape)
+            assert np.abs(o - r.numpy()).max() < 1e-4
+
+
+def test_onnxruntime_backend_matches_torch(random_weights, small_frame):
+    a = Repairer.from_pretrained(random_weights).repair(small_frame.rgb, small_frame.depth_raw)
+    b = Repairer.from_pretrained(random_weights, backend="onnxruntime").repair(small_frame.rgb, small_frame.depth_raw)
+    assert np.abs(a.depth - b.depth).max() < 1e-4
