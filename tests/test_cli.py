@@ -1,0 +1,168 @@
+"""The command line, driven as a user would: a subprocess on small generated frames."""
+
+import json
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from rgbd_repair.io import read_depth, read_depth_raw, write_depth, write_rgb
+
+
+def run(*args, cwd=None):
+    p = subprocess.run([sys.executable, "-m", "rgbd_repair.cli", *map(str, args)], capture_output=True, text=True,
+                       cwd=cwd, timeout=300)
+    return p.returncode, p.stdout, p.stderr
+
+
+def assert_one_line_error(rc, err, pattern):
+    assert rc == 2, err
+    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert "Traceback" not in err
+    assert pattern in lines[0], lines[0]
+
+
+def test_version_and_help():
+    rc, out, _ = run("--version")
+    assert rc == 0 and out.startswith("rgbd-repair ")
+    for cmd in ("repair", "complete", "refine", "upsample", "pointcloud", "demo", "export", "train", "evaluate", "bench"):
+        rc, out, _ = run(cmd, "--help")
+        assert rc == 0 and "usage:" in out, cmd
+        if cmd not in ("evaluate", "bench"):
+            assert "examples:" in out, cmd
+
+
+def test_complete_keeps_measured_pixels_and_writes_16bit(frame_files, random_weights, tmp_path):
+    rgb, depth = frame_files
+    out, mask, prev = tmp_path / "filled.png", tmp_path / "mask.png", tmp_path / "preview.png"
+    rc, stdout, err = run("complete", "--rgb", rgb, "--depth", depth, "--out", out, "--weights", random_weights,
+                          "--save-mask", mask, "--save-preview", prev)
+    assert rc == 0, err
+    raw_in, raw_out = read_depth_raw(depth), read_depth_raw(out)
+    assert raw_out.dtype == np.uint16 and raw_out.shape == raw_in.shape
+    m = raw_in > 0
+    assert np.array_equal(raw_out[m], raw_in[m]) and (raw_out > 0).all()
+    filled = cv2.imread(str(mask), cv2.IMREAD_UNCHANGED) > 0
+    assert np.array_equal(filled, ~m)
+    assert cv2.imread(str(prev)).shape[0] > raw_in.shape[0]
+
+
+@pytest.mark.parametrize("cmd", ["repair", "refine"])
+def test_repair_and_refine(frame_files, random_weights, tmp_path, cmd):
+    rgb, depth = frame_files
+    out = tmp_path / f"{cmd}.png"
+    extra = [] if cmd == "refine" else ["--weights", random_weights]
+    rc, _, err = run(cmd, "--rgb", rgb, "--depth", depth, "--out", out, *extra)
+    assert rc == 0, err
+    assert read_depth_raw(out).shape == read_depth_raw(depth).shape
+
+
+def test_upsample_and_repair_scale(tmp_path, small_frame, random_weights):
+    write_rgb(tmp_path / "rgb.png", small_frame.rgb)
+    write_depth(tmp_path / "lr.png", small_frame.depth_raw[::4, ::4].copy(), "uint16_tum_5000")
+    rc, _, err = run("upsample", "--rgb", tmp_path / "rgb.png", "--depth", tmp_path / "lr.png", "--depth-format", "tum",
+                     "--scale", 4, "--out", tmp_path / "hr.png", "--weights", random_weights)
+    assert rc == 0, err
+    hr = read_depth(tmp_path / "hr.png", "uint16_tum_5000")
+    assert hr.shape == small_frame.depth_raw.shape
+    rc, _, err = run("upsample", "--rgb", tmp_path / "rgb.png", "--depth", tmp_path / "lr.png", "--depth-format", "tum",
+                     "--scale", 4, "--out", tmp_path / "hr.npy", "--out-format", "float_m", "--weights", random_weights)
+    assert rc == 0, err
+    assert np.load(tmp_path / "hr.npy").dtype == np.float32
+
+
+def test_folder_mode_skips_a_corrupt_frame(tmp_path, small_frame, random_weights):
+    rgb_dir, depth_dir, out_dir = tmp_path / "rgb", tmp_path / "depth", tmp_path / "out"
+    rgb_dir.mkdir()
+    depth_dir.mkdir()
+    for i in range(3):
+        write_rgb(rgb_dir / f"f{i}.png", small_frame.rgb)
+        write_depth(depth_dir / f"f{i}.png", small_frame.depth_raw, "uint16_mm")
+    (depth_dir / "f1.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")
+    rc, out, err = run("complete", "--rgb-dir", rgb_dir, "--depth-dir", depth_dir, "--out-dir", out_dir,
+                       "--weights", random_weights, "--quiet")
+    assert rc == 1
+    assert sorted(p.name for p in out_dir.iterdir()) == ["f0.png", "f2.png"]
+    assert "f1" in err and "1 failed" in err and "Traceback" not in err
+    assert "2 of 3 frames" in out
+
+
+def test_associations_file(tmp_path, small_frame):
+    (tmp_path / "rgb").mkdir()
+    (tmp_path / "depth").mkdir()
+    write_rgb(tmp_path / "rgb" / "1.0.png", small_frame.rgb)
+    write_depth(tmp_path / "depth" / "1.1.png", small_frame.depth_raw, "uint16_tum_5000")
+    (tmp_path / "assoc.txt").write_text("# ts rgb ts depth\n1.0 rgb/1.0.png 1.1 depth/1.1.png\n")
+    rc, _, err = run("refine", "--associations", tmp_path / "assoc.txt", "--out-dir", tmp_path / "o",
+                     "--depth-format", "tum", "--quiet")
+    assert rc == 0, err
+    assert (tmp_path / "o" / "1.1.png").exists()
+
+
+def test_pointcloud_one_point_per_valid_pixel_and_scaled_intrinsics(frame_files, tmp_path, small_frame):
+    rgb, depth = frame_files
+    cam = tmp_path / "cam.json"
+    intr = small_frame.intrinsics
+    # Open3D writes intrinsic_matrix column-major
+    cam.write_text(json.dumps({"width": 96, "height": 72,
+                               "intrinsic_matrix": [intr.fx, 0, 0, 0, intr.fy, 0, intr.cx, intr.cy, 1]}))
+    out = tmp_path / "cloud.ply"
+    rc, stdout, err = run("pointcloud", "--rgb", rgb, "--depth", depth, "--intrinsics", cam, "--out", out)
+    assert rc == 0, err
+    n_valid = int((read_depth_raw(depth) > 0).sum())
+    head = out.read_bytes().split(b"end_header\n")[0].decode()
+    assert f"element vertex {n_valid}" in head and "binary_little_endian" in head
+    assert out.stat().st_size == len(head) + len("end_header\n") + n_valid * 15
+    # the same camera at 4x the resolution: intrinsics scale by 4
+    big = tmp_path / "big"
+    big.mkdir()
+    d4 = cv2.resize(small_frame.depth_true, None, fx=4, fy=4, interpolation=cv2.INTER_NEAREST)
+    write_depth(big / "d.png", d4, "uint16_mm")
+    write_rgb(big / "c.png", cv2.resize(small_frame.rgb, None, fx=4, fy=4, interpolation=cv2.INTER_NEAREST))
+    rc, stdout, err = run("pointcloud", "--rgb", big / "c.png", "--depth", big / "d.png", "--intrinsics", cam,
+                          "--out", big / "c.ply")
+    assert rc == 0, err
+    assert f"fx={intr.fx * 4:g}" in stdout
+
+
+def test_bad_inputs_give_one_line_errors(frame_files, tmp_path, random_weights):
+    rgb, depth = frame_files
+    rc, _, err = run("complete", "--rgb", rgb, "--depth", tmp_path / "missing.png", "--out", tmp_path / "o.png",
+                     "--weights", random_weights)
+    assert_one_line_error(rc, err, "missing.png: no such file")
+    rc, _, err = run("refine", "--rgb", rgb, "--depth", depth, "--out", depth)
+    assert_one_line_error(rc, err, "is an input file")
+    rc, _, err = run("refine", "--rgb", rgb, "--depth", depth, "--out", tmp_path / "o.png", "--depth-format", "bogus")
+    assert_one_line_error(rc, err, "unknown depth format 'bogus'")
+    rc, _, err = run("refine", "--rgb", rgb, "--depth", depth, "--out", tmp_path / "o.png", "--depth-format", "nyu")
+    assert_one_line_error(rc, err, "expects 8-bit")
+    cv2.imwrite(str(tmp_path / "small.png"), np.zeros((10, 10, 3), np.uint8))
+    rc, _, err = run("refine", "--rgb", tmp_path / "small.png", "--depth", depth, "--out", tmp_path / "o.png")
+    assert_one_line_error(rc, err, "register/resize them")
+    rc, _, err = run("refine", "--rgb", rgb, "--depth", depth, "--out", tmp_path / "nodir" / "o.png")
+    assert_one_line_error(rc, err, "does not exist")
+    assert not (tmp_path / "o.png").exists()
+
+
+def test_export_runs_at_an_untraced_size(tmp_path, random_weights):
+    import onnxruntime as ort
+
+    out = tmp_path / "completion.onnx"
+    rc, _, err = run("export", "--model", "completion", "--out", out, "--weights", random_weights)
+    assert rc == 0, err
+    sess = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    d = np.random.default_rng(0).random((1, 1, 45, 71), dtype=np.float32) + 1
+    res = sess.run(None, {"depth": d, "mask": np.ones_like(d)})[0]
+    assert res.shape == d.shape
+
+
+def test_demo_writes_its_outputs(tmp_path, random_weights):
+    rc, out, err = run("demo", "--out", tmp_path / "demo", "--weights", random_weights)
+    assert rc == 0, err
+    for name in ("rgb.png", "depth_raw.png", "depth_repaired.png", "filled_mask.png", "preview.png",
+                 "cloud_repaired.ply", "preview_x4.png"):
+        assert (tmp_path / "demo" / name).exists(), name
+    assert "hidden-pixel RMSE" in out
