@@ -25,12 +25,16 @@ def assert_one_line_error(rc, err, pattern):
     assert pattern in lines[0], lines[0]
 
 
-def test_version_and_help():
+def test_version_and_help(capsys):
+    from rgbd_repair.cli import main
+
     rc, out, _ = run("--version")
     assert rc == 0 and out.startswith("rgbd-repair ")
     for cmd in ("repair", "complete", "refine", "upsample", "pointcloud", "demo", "export", "train", "evaluate", "bench"):
-        rc, out, _ = run(cmd, "--help")
-        assert rc == 0 and "usage:" in out, cmd
+        with pytest.raises(SystemExit) as e:
+            main([cmd, "--help"])
+        out = capsys.readouterr().out
+        assert e.value.code == 0 and "usage:" in out, cmd
         if cmd not in ("evaluate", "bench"):
             assert "examples:" in out, cmd
 

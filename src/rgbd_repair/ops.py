@@ -31,6 +31,7 @@ __all__ = [
 ]
 
 EPS = 1e-5
+_MIN_WEIGHT = 1e-12
 
 # Neighbours whose normalised depth differs from the centre's by less than this enter a
 # depth-adaptive window. The paper's Gaussian/threshold pair equals 0.0088 on depth scaled to
@@ -197,7 +198,8 @@ def joint_bilateral_filter(depth: Tensor, rgb: Tensor, window: int = 9, sigma_sp
     ``D'(p) = sum_q Gs(|p-q|) Gr(||I(p)-I(q)||) D(q) / sum_q (same weights)`` over a
     ``window`` x ``window`` neighbourhood, with ``Gs = exp(-|p-q|^2 / (2 sigma_space^2))`` and
     ``Gr = exp(-||I(p)-I(q)||^2 / (2 sigma_range^2))`` (Euclidean over the three channels).
-    Missing (0) and out-of-image neighbours get weight 0; a pixel with no valid neighbour stays 0.
+    Missing (0) and out-of-image neighbours get weight 0; a pixel with no valid neighbour (total
+    weight below 1e-12, which colour differences of more than about 37 levels reach) stays 0.
 
     Args:
         depth: (B, 1, H, W) metres, 0 = missing. rgb: (B, 3, H, W) on 0..255.
@@ -224,7 +226,8 @@ def joint_bilateral_filter(depth: Tensor, rgb: Tensor, window: int = 9, sigma_sp
         wgt = torch.exp(dist2 * inv_r + log_gs) * vp[sl]
         num = num + wgt * dp[sl]
         den = den + wgt
-    return torch.where(den > 0, num / den.clamp_min(1e-30), torch.zeros_like(num))
+    ok = den > _MIN_WEIGHT
+    return torch.where(ok, num / torch.where(ok, den, torch.ones_like(den)), torch.zeros_like(num))
 
 
 class JointBilateralFilter(nn.Module):

@@ -61,6 +61,7 @@ class TrainConfig:
     scale: int = 4
     w_valid: float = 1.0
     w_invalid: float = 6.0
+    w_depth: float = 1.0            # super-resolution: weight of the depth channel in the MSE
     val_every: int = 500
     val_frames: int = 12
     ckpt_every: int = 100
@@ -118,6 +119,13 @@ def completion_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor
     lv = err[valid].mean() if valid.any() else err.sum() * 0
     lh = err[hidden].mean() if hidden.any() else err.sum() * 0
     return w_valid * lv + w_invalid * lh
+
+
+def sr_loss(pred: torch.Tensor, target: torch.Tensor, w_depth: float = 1.0) -> torch.Tensor:
+    """MSE over the RGB-D channels (normalised form), the depth channel weighted by ``w_depth``.
+    ``w_depth = 1`` is the paper's plain MSE."""
+    err = (pred - target) ** 2
+    return (err[:, :3].sum(1) + w_depth * err[:, 3]).mean() / (3.0 + w_depth)
 
 
 def _atomic_torch_save(obj, path: Path) -> None:
@@ -273,7 +281,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
             loss = completion_loss(pred, b["target"], b["mask"], cfg.w_valid, cfg.w_invalid)
         else:
             pred = ddp(to_rgbd(b["lr"][:, :3], b["lr"][:, 3:]))
-            loss = F.mse_loss(pred, to_rgbd(b["hr"][:, :3], b["hr"][:, 3:]))
+            loss = sr_loss(pred, to_rgbd(b["hr"][:, :3], b["hr"][:, 3:]), cfg.w_depth)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

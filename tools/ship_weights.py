@@ -1,0 +1,48 @@
+"""Copy trained weights into the package and record them in the weights registry.
+
+    python tools/ship_weights.py --name default --version 1 \
+        --file completion=runs/completion/best.safetensors --file sr_x4=runs/sr_x4/best.safetensors \
+        --description "..." --training docs/training_default.json [--metrics eval.json]
+
+Each file's safetensors metadata already holds its architecture and arguments; the registry adds
+sha256, size, the training summary and measured metrics (see rgbd_repair.weights).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+from rgbd_repair.weights import WEIGHTS_DIR, _REGISTRY, read_metadata, sha256_of
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--name", required=True)
+    ap.add_argument("--version", required=True)
+    ap.add_argument("--description", required=True)
+    ap.add_argument("--file", action="append", required=True, help="module=path (completion, sr_x4, ...)")
+    ap.add_argument("--training", help="JSON file with the training summary")
+    ap.add_argument("--metrics", help="JSON file with measured metrics")
+    a = ap.parse_args()
+    WEIGHTS_DIR.mkdir(exist_ok=True)
+    reg = json.loads(_REGISTRY.read_text()) if _REGISTRY.exists() else {}
+    files = {}
+    for spec in a.file:
+        module, src = spec.split("=", 1)
+        meta = read_metadata(src)
+        dest = WEIGHTS_DIR / f"{a.name}_{module}.safetensors"
+        shutil.copyfile(src, dest)
+        files[module] = {"filename": dest.name, "arch": meta["arch"], "arch_args": meta["arch_args"],
+                         "sha256": sha256_of(dest), "size_bytes": dest.stat().st_size, "metrics": meta["metrics"]}
+    reg[a.name] = {"version": a.version, "description": a.description, "files": files,
+                   "training": json.loads(Path(a.training).read_text()) if a.training else {},
+                   "metrics": json.loads(Path(a.metrics).read_text()) if a.metrics else {}}
+    _REGISTRY.write_text(json.dumps(reg, indent=2) + "\n")
+    print(f"registered {a.name} v{a.version}: {', '.join(files)}")
+
+
+if __name__ == "__main__":
+    main()
