@@ -170,3 +170,38 @@ def test_demo_writes_its_outputs(tmp_path, random_weights):
                  "cloud_repaired.ply", "preview_x4.png"):
         assert (tmp_path / "demo" / name).exists(), name
     assert "hidden-pixel RMSE" in out
+
+
+def test_mesh_without_open3d_says_how_to_install(frame_files, tmp_path):
+    try:
+        import open3d  # noqa: F401
+
+        pytest.skip("Open3D is installed here")
+    except ImportError:
+        pass
+    rgb, depth = frame_files
+    rc, _, err = run("pointcloud", "--rgb", rgb, "--depth", depth, "--fx", 79, "--fy", 79, "--cx", 47.5, "--cy", 35.5,
+                     "--out", tmp_path / "c.ply", "--mesh", tmp_path / "m.ply")
+    assert_one_line_error(rc, err, "pip install 'rgbd-repair[mesh]'")
+    assert not (tmp_path / "c.ply").exists()
+
+
+@pytest.mark.data
+def test_complete_a_real_16bit_kinect_frame(tmp_path, random_weights):
+    from rgbd_repair.weights import registry
+
+    from .conftest import shared_data_or_skip
+
+    data = shared_data_or_skip()
+    from rgbd_repair.io import read_index
+
+    f = read_index(data, source="tum_fr1_xyz")[0]
+    weights = "default" if "default" in registry() else random_weights
+    out = tmp_path / "filled.png"
+    rc, _, err = run("complete", "--rgb", f.rgb_path, "--depth", f.depth_path, "--depth-format", f.depth_format,
+                     "--out", out, "--weights", weights)
+    assert rc == 0, err
+    raw_in, raw_out = read_depth_raw(f.depth_path), read_depth_raw(out)
+    assert raw_out.dtype == np.uint16 and raw_out.shape == raw_in.shape
+    assert np.array_equal(raw_out[raw_in > 0], raw_in[raw_in > 0])
+    assert (raw_in == 0).any() and (raw_out > 0).all()
