@@ -159,7 +159,7 @@ def test_export_runs_at_an_untraced_size(tmp_path, random_weights):
     assert rc == 0, err
     sess = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
     d = np.random.default_rng(0).random((1, 1, 45, 71), dtype=np.float32) + 1
-    res = sess.run(None, {"depth": d, "mask": np.ones_like(d)})[0]
+    res = sess.run(None, {"depth": d, "mask": np.ones_like(d), "base": d})[0]
     assert res.shape == d.shape
 
 

@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from rgbd_repair import Repairer, RgbdError
+from rgbd_repair.baselines import initial_fill
 from rgbd_repair.export import Cascade, export_onnx
 from rgbd_repair.models import CompletionNet, Refiner, SuperResolutionNet, count_parameters, to_rgbd
 from rgbd_repair.sampling import upsample_torch
@@ -27,13 +28,13 @@ def test_parameter_counts_beside_the_spec_tables(capsys):
 
 @pytest.mark.parametrize("hw", [(97, 131), (479, 641), (1, 1), (3, 5)])
 def test_completion_any_size(hw):
-    net = CompletionNet().eval()
-    d = torch.rand(1, 1, *hw) * 3 + 0.5
-    m = (torch.rand(1, 1, *hw) > 0.3).float()
-    m.view(-1)[0] = 1
-    with torch.no_grad():
-        y = net(d * m, m)
-    assert y.shape == (1, 1, *hw) and torch.isfinite(y).all()
+    for net in (CompletionNet().eval(), CompletionNet(residual=False).eval()):
+        d = torch.rand(1, 1, *hw) * 3 + 0.5
+        m = (torch.rand(1, 1, *hw) > 0.3).float()
+        m.view(-1)[0] = 1
+        with torch.no_grad():
+            y = net(d * m, m)  # without a base the residual form starts from its push-pull fill
+        assert y.shape == (1, 1, *hw) and torch.isfinite(y).all()
 
 
 @pytest.mark.parametrize("scale", [2, 4, 8])
@@ -135,12 +136,15 @@ def test_onnx_matches_torch_at_untraced_sizes(kind, random_weights):
         d = torch.rand(1, 1, h, w) * 3 + 0.5
         d[torch.rand_like(d) < 0.3] = 0
         rgb = torch.rand(1, 3, h, w) * 255
+        base = torch.from_numpy(initial_fill(d[0, 0].numpy()))[None, None]
         if kind == "completion":
-            feeds = {"depth": d, "mask": (d > 0).float()}
+            feeds = {"depth": d, "mask": (d > 0).float(), "base": base}
         elif kind == "sr":
             feeds = {"rgbd": to_rgbd(rgb, d)}
-        else:
+        elif kind == "refiner":
             feeds = {"depth": d, "rgb": rgb}
+        else:
+            feeds = {"depth": d, "rgb": rgb, "base": base}
         out = sess.run(None, {k: v.numpy() for k, v in feeds.items()})
         with torch.no_grad():
             ref = model(*feeds.values())

@@ -23,8 +23,8 @@ import torch
 
 from .sampling import upsample, upsample_torch
 
-__all__ = ["COMPLETION_BASELINES", "SR_BASELINES", "nearest_fill", "inpaint_telea", "inpaint_ns",
-           "ip_basic_fill", "colorization_fill", "realsense_fill", "joint_bilateral_upsample",
+__all__ = ["COMPLETION_BASELINES", "SR_BASELINES", "nearest_fill", "push_pull", "inpaint_telea", "inpaint_ns",
+           "ip_basic_fill", "colorization_fill", "initial_fill", "realsense_fill", "joint_bilateral_upsample",
            "guided_filter_upsample"]
 
 
@@ -51,6 +51,11 @@ def _inpaint(depth: np.ndarray, flag: int, radius: int = 5) -> np.ndarray:
 
 def inpaint_telea(rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
     """OpenCV's fast-marching inpainting (Telea 2004) on 16-bit millimetres."""
+    return _inpaint(depth, cv2.INPAINT_TELEA)
+
+
+def initial_fill(depth: np.ndarray) -> np.ndarray:
+    """The fill that the completion network corrects (``CompletionNet(residual=True)``): Telea."""
     return _inpaint(depth, cv2.INPAINT_TELEA)
 
 
@@ -160,8 +165,18 @@ def realsense_fill(rgb: np.ndarray, depth: np.ndarray, mode: str = "farthest") -
     return d
 
 
+def push_pull(rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """Pull-push pyramid fill (Gortler et al. 1996), the parameter-free fill under our network."""
+    from .models import push_pull_fill
+
+    t = torch.from_numpy(np.ascontiguousarray(depth, dtype=np.float32))[None, None]
+    with torch.inference_mode():
+        return push_pull_fill(t, (t > 0).float())[0, 0].numpy()
+
+
 COMPLETION_BASELINES = {
     "nearest": nearest_fill,
+    "push_pull": push_pull,
     "opencv_telea": inpaint_telea,
     "opencv_ns": inpaint_ns,
     "ip_basic": ip_basic_fill,

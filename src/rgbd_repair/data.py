@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .baselines import initial_fill
 from .errors import RgbdError
 from .holes import HoleGenerator
 from .io import Frame, read_depth, read_index, read_rgb
@@ -70,7 +71,8 @@ class CompletionPairs:
     """Completion pairs: a dense reference with synthetic holes cut out.
 
     ``sample(n)`` returns tensors ``depth`` (1,h,w, metres, 0 in holes), ``mask`` (1,h,w, 1 =
-    kept), ``target`` (1,h,w, metres), ``rgb`` (3,h,w, 0..255).
+    kept), ``target`` (1,h,w, metres), ``rgb`` (3,h,w, 0..255) and ``base`` (1,h,w, the initial
+    fill the network corrects, see :func:`rgbd_repair.baselines.initial_fill`).
     """
 
     frames: list[Frame]
@@ -90,8 +92,10 @@ class CompletionPairs:
         if hidden.all():  # keep one measured pixel so the pair is well posed
             hidden[hidden.shape[0] // 2, hidden.shape[1] // 2] = False
         mask = (~hidden).astype(np.float32)
+        depth = (ref * mask).astype(np.float32)
         return {
-            "depth": torch.from_numpy(ref * mask)[None],
+            "depth": torch.from_numpy(depth)[None],
+            "base": torch.from_numpy(initial_fill(depth))[None],
             "mask": torch.from_numpy(mask)[None],
             "target": torch.from_numpy(ref)[None],
             "rgb": torch.from_numpy(rgb.astype(np.float32)).permute(2, 0, 1),

@@ -2,10 +2,11 @@
 
 Graphs (inputs -> outputs, batch 1 or more, any H and W):
 
-* ``completion``: ``depth`` (B,1,H,W) metres, ``mask`` (B,1,H,W) -> ``depth``
+* ``completion``: ``depth`` (B,1,H,W) metres, ``mask`` (B,1,H,W), ``base`` (B,1,H,W) the
+  initial fill (``baselines.initial_fill``) -> ``depth``
 * ``refiner``: ``depth`` (B,1,H,W) metres, ``rgb`` (B,3,H,W) 0..255 -> ``depth``
 * ``sr``: ``rgbd`` (B,4,h,w) normalised -> ``rgbd`` (B,4,s*h,s*w)
-* ``cascade``: ``depth``, ``rgb`` -> ``depth`` (completed, measured pixels kept, refined) and,
+* ``cascade``: ``depth``, ``rgb``, ``base`` -> ``depth`` (completed, measured pixels kept, refined) and,
   with a super-resolution net, ``rgbd`` at s times the size.
 
 The TorchScript-based exporter is used: it traces these models in about 2 s and the region- and
@@ -36,9 +37,9 @@ class Cascade(nn.Module):
         super().__init__()
         self.completion, self.refiner, self.sr = completion, refiner, sr
 
-    def forward(self, depth: Tensor, rgb: Tensor):
+    def forward(self, depth: Tensor, rgb: Tensor, base: Tensor):
         mask = (depth > 0).to(depth.dtype)
-        filled = self.completion(depth, mask)
+        filled = self.completion(depth, mask, base)
         filled = torch.where(mask > 0, depth, filled.clamp_min(1e-3))
         refined = self.refiner(filled, rgb)
         refined = torch.where(mask > 0, depth, refined)
@@ -53,14 +54,14 @@ def _example(kind: str, model: nn.Module) -> tuple[tuple[Tensor, ...], list[str]
     m = (torch.rand(1, 1, h, w) > 0.3).float()
     rgb = torch.rand(1, 3, h, w) * 255
     if kind == "completion":
-        return (d * m, m), ["depth", "mask"], ["depth_out"]
+        return (d * m, m, d), ["depth", "mask", "base"], ["depth_out"]
     if kind == "refiner":
         return (d, rgb), ["depth", "rgb"], ["depth_out"]
     if kind == "sr":
         return (torch.rand(1, 4, 16, 24),), ["rgbd"], ["rgbd_out"]
     if kind == "cascade":
         outs = ["depth_out"] + (["rgbd_out"] if getattr(model, "sr", None) is not None else [])
-        return (d * m, rgb), ["depth", "rgb"], outs
+        return (d * m, rgb, d), ["depth", "rgb", "base"], outs
     raise ValueError(f"unknown graph kind {kind!r}")
 
 

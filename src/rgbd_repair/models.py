@@ -89,11 +89,14 @@ class CompletionNet(nn.Module):
     (AConv6-9: 128, 64, 64, 16), then up-sampling to full size, concatenation with the input
     depth and its mask, and AConv10 to one channel.
 
-    ``residual=True`` (our default, a deviation from the paper) adds AConv10's output to a
-    parameter-free push-pull fill of the input (:func:`push_pull_fill`), which AConv10 also sees
-    as an input channel; AConv10 starts at zero, so an untrained network already fills holes
-    smoothly and training learns the correction from context. On 2 CPU cores the paper's form
-    (``residual=False``) was still 2.5x worse than nearest-valid-pixel fill after 2000 steps.
+    ``residual=True`` (our default, a deviation from the paper) adds AConv10's output to an
+    initial fill ``base`` of the holes, which AConv10 also sees as an input channel; AConv10 starts
+    at zero, so the untrained network returns ``base`` and training learns the correction from
+    the depth context. ``forward(depth, mask, base)``: the Repairer and training pass OpenCV's
+    Telea inpainting (:func:`rgbd_repair.baselines.inpaint_telea`, the best fast classical fill
+    we measured); without ``base`` the parameter-free :func:`push_pull_fill` is used, so the
+    graph also runs alone. ``residual=False`` is the paper's form (``base`` is then ignored).
+    Measurements behind this: docs/METHOD.md.
     """
 
     def __init__(self, encoder_channels=(16, 32, 64, 128, 128), encoder_kernels=(7, 5, 3, 3, 3),
@@ -117,7 +120,7 @@ class CompletionNet(nn.Module):
         if residual:
             nn.init.zeros_(self.head.weight)
 
-    def forward(self, depth: Tensor, mask: Tensor) -> Tensor:
+    def forward(self, depth: Tensor, mask: Tensor, base: Tensor | None = None) -> Tensor:
         h, w = depth.shape[-2:]
         ph, pw = (-h) % self.multiple, (-w) % self.multiple
         mask = mask.to(depth.dtype)
@@ -138,7 +141,7 @@ class CompletionNet(nn.Module):
         m = F.interpolate(m, scale_factor=2.0, mode="nearest")
         x, mc = _concat(x, m, x0, m0)
         if self.residual:
-            coarse = push_pull_fill(x0, m0)
+            coarse = push_pull_fill(x0, m0) if base is None else F.pad(base / DEPTH_SCALE_M, (0, pw, 0, ph))
             x, mc = _concat(x, mc, coarse, torch.ones_like(m0))
             y, _ = self.head(x, mc)
             y = y + coarse

@@ -212,20 +212,29 @@ def joint_bilateral_filter(depth: Tensor, rgb: Tensor, window: int = 9, sigma_sp
     h, w = depth.shape[-2:]
     rgb = rgb.to(depth.dtype)
     valid = (depth > 0).to(depth.dtype)
-    dp = F.pad(depth * valid, (r, r, r, r))
-    vp = F.pad(valid, (r, r, r, r))
-    ip = F.pad(rgb, (r, r, r, r), mode="replicate")
+    d = depth * valid
     inv_r = -1.0 / (2.0 * sigma_range**2)
-    num = torch.zeros_like(depth)
-    den = torch.zeros_like(depth)
+    # centre weight is Gs(0) * Gr(0) = 1
+    num = d.clone()
+    den = valid.clone()
+    # The weight of the pair (p, p + o) equals that of (p + o, p): each unordered pair of pixels
+    # is weighed once, for half of the offsets, and accumulated into both ends.
     for dy, dx in _offsets(window):
-        log_gs = -(dy * dy + dx * dx) / (2.0 * sigma_space**2)
-        sl = (slice(None), slice(None), slice(r + dy, r + dy + h), slice(r + dx, r + dx + w))
-        diff = ip[sl] - rgb
+        if (dy, dx) <= (0, 0):
+            continue
+        ya, yb = max(0, -dy), h - max(0, dy)
+        xa, xb = max(0, -dx), w - max(0, dx)
+        if ya >= yb or xa >= xb:
+            continue
+        here = (..., slice(ya, yb), slice(xa, xb))
+        there = (..., slice(ya + dy, yb + dy), slice(xa + dx, xb + dx))
+        diff = rgb[here] - rgb[there]
         dist2 = (diff * diff).sum(dim=1, keepdim=True)
-        wgt = torch.exp(dist2 * inv_r + log_gs) * vp[sl]
-        num = num + wgt * dp[sl]
-        den = den + wgt
+        wgt = torch.exp(dist2 * inv_r - (dy * dy + dx * dx) / (2.0 * sigma_space**2))
+        num[here] += wgt * d[there]
+        den[here] += wgt * valid[there]
+        num[there] += wgt * d[here]
+        den[there] += wgt * valid[here]
     ok = den > _MIN_WEIGHT
     return torch.where(ok, num / torch.where(ok, den, torch.ones_like(den)), torch.zeros_like(num))
 

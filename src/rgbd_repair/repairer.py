@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from .baselines import initial_fill
 from .errors import RgbdError
 from .export import export_onnx
 from .models import Refiner, from_rgbd, to_rgbd
@@ -151,7 +152,8 @@ class Repairer:
         mask = depth > 0
         if mask.all():
             return depth.copy(), np.zeros_like(mask)
-        pred = self._runner("completion")(_nchw(depth * mask), _nchw(mask))[0, 0]
+        base = initial_fill(depth)
+        pred = self._runner("completion")(_nchw(depth * mask), _nchw(mask), _nchw(base))[0, 0]
         floor = 0.9 * float(depth[mask].min())  # a filled pixel is never closer than the nearest measured one * 0.9
         pred = np.maximum(pred, floor).astype(np.float32)
         out = np.where(mask, depth, pred) if keep_measured else pred

@@ -32,6 +32,7 @@ import torch.nn.functional as F
 from safetensors.torch import save_file
 from torch.nn.parallel import DistributedDataParallel
 
+from .baselines import initial_fill
 from .data import CompletionPairs, SRPairs, collate, hole_bank, training_frames
 from .errors import RgbdError
 from .holes import HoleGenerator
@@ -61,7 +62,8 @@ class TrainConfig:
     scale: int = 4
     w_valid: float = 1.0
     w_invalid: float = 6.0
-    w_depth: float = 1.0            # super-resolution: weight of the depth channel in the MSE
+    w_depth: float = 1.0            # super-resolution: weight of the depth channel in the loss
+    loss_norm: str = "l2"           # "l2" (the SPEC's MSE) or "l1" (robust; see docs/METHOD.md)
     val_every: int = 500
     val_frames: int = 12
     ckpt_every: int = 100
@@ -110,9 +112,11 @@ def _lr_at(cfg: TrainConfig, step: int) -> float:
 
 
 def completion_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, w_valid: float,
-                    w_invalid: float) -> torch.Tensor:
-    """``w_valid * MSE(valid) + w_invalid * MSE(hidden)`` on depth / DEPTH_SCALE_M."""
-    err = ((pred - target) / DEPTH_SCALE_M) ** 2
+                    w_invalid: float, norm: str = "l2") -> torch.Tensor:
+    """``w_valid * L(valid) + w_invalid * L(hidden)`` on depth / DEPTH_SCALE_M, with L the mean
+    squared (``l2``, the SPEC) or absolute (``l1``) error."""
+    diff = (pred - target) / DEPTH_SCALE_M
+    err = diff.abs() if norm == "l1" else diff**2
     known = target > 0
     valid = (mask > 0) & known
     hidden = (mask <= 0) & known
@@ -121,10 +125,10 @@ def completion_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor
     return w_valid * lv + w_invalid * lh
 
 
-def sr_loss(pred: torch.Tensor, target: torch.Tensor, w_depth: float = 1.0) -> torch.Tensor:
-    """MSE over the RGB-D channels (normalised form), the depth channel weighted by ``w_depth``.
-    ``w_depth = 1`` is the paper's plain MSE."""
-    err = (pred - target) ** 2
+def sr_loss(pred: torch.Tensor, target: torch.Tensor, w_depth: float = 1.0, norm: str = "l2") -> torch.Tensor:
+    """Mean error over the RGB-D channels (normalised form), the depth channel weighted by
+    ``w_depth``. ``w_depth = 1`` with ``l2`` is the paper's plain MSE."""
+    err = (pred - target).abs() if norm == "l1" else (pred - target) ** 2
     return (err[:, :3].sum(1) + w_depth * err[:, 3]).mean() / (3.0 + w_depth)
 
 
@@ -162,9 +166,10 @@ class _Validator:
         out: dict[str, list[float]] = {}
         for rgb, ref, hidden in self.items:
             if self.cfg.task == "completion":
+                d_np = np.where(hidden, 0, ref).astype(np.float32)
                 mask = torch.from_numpy((~hidden).astype(np.float32))[None, None].to(device)
-                d = torch.from_numpy(ref)[None, None].to(device) * mask
-                pred = model(d, mask)[0, 0].cpu().numpy()
+                base = torch.from_numpy(initial_fill(d_np))[None, None].to(device)
+                pred = model(torch.from_numpy(d_np)[None, None].to(device), mask, base)[0, 0].cpu().numpy()
                 e = depth_errors(pred, ref, hidden)
                 for k in ("rmse", "mae", "rel", "delta1"):
                     out.setdefault(f"hidden_{k}", []).append(e[k])
@@ -266,6 +271,11 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         bar = tqdm(total=cfg.steps, initial=start, desc=f"train {cfg.task}", unit="step", mininterval=2.0,
                    dynamic_ncols=True)
     last_val: dict = {}
+    if rank == 0 and start == 0:  # the untrained (residual) network is a candidate too
+        last_val = validator(model, device)
+        _write_log(log_path, {"kind": "val", "step": 0, "elapsed_s": 0.0, **last_val})
+        best = last_val[validator.key]
+        save_weights(model, run / "best.safetensors", cfg, 0, last_val)
     t_window, n_window = time.time(), 0
     t_prev = time.time()
     step = start
@@ -277,11 +287,11 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         ids = list(range(step * cfg.batch, (step + 1) * cfg.batch))[rank::world]
         b = {k: v.to(device) for k, v in collate([pairs.sample(i) for i in ids]).items()}
         if cfg.task == "completion":
-            pred = ddp(b["depth"], b["mask"])
-            loss = completion_loss(pred, b["target"], b["mask"], cfg.w_valid, cfg.w_invalid)
+            pred = ddp(b["depth"], b["mask"], b["base"])
+            loss = completion_loss(pred, b["target"], b["mask"], cfg.w_valid, cfg.w_invalid, cfg.loss_norm)
         else:
             pred = ddp(to_rgbd(b["lr"][:, :3], b["lr"][:, 3:]))
-            loss = sr_loss(pred, to_rgbd(b["hr"][:, :3], b["hr"][:, 3:]), cfg.w_depth)
+            loss = sr_loss(pred, to_rgbd(b["hr"][:, :3], b["hr"][:, 3:]), cfg.w_depth, cfg.loss_norm)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
