@@ -205,3 +205,26 @@ def test_complete_a_real_16bit_kinect_frame(tmp_path, random_weights):
     assert raw_out.dtype == np.uint16 and raw_out.shape == raw_in.shape
     assert np.array_equal(raw_out[raw_in > 0], raw_in[raw_in > 0])
     assert (raw_in == 0).any() and (raw_out > 0).all()
+
+
+@pytest.mark.parametrize("hw", [(1, 1), (3, 5)])
+def test_tiny_frames(tmp_path, random_weights, hw):
+    rgb = np.full((*hw, 3), 90, np.uint8)
+    depth = np.full(hw, 1.5, np.float32)
+    depth.flat[-1] = 0 if depth.size > 1 else 1.5
+    write_rgb(tmp_path / "c.png", rgb)
+    write_depth(tmp_path / "d.png", depth, "uint16_mm")
+    rc, _, err = run("repair", "--rgb", tmp_path / "c.png", "--depth", tmp_path / "d.png", "--out", tmp_path / "o.png",
+                     "--weights", random_weights)
+    assert rc == 0, err
+    out = read_depth_raw(tmp_path / "o.png")
+    assert out.shape == hw and (out > 0).all()
+
+
+def test_huge_frame_is_refused_with_a_message(tmp_path, random_weights):
+    write_rgb(tmp_path / "c.png", np.zeros((3000, 4000, 3), np.uint8))
+    write_depth(tmp_path / "d.png", np.full((3000, 4000), 2.0, np.float32), "uint16_mm")
+    rc, _, err = run("complete", "--rgb", tmp_path / "c.png", "--depth", tmp_path / "d.png", "--out", tmp_path / "o.png",
+                     "--weights", random_weights)
+    assert_one_line_error(rc, err, "over the 8 MP limit")
+    assert not (tmp_path / "o.png").exists()
