@@ -19,8 +19,8 @@ def test_parameter_counts_beside_the_spec_tables(capsys):
     with capsys.disabled():
         print("\nparameters:", counts)
     # SPEC 2: encoder 1-16-32-64-128-128 (k 7,5,3,3,3), decoder 128,64,64,16, head 1 (+ batch norm)
-    convs = [(1, 16, 7), (16, 32, 5), (32, 64, 3), (64, 128, 3), (128, 128, 3),
-             (256, 128, 3), (192, 64, 3), (96, 64, 3), (80, 16, 3), (18, 1, 3)]  # head: + push-pull fill
+    convs = [(2, 16, 7), (16, 32, 5), (32, 64, 3), (64, 128, 3), (128, 128, 3),
+             (256, 128, 3), (192, 64, 3), (96, 64, 3), (80, 16, 3), (18, 1, 3)]  # head: + the initial fill
     expected = sum(ci * co * k * k + co for ci, co, k in convs) + 2 * (16 + 32 + 64 + 128 + 128)
     assert counts["completion"] == expected
     assert counts["refiner"] == 0

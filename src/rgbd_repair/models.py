@@ -90,8 +90,8 @@ class CompletionNet(nn.Module):
     depth and its mask, and AConv10 to one channel.
 
     ``residual=True`` (our default, a deviation from the paper) adds AConv10's output to an
-    initial fill ``base`` of the holes, which AConv10 also sees as an input channel; AConv10 starts
-    at zero, so the untrained network returns ``base`` and training learns the correction from
+    initial fill ``base`` of the holes, which AConv1 and AConv10 also see as an input channel
+    (valid everywhere, beside the masked raw depth); AConv10 starts at zero, so the untrained network returns ``base`` and training learns the correction from
     the depth context. ``forward(depth, mask, base)``: the Repairer and training pass OpenCV's
     Telea inpainting (:func:`rgbd_repair.baselines.inpaint_telea`, the best fast classical fill
     we measured); without ``base`` the parameter-free :func:`push_pull_fill` is used, so the
@@ -107,7 +107,7 @@ class CompletionNet(nn.Module):
                            decoder_channels=list(decoder_channels), residual=residual)
         self.residual = residual
         self.multiple = 2 ** len(encoder_channels)
-        cins = [1, *encoder_channels[:-1]]
+        cins = [1 + int(residual), *encoder_channels[:-1]]
         self.encoder = nn.ModuleList(_EncoderStage(ci, co, k) for ci, co, k in zip(cins, encoder_channels, encoder_kernels))
         dec = []
         cin = encoder_channels[-1]
@@ -126,8 +126,13 @@ class CompletionNet(nn.Module):
         mask = mask.to(depth.dtype)
         x0 = F.pad(depth * mask / DEPTH_SCALE_M, (0, pw, 0, ph))
         m0 = F.pad(mask, (0, pw, 0, ph))
+        coarse = None
+        if self.residual:
+            coarse = push_pull_fill(x0, m0) if base is None else F.pad(base / DEPTH_SCALE_M, (0, pw, 0, ph))
         feats = []
         x, m = x0, m0
+        if self.residual:  # the encoder sees the raw depth (masked) and the fill (valid everywhere)
+            x, m = _concat(x0, m0, coarse, torch.ones_like(m0))
         for stage in self.encoder:
             feats.append((x, m))
             x, m = stage(x, m)
@@ -141,7 +146,6 @@ class CompletionNet(nn.Module):
         m = F.interpolate(m, scale_factor=2.0, mode="nearest")
         x, mc = _concat(x, m, x0, m0)
         if self.residual:
-            coarse = push_pull_fill(x0, m0) if base is None else F.pad(base / DEPTH_SCALE_M, (0, pw, 0, ph))
             x, mc = _concat(x, mc, coarse, torch.ones_like(m0))
             y, _ = self.head(x, mc)
             y = y + coarse
