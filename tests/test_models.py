@@ -140,7 +140,7 @@ def test_onnx_matches_torch_at_untraced_sizes(kind, random_weights):
         if kind == "completion":
             feeds = {"depth": d, "mask": (d > 0).float(), "base": base}
         elif kind == "sr":
-            feeds = {"rgbd": to_rgbd(rgb, d)}
+            feeds = {"rgbd": to_rgbd(rgb, d), "base": upsample_torch(to_rgbd(rgb, d), 4, "bilinear") + 0.01}
         elif kind == "refiner":
             feeds = {"depth": d, "rgb": rgb}
         else:

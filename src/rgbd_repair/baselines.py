@@ -24,7 +24,7 @@ import torch
 from .sampling import upsample, upsample_torch
 
 __all__ = ["COMPLETION_BASELINES", "SR_BASELINES", "nearest_fill", "push_pull", "inpaint_telea", "inpaint_ns",
-           "ip_basic_fill", "colorization_fill", "initial_fill", "realsense_fill", "joint_bilateral_upsample",
+           "ip_basic_fill", "colorization_fill", "initial_fill", "realsense_fill", "joint_bilateral_upsample", "sr_base",
            "guided_filter_upsample"]
 
 
@@ -199,11 +199,13 @@ def _interp(mode: str):
 
 
 def joint_bilateral_upsample(rgb_hr: np.ndarray, depth_lr: np.ndarray, scale: int, radius: int = 2,
-                             sigma_space: float = 1.0, sigma_range: float = 12.0) -> np.ndarray:
+                             sigma_space: float = 0.5, sigma_range: float = 50.0) -> np.ndarray:
     """Joint bilateral upsampling (Kopf et al. 2007): each output pixel averages the
     low-resolution samples within ``radius`` low-resolution pixels, weighted by spatial
     distance (in low-resolution pixels) and by the high-resolution colour difference between
-    the pixel and the sample's position. Missing samples get weight 0."""
+    the pixel and the sample's position. Missing samples get weight 0. The defaults were tuned
+    on NYU-v2 train frames at x4 (sigma_space 0.5, sigma_range 50: 4.84 cm against bilinear's
+    5.85 cm; sigma_space 1 and 2 were worse than bilinear)."""
     H, W = depth_lr.shape[0] * scale, depth_lr.shape[1] * scale
     rgb = torch.from_numpy(rgb_hr[:H, :W].astype(np.float32)).permute(2, 0, 1)
     dl = torch.from_numpy(depth_lr.astype(np.float32))
@@ -235,10 +237,11 @@ def _box(a: np.ndarray, r: int) -> np.ndarray:
 
 
 def guided_filter_upsample(rgb_hr: np.ndarray, depth_lr: np.ndarray, scale: int, radius: int | None = None,
-                           eps: float = 1e-4) -> np.ndarray:
+                           eps: float = 1e-3) -> np.ndarray:
     """Guided-filter upsampling (He et al. 2010): bilinear up-sampling filtered by the guided
-    filter with the high-resolution gray image as guide (radius ``2 * scale`` by default)."""
-    r = 2 * scale if radius is None else radius
+    filter with the high-resolution gray image as guide (radius ``scale`` by default; tuned on
+    NYU-v2 train frames, where every setting tried stayed worse than bilinear on depth)."""
+    r = scale if radius is None else radius
     p = upsample(depth_lr, scale, "bilinear").astype(np.float64)
     H, W = p.shape
     I = cv2.cvtColor(rgb_hr[:H, :W], cv2.COLOR_RGB2GRAY).astype(np.float64) / 255.0
@@ -248,6 +251,18 @@ def guided_filter_upsample(rgb_hr: np.ndarray, depth_lr: np.ndarray, scale: int,
     a = cov / (var + eps)
     b = mp - a * mI
     return np.maximum(_box(a, r) * I + _box(b, r), 0).astype(np.float32)
+
+
+def sr_base(rgb_lr: np.ndarray, depth_lr: np.ndarray, scale: int, rgb_hr: np.ndarray | None = None) -> np.ndarray:
+    """The estimate the super-resolution network corrects, HxWx4 (colour 0..255, depth metres):
+    colour interpolated bilinearly, depth by joint bilateral upsampling guided by ``rgb_hr``
+    when it is known, else bilinearly."""
+    colour = upsample(rgb_lr.astype(np.float32), scale, "bilinear")
+    if rgb_hr is not None:
+        depth = joint_bilateral_upsample(rgb_hr, depth_lr, scale)
+    else:
+        depth = np.maximum(upsample(depth_lr, scale, "bilinear"), 0)
+    return np.concatenate([colour, depth[:, :, None]], 2).astype(np.float32)
 
 
 SR_BASELINES = {

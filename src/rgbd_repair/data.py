@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .baselines import initial_fill
+from .baselines import initial_fill, sr_base
 from .errors import RgbdError
 from .holes import HoleGenerator
 from .io import Frame, read_depth, read_index, read_rgb
@@ -108,8 +108,9 @@ class SRPairs:
 
     The down-sampler is drawn per sample from ``samplers`` (nearest as the paper trained, and
     bilinear / bicubic so that the network does not learn to invert one sampler). ``crop`` is
-    the high-resolution crop (a multiple of ``scale``). ``sample(n)`` returns ``lr`` (4,h,w)
-    and ``hr`` (4,H,W) as colour 0..255 and depth metres (normalise with ``models.to_rgbd``).
+    the high-resolution crop (a multiple of ``scale``). ``sample(n)`` returns ``lr`` (4,h,w),
+    ``hr`` (4,H,W) and ``base`` (4,H,W, :func:`rgbd_repair.baselines.sr_base` guided by the
+    high-resolution colour) as colour 0..255 and depth metres (normalise with ``models.to_rgbd``).
     """
 
     frames: list[Frame]
@@ -135,7 +136,9 @@ class SRPairs:
         ref_lr = downsample(ref, self.scale, method, depth=True)
         hr = np.concatenate([rgb.astype(np.float32), ref[:, :, None]], 2)
         lr = np.concatenate([rgb_lr.astype(np.float32), ref_lr[:, :, None]], 2)
-        return {"lr": torch.from_numpy(lr).permute(2, 0, 1), "hr": torch.from_numpy(hr).permute(2, 0, 1)}
+        base = sr_base(rgb_lr, ref_lr, self.scale, rgb)
+        return {"lr": torch.from_numpy(lr).permute(2, 0, 1), "hr": torch.from_numpy(hr).permute(2, 0, 1),
+                "base": torch.from_numpy(base).permute(2, 0, 1)}
 
 
 def collate(samples: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:

@@ -5,7 +5,8 @@ Graphs (inputs -> outputs, batch 1 or more, any H and W):
 * ``completion``: ``depth`` (B,1,H,W) metres, ``mask`` (B,1,H,W), ``base`` (B,1,H,W) the
   initial fill (``baselines.initial_fill``) -> ``depth``
 * ``refiner``: ``depth`` (B,1,H,W) metres, ``rgb`` (B,3,H,W) 0..255 -> ``depth``
-* ``sr``: ``rgbd`` (B,4,h,w) normalised -> ``rgbd`` (B,4,s*h,s*w)
+* ``sr``: ``rgbd`` (B,4,h,w) normalised, ``base`` (B,4,s*h,s*w) the estimate it corrects
+  (``baselines.sr_base``) -> ``rgbd`` (B,4,s*h,s*w)
 * ``cascade``: ``depth``, ``rgb``, ``base`` -> ``depth`` (completed, measured pixels kept, refined) and,
   with a super-resolution net, ``rgbd`` at s times the size.
 
@@ -58,7 +59,8 @@ def _example(kind: str, model: nn.Module) -> tuple[tuple[Tensor, ...], list[str]
     if kind == "refiner":
         return (d, rgb), ["depth", "rgb"], ["depth_out"]
     if kind == "sr":
-        return (torch.rand(1, 4, 16, 24),), ["rgbd"], ["rgbd_out"]
+        s = model.scale
+        return (torch.rand(1, 4, 16, 24), torch.rand(1, 4, 16 * s, 24 * s)), ["rgbd", "base"], ["rgbd_out"]
     if kind == "cascade":
         outs = ["depth_out"] + (["rgbd_out"] if getattr(model, "sr", None) is not None else [])
         return (d * m, rgb, d), ["depth", "rgb", "base"], outs
@@ -71,8 +73,7 @@ def export_onnx(kind: str, model: nn.Module, path: str | os.PathLike | None = No
     Returns the serialised model; also writes it atomically to ``path`` when given.
     """
     args, in_names, out_names = _example(kind, model)
-    axes = {n: {0: "batch", 2: "height", 3: "width"} for n in in_names}
-    axes.update({n: {0: "batch", 2: "out_height", 3: "out_width"} for n in out_names})
+    axes = {n: {0: "batch", 2: f"{n}_height", 3: f"{n}_width"} for n in in_names + out_names}
     buf = io.BytesIO()
     model = model.eval()
     with warnings.catch_warnings(), torch.no_grad():

@@ -189,10 +189,13 @@ class SuperResolutionNet(nn.Module):
     x2 and x4; more at x8 so that 8 channels remain after the shuffle), pixel shuffle, 1x1
     convolution to 4 channels, tanh.
 
-    ``residual=True`` (our default, a deviation from the paper) adds the tanh output to the
-    input up-sampled bilinearly on the sampling grid, so the network learns the correction to
-    interpolation rather than the whole image; with little training it starts from bilinear
-    quality instead of from zero. ``residual=False`` is the paper's form.
+    ``residual=True`` (our default, a deviation from the paper) adds the tanh output to a
+    high-resolution estimate ``base`` (B, 4, s*h, s*w) in the same normalised form, so the network
+    learns a correction rather than the whole image, and starts (last layer at zero) from that
+    estimate. The Repairer and training pass colour interpolated bilinearly and, where the
+    full-resolution colour image is known (guided up-sampling), depth from joint bilateral
+    upsampling (:func:`rgbd_repair.baselines.sr_base`); without ``base`` the input is
+    interpolated bilinearly on the sampling grid. ``residual=False`` is the paper's form.
     """
 
     def __init__(self, scale: int = 4, features: int = 64, growth: int = 64, blocks: int = 5,
@@ -214,7 +217,7 @@ class SuperResolutionNet(nn.Module):
             nn.init.zeros_(self.out.weight)
             nn.init.zeros_(self.out.bias)
 
-    def forward(self, rgbd: Tensor) -> Tensor:
+    def forward(self, rgbd: Tensor, base: Tensor | None = None) -> Tensor:
         masks = depth_adaptive_masks(rgbd[:, 3:4], 3, self.threshold)
         x0 = F.leaky_relu(self.conv0(rgbd, masks), _SLOPE)
         x = x0
@@ -225,7 +228,7 @@ class SuperResolutionNet(nn.Module):
         x = F.leaky_relu(self.shuffle(self.conv7(x)), _SLOPE)
         y = torch.tanh(self.out(x))
         if self.residual:
-            y = y + upsample_torch(rgbd, self.scale, "bilinear")
+            y = y + (upsample_torch(rgbd, self.scale, "bilinear") if base is None else base)
         return y
 
 

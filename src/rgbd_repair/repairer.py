@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .baselines import initial_fill
+from .baselines import initial_fill, sr_base
 from .errors import RgbdError
 from .export import export_onnx
 from .models import Refiner, from_rgbd, to_rgbd
@@ -199,7 +199,7 @@ class Repairer:
             depth_lr, filled_lr = self._complete(depth_lr, True)
         t1 = time.perf_counter()
         rgb_lr = downsample(rgb_hr, scale, "nearest")
-        hr = self._sr(rgb_lr, depth_lr, scale)
+        hr = self._sr(rgb_lr, depth_lr, scale, rgb_hr)
         depth = from_rgbd(torch.from_numpy(hr))[1][0, 0].numpy().astype(np.float32)
         depth = np.maximum(depth, 0.0)
         if keep_measured:
@@ -209,9 +209,11 @@ class Repairer:
         return RepairResult(depth, rgb_hr.copy(), filled, scale,
                             {"complete": 1e3 * (t1 - t), "upsample": 1e3 * (time.perf_counter() - t1)})
 
-    def _sr(self, rgb_lr: np.ndarray, depth_lr: np.ndarray, scale: int) -> np.ndarray:
+    def _sr(self, rgb_lr: np.ndarray, depth_lr: np.ndarray, scale: int, rgb_hr: np.ndarray | None = None) -> np.ndarray:
+        runner = self._runner(f"sr_x{scale}")
         x = to_rgbd(torch.from_numpy(_nchw(rgb_lr)), torch.from_numpy(_nchw(depth_lr))).numpy()
-        return self._runner(f"sr_x{scale}")(x)
+        b = torch.from_numpy(_nchw(sr_base(rgb_lr, depth_lr, scale, rgb_hr)))
+        return runner(x, to_rgbd(b[:, :3], b[:, 3:]).numpy())
 
     def repair(self, rgb: np.ndarray, depth: np.ndarray, scale: int = 1, keep_measured: bool = True) -> RepairResult:
         """All three stages: complete, refine, and (``scale`` > 1) super-resolve.
@@ -236,7 +238,7 @@ class Repairer:
         if scale == 1:
             return RepairResult(refined, rgb.copy(), filled, 1, times)
         t = time.perf_counter()
-        hr = self._sr(rgb, refined, scale)
+        hr = self._sr(rgb, refined, scale, rgb_hr)
         rgb_out, depth_hr = from_rgbd(torch.from_numpy(hr))
         depth_hr = np.maximum(depth_hr[0, 0].numpy(), 0.0).astype(np.float32)
         if keep_measured:

@@ -32,7 +32,7 @@ import torch.nn.functional as F
 from safetensors.torch import save_file
 from torch.nn.parallel import DistributedDataParallel
 
-from .baselines import initial_fill
+from .baselines import initial_fill, sr_base
 from .data import CompletionPairs, SRPairs, collate, hole_bank, training_frames
 from .errors import RgbdError
 from .holes import HoleGenerator
@@ -175,9 +175,11 @@ class _Validator:
                     out.setdefault(f"hidden_{k}", []).append(e[k])
             else:
                 s = self.cfg.scale
-                lr = np.concatenate([downsample(rgb, s).astype(np.float32), downsample(ref, s)[:, :, None]], 2)
+                rgb_lr, ref_lr = downsample(rgb, s), downsample(ref, s)
+                lr = np.concatenate([rgb_lr.astype(np.float32), ref_lr[:, :, None]], 2)
                 x = torch.from_numpy(lr).permute(2, 0, 1)[None].to(device)
-                y = model(to_rgbd(x[:, :3], x[:, 3:]))
+                base = torch.from_numpy(sr_base(rgb_lr, ref_lr, s, rgb)).permute(2, 0, 1)[None].to(device)
+                y = model(to_rgbd(x[:, :3], x[:, 3:]), to_rgbd(base[:, :3], base[:, 3:]))
                 pred = from_rgbd(y)[1][0, 0].cpu().numpy()
                 out.setdefault("rmse_cm", []).append(rmse_cm_cropped(pred, ref))
         model.train()
@@ -290,7 +292,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
             pred = ddp(b["depth"], b["mask"], b["base"])
             loss = completion_loss(pred, b["target"], b["mask"], cfg.w_valid, cfg.w_invalid, cfg.loss_norm)
         else:
-            pred = ddp(to_rgbd(b["lr"][:, :3], b["lr"][:, 3:]))
+            pred = ddp(to_rgbd(b["lr"][:, :3], b["lr"][:, 3:]), to_rgbd(b["base"][:, :3], b["base"][:, 3:]))
             loss = sr_loss(pred, to_rgbd(b["hr"][:, :3], b["hr"][:, 3:]), cfg.w_depth, cfg.loss_norm)
         opt.zero_grad(set_to_none=True)
         loss.backward()
