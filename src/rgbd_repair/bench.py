@@ -33,7 +33,10 @@ def count_gflop(module: torch.nn.Module, *inputs: torch.Tensor) -> float:
 
     with FlopCounterMode(display=False) as fc, torch.inference_mode():
         module(*inputs)
-    return fc.get_total_flops() / 1e9
+    total = fc.get_total_flops()
+    # the counter sees matmuls and convolutions only: an element-wise module (the bilateral
+    # filter) has no FLOP floor to compare with, and reports NaN
+    return total / 1e9 if total > 0 else float("nan")
 
 
 def time_call(fn, warmup: int = 3, runs: int = 15) -> float:
@@ -62,13 +65,13 @@ def run_bench(weights: str = "default", size: tuple[int, int] = (640, 480), back
     d = torch.from_numpy(frame.depth_raw)[None, None]
     m = (d > 0).float()
     rgb = torch.from_numpy(frame.rgb.astype(np.float32)).permute(2, 0, 1)[None]
-    mods = [("complete", rep.modules["completion"], (d, m), lambda: rep.complete(frame.rgb, frame.depth_raw)),
+    mods = [("complete", rep.modules["completion"], (d, m, d), lambda: rep.complete(frame.rgb, frame.depth_raw)),
             ("refine", Refiner(), (d, rgb), lambda: rep.refine(frame.rgb, frame.depth_raw))]
     for s in rep.scales:
         lr_rgb, lr_d = frame.rgb[::s, ::s], frame.depth_raw[::s, ::s]
         x = to_rgbd(torch.from_numpy(lr_rgb.astype(np.float32)).permute(2, 0, 1)[None],
                     torch.from_numpy(lr_d)[None, None])
-        mods.append((f"upsample x{s}", rep.modules[f"sr_x{s}"], (x,),
+        mods.append((f"upsample x{s}", rep.modules[f"sr_x{s}"], (x,),  # base: bilinear inside
                      lambda lr_d=lr_d, s=s: rep.upsample(frame.rgb, np.where(lr_d > 0, lr_d, 1.0).astype(np.float32), s)))
     mods.append(("complete + refine", None, None, lambda: rep.repair(frame.rgb, frame.depth_raw)))
     for name, module, inputs, call in mods:
