@@ -163,8 +163,8 @@ def test_export_runs_at_an_untraced_size(tmp_path, random_weights):
     assert res.shape == d.shape
 
 
-def test_demo_writes_its_outputs(tmp_path, random_weights):
-    rc, out, err = run("demo", "--out", tmp_path / "demo", "--weights", random_weights)
+def test_demo_writes_its_outputs(tmp_path):
+    rc, out, err = run("demo", "--out", tmp_path / "demo")  # the shipped default weights
     assert rc == 0, err
     for name in ("rgb.png", "depth_raw.png", "depth_repaired.png", "filled_mask.png", "preview.png",
                  "cloud_repaired.ply", "preview_x4.png"):
