@@ -203,3 +203,13 @@ def test_every_shared_source_reads_plausible_metres():
         assert rgb.shape[:2] == depth.shape, src
         assert 0.3 < np.median(valid) < 10.0, (src, np.median(valid))
         assert valid.max() < 20.0, src
+
+
+def test_depth_stored_as_gray_with_alpha_reads_the_first_channel(tmp_path):
+    disp = np.random.default_rng(4).integers(1, 200, (6, 7)).astype(np.uint8)
+    bgra = np.dstack([disp, disp, disp, np.full_like(disp, 255)])  # as some Middlebury files are stored
+    cv2.imwrite(str(tmp_path / "d.png"), bgra)
+    np.testing.assert_array_equal(rio.read_depth_raw(tmp_path / "d.png"), disp)
+    cv2.imwrite(str(tmp_path / "c.png"), np.dstack([disp, disp + 1, disp, disp]))
+    with pytest.raises(RgbdError, match="different channels"):
+        rio.read_depth_raw(tmp_path / "c.png")

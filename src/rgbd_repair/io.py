@@ -295,6 +295,8 @@ def read_depth_raw(path: str | os.PathLike) -> np.ndarray:
     if suffix == ".pfm" or data[:2] in (b"Pf", b"PF"):
         return _parse_pfm(data, path)
     img = _decode_image(data, path)
+    if img.ndim == 3 and img.shape[2] == 4:  # an alpha channel carries no depth
+        img = img[..., :3]
     if img.ndim == 3:
         if not all(np.array_equal(img[..., 0], img[..., c]) for c in range(1, img.shape[2])):
             raise RgbdError(
