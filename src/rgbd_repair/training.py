@@ -4,7 +4,8 @@
 
 The run folder holds ``config.json`` (the resolved configuration), ``checkpoint.pt`` (one
 file, overwritten: model, optimiser, step, wall time), ``best.safetensors`` (the weights with
-the best validation score, with their config and score as metadata) and ``log.jsonl`` (one
+the best validation score, with their config and score as metadata), ``final.safetensors`` (the
+weights at the last step) and ``log.jsonl`` (one
 JSON object a line: ``kind`` = ``train`` or ``val``; plot it with any tool).
 
 Samples are a pure function of ``(seed, sample number)`` and the model has no randomness, so
@@ -327,6 +328,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
             dist.broadcast(flag, 0)
             if flag.item() > 0:
                 break
+    if rank == 0 and step == cfg.steps:  # the last weights, beside the best ones
+        save_weights(model, run / "final.safetensors", cfg, step, last_val)
     if bar is not None:
         bar.close()
     if old is not None:
