@@ -228,3 +228,12 @@ def test_huge_frame_is_refused_with_a_message(tmp_path, random_weights):
                      "--weights", random_weights)
     assert_one_line_error(rc, err, "over the 8 MP limit")
     assert not (tmp_path / "o.png").exists()
+
+
+def test_mesh_with_open3d(frame_files, tmp_path):
+    pytest.importorskip("open3d", exc_type=ImportError)
+    rgb, depth = frame_files
+    rc, out, err = run("pointcloud", "--rgb", rgb, "--depth", depth, "--fx", 79, "--fy", 79, "--cx", 47.5, "--cy", 35.5,
+                       "--out", tmp_path / "c.ply", "--mesh", tmp_path / "m.ply")
+    assert rc == 0, err
+    assert (tmp_path / "m.ply").stat().st_size > 0 and "triangles" in out

@@ -128,8 +128,9 @@ def write_ply(path: str | os.PathLike, points: np.ndarray, colors: np.ndarray | 
 def _open3d():
     try:
         import open3d as o3d  # noqa: PLC0415
-    except ImportError:
-        raise RgbdError("meshes need Open3D: pip install 'rgbd-repair[mesh]' (or pip install open3d)") from None
+    except ImportError as e:
+        why = "" if isinstance(e, ModuleNotFoundError) and e.name == "open3d" else f" (importing it failed: {e})"
+        raise RgbdError(f"meshes need Open3D: pip install 'rgbd-repair[mesh]' (or pip install open3d){why}") from None
     return o3d
 
 
