@@ -190,7 +190,7 @@ def evaluate_completion(data, split: str = "test", sources=COMPLETION_SOURCES, l
             errors[m].append(np.abs(pred[hidden] - gt[hidden]))
         if i < PANEL_FRAMES:
             _panel(out / f"panel_{f.source}_{f.frame}.png", rgb, raw, gt, outputs, hidden)
-    table = _aggregate(bysrc, times_by_method=None)
+    table = _aggregate(bysrc)
     _finish(out, "completion", table, per_frame, errors, "absolute error on hidden pixels (m)",
             [("rmse_hidden", "RMSE hidden (m)"), ("mae_hidden", "MAE hidden (m)"), ("rel_hidden", "REL hidden"),
              ("delta1_hidden", "δ<1.25"), ("delta2_hidden", "δ<1.25²"), ("delta3_hidden", "δ<1.25³"),
@@ -202,7 +202,7 @@ def evaluate_completion(data, split: str = "test", sources=COMPLETION_SOURCES, l
     return table
 
 
-def _aggregate(bysrc: dict, times_by_method=None) -> dict:
+def _aggregate(bysrc: dict) -> dict:
     table: dict[str, dict[str, dict[str, float]]] = {}
     for src, by_m in list(bysrc.items()) + [("all sources", _merge(bysrc))]:
         table[src] = {}
