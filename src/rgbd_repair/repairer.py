@@ -86,6 +86,11 @@ def _check_frame(rgb: np.ndarray | None, depth: np.ndarray, what: str = "depth")
             raise RgbdError(f"rgb must be uint8 HxWx3, got {getattr(rgb, 'dtype', type(rgb))} {getattr(rgb, 'shape', '')}")
 
 
+def _filled_hr(filled_lr: np.ndarray, scale: int) -> np.ndarray:
+    """Output pixels whose nearest input pixel was missing."""
+    return upsample(filled_lr.astype(np.float32), scale, "nearest") > 0.5
+
+
 def _nchw(a: np.ndarray) -> np.ndarray:
     a = a.astype(np.float32)
     return a[None, None] if a.ndim == 2 else a.transpose(2, 0, 1)[None]
@@ -199,21 +204,25 @@ class Repairer:
             depth_lr, filled_lr = self._complete(depth_lr, True)
         t1 = time.perf_counter()
         rgb_lr = downsample(rgb_hr, scale, "nearest")
-        hr = self._sr(rgb_lr, depth_lr, scale, rgb_hr)
-        depth = from_rgbd(torch.from_numpy(hr))[1][0, 0].numpy().astype(np.float32)
-        depth = np.maximum(depth, 0.0)
-        if keep_measured:
-            sub = depth[::scale, ::scale]
-            sub[measured] = depth_lr[measured]
-        filled = upsample(filled_lr.astype(np.float32), scale, "nearest") > 0.5
-        return RepairResult(depth, rgb_hr.copy(), filled, scale,
+        depth, rgb_out = self._sr(rgb_lr, depth_lr, scale, rgb_hr, measured if keep_measured else None)
+        return RepairResult(depth, rgb_out, _filled_hr(filled_lr, scale), scale,
                             {"complete": 1e3 * (t1 - t), "upsample": 1e3 * (time.perf_counter() - t1)})
 
-    def _sr(self, rgb_lr: np.ndarray, depth_lr: np.ndarray, scale: int, rgb_hr: np.ndarray | None = None) -> np.ndarray:
+    def _sr(self, rgb_lr: np.ndarray, depth_lr: np.ndarray, scale: int, rgb_hr: np.ndarray | None,
+            keep: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """Super-resolve; returns (depth metres, uint8 colour) at ``scale`` times the size. Pixels of
+        ``depth_lr`` marked in ``keep`` reappear unchanged at ``(i*scale, j*scale)``; the colour is
+        ``rgb_hr`` where given, else the network's."""
         runner = self._runner(f"sr_x{scale}")
         x = to_rgbd(torch.from_numpy(_nchw(rgb_lr)), torch.from_numpy(_nchw(depth_lr))).numpy()
         b = torch.from_numpy(_nchw(sr_base(rgb_lr, depth_lr, scale, rgb_hr)))
-        return runner(x, to_rgbd(b[:, :3], b[:, 3:]).numpy())
+        rgb_out, depth = from_rgbd(torch.from_numpy(runner(x, to_rgbd(b[:, :3], b[:, 3:]).numpy())))
+        depth = np.maximum(depth[0, 0].numpy(), 0.0).astype(np.float32)
+        if keep is not None:
+            depth[::scale, ::scale][keep] = depth_lr[keep]
+        if rgb_hr is None:
+            rgb_hr = np.clip(np.rint(rgb_out[0].permute(1, 2, 0).numpy()), 0, 255).astype(np.uint8)
+        return depth, rgb_hr.copy()
 
     def repair(self, rgb: np.ndarray, depth: np.ndarray, scale: int = 1, keep_measured: bool = True) -> RepairResult:
         """All three stages: complete, refine, and (``scale`` > 1) super-resolve.
@@ -238,17 +247,9 @@ class Repairer:
         if scale == 1:
             return RepairResult(refined, rgb.copy(), filled, 1, times)
         t = time.perf_counter()
-        hr = self._sr(rgb, refined, scale, rgb_hr)
-        rgb_out, depth_hr = from_rgbd(torch.from_numpy(hr))
-        depth_hr = np.maximum(depth_hr[0, 0].numpy(), 0.0).astype(np.float32)
-        if keep_measured:
-            sub = depth_hr[::scale, ::scale]
-            sub[mask] = depth[mask]
-        if rgb_hr is None:
-            rgb_hr = np.clip(np.rint(rgb_out[0].permute(1, 2, 0).numpy()), 0, 255).astype(np.uint8)
+        depth_hr, rgb_out = self._sr(rgb, refined, scale, rgb_hr, mask if keep_measured else None)
         times["upsample"] = 1e3 * (time.perf_counter() - t)
-        filled_hr = upsample(filled.astype(np.float32), scale, "nearest") > 0.5
-        return RepairResult(depth_hr, rgb_hr, filled_hr, scale, times)
+        return RepairResult(depth_hr, rgb_out, _filled_hr(filled, scale), scale, times)
 
     @staticmethod
     def _same_size(rgb: np.ndarray, depth: np.ndarray) -> None:

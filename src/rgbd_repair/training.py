@@ -303,6 +303,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         elapsed += now - t_prev
         t_prev = now
         n_window += cfg.batch
+        out_of_time = cfg.max_minutes > 0 and elapsed >= cfg.max_minutes * 60
         if rank == 0:
             sps = n_window / max(now - t_window, 1e-9)
             if bar is not None:
@@ -318,13 +319,12 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
                 if last_val[validator.key] < best:
                     best = last_val[validator.key]
                     save_weights(model, run / "best.safetensors", cfg, step, last_val)
-            out_of_time = cfg.max_minutes > 0 and elapsed >= cfg.max_minutes * 60
             if step % cfg.ckpt_every == 0 or step == cfg.steps or stop["now"] or out_of_time:
                 save(step)
             if stop["now"] or out_of_time:
                 break
         if world > 1:
-            flag = torch.tensor([1.0 if (rank == 0 and (stop["now"] or (cfg.max_minutes > 0 and elapsed >= cfg.max_minutes * 60))) else 0.0], device=device)
+            flag = torch.tensor([1.0 if (rank == 0 and (stop["now"] or out_of_time)) else 0.0], device=device)
             dist.broadcast(flag, 0)
             if flag.item() > 0:
                 break
