@@ -78,7 +78,8 @@ def test_upsample_and_repair_scale(tmp_path, small_frame, random_weights):
     assert np.load(tmp_path / "hr.npy").dtype == np.float32
 
 
-def test_folder_mode_skips_a_corrupt_frame(tmp_path, small_frame, random_weights):
+@pytest.mark.parametrize("workers", [1, 2])
+def test_folder_mode_skips_a_corrupt_frame(tmp_path, small_frame, random_weights, workers):
     rgb_dir, depth_dir, out_dir = tmp_path / "rgb", tmp_path / "depth", tmp_path / "out"
     rgb_dir.mkdir()
     depth_dir.mkdir()
@@ -87,7 +88,7 @@ def test_folder_mode_skips_a_corrupt_frame(tmp_path, small_frame, random_weights
         write_depth(depth_dir / f"f{i}.png", small_frame.depth_raw, "uint16_mm")
     (depth_dir / "f1.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")
     rc, out, err = run("complete", "--rgb-dir", rgb_dir, "--depth-dir", depth_dir, "--out-dir", out_dir,
-                       "--weights", random_weights, "--quiet")
+                       "--weights", random_weights, "--quiet", "--workers", workers)
     assert rc == 1
     assert sorted(p.name for p in out_dir.iterdir()) == ["f0.png", "f2.png"]
     assert "f1" in err and "1 failed" in err and "Traceback" not in err
@@ -148,6 +149,11 @@ def test_bad_inputs_give_one_line_errors(frame_files, tmp_path, random_weights):
     assert_one_line_error(rc, err, "register/resize them")
     rc, _, err = run("refine", "--rgb", rgb, "--depth", depth, "--out", tmp_path / "nodir" / "o.png")
     assert_one_line_error(rc, err, "does not exist")
+    (tmp_path / "a_file").write_text("x")  # an output folder that cannot be created or written
+    rc, _, err = run("refine", "--rgb", rgb, "--depth", depth, "--out", tmp_path / "a_file" / "o.png")
+    assert_one_line_error(rc, err, "a_file")
+    rc, _, err = run("refine", "--rgb-dir", tmp_path, "--depth-dir", tmp_path, "--out-dir", tmp_path / "a_file" / "sub")
+    assert_one_line_error(rc, err, "cannot create the output folder")
     assert not (tmp_path / "o.png").exists()
 
 

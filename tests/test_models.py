@@ -3,11 +3,12 @@
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 from rgbd_repair import Repairer, RgbdError
 from rgbd_repair.baselines import initial_fill
 from rgbd_repair.export import Cascade, export_onnx
-from rgbd_repair.models import CompletionNet, Refiner, SuperResolutionNet, count_parameters, to_rgbd
+from rgbd_repair.models import CompletionNet, Refiner, SuperResolutionNet, count_parameters, push_pull_fill, to_rgbd
 from rgbd_repair.sampling import upsample_torch
 
 
@@ -158,3 +159,61 @@ def test_onnxruntime_backend_matches_torch(random_weights, small_frame):
     a = Repairer.from_pretrained(random_weights).repair(small_frame.rgb, small_frame.depth_raw)
     b = Repairer.from_pretrained(random_weights, backend="onnxruntime").repair(small_frame.rgb, small_frame.depth_raw)
     assert np.abs(a.depth - b.depth).max() < 1e-4
+
+
+@pytest.mark.parametrize("hw", [(1, 1), (3, 5), (37, 53), (479, 641)])
+def test_half_resolution_colour_guided_form_any_size(hw):
+    from .conftest import LEAN_COMPLETION
+
+    net = CompletionNet(**LEAN_COMPLETION).eval()
+    assert not net.needs_base
+    d = torch.rand(1, 1, *hw) * 3 + 0.5
+    m = (torch.rand(1, 1, *hw) > 0.3).float()
+    m.view(-1)[0] = 1
+    rgb = torch.rand(1, 3, *hw) * 255
+    with torch.no_grad():
+        y = net(d * m, m, None, rgb)
+        # untrained (head at zero) it returns its push-pull fill of the every-second-pixel grid
+        # (padded to a multiple of 32 as inside), interpolated back
+        dl, ml = d[..., ::2, ::2] * m[..., ::2, ::2], m[..., ::2, ::2]
+        h, w = dl.shape[-2:]
+        pad = (0, (-w) % 32, 0, (-h) % 32)
+        fill = push_pull_fill(F.pad(dl, pad), F.pad(ml, pad))[..., :h, :w]
+        start = upsample_torch(fill, 2)[..., : hw[0], : hw[1]]
+    assert y.shape == (1, 1, *hw) and torch.isfinite(y).all()
+    assert torch.allclose(y, start, atol=1e-5)
+    with pytest.raises(ValueError, match="pass rgb"):
+        net(d * m, m)
+
+
+def test_sr_up_channels_must_fit_the_pixel_shuffle():
+    assert SuperResolutionNet(2, 16, 16, 1, up_channels=16)(torch.rand(1, 4, 5, 7)).shape == (1, 4, 10, 14)
+    with pytest.raises(ValueError, match="multiple of scale"):
+        SuperResolutionNet(4, up_channels=24)
+
+
+def test_lean_network_under_both_backends(lean_weights, small_frame):
+    # its ONNX graph has no 'base' input (it fills by itself); the runner feeds inputs by name
+    a = Repairer.from_pretrained(lean_weights).repair(small_frame.rgb, small_frame.depth_raw)
+    b = Repairer.from_pretrained(lean_weights, backend="onnxruntime").repair(small_frame.rgb, small_frame.depth_raw)
+    mask = small_frame.depth_raw > 0
+    assert np.array_equal(a.depth[mask], small_frame.depth_raw[mask])
+    assert np.abs(a.depth - b.depth).max() < 1e-4
+
+
+@pytest.mark.parametrize("weights", ["random_weights", "lean_weights"])
+def test_determinism_bit_identical_runs_and_backends_within_tolerance(weights, request, small_frame):
+    """Same input, weights and thread count: bit-identical output, from one Repairer called twice
+    and from two Repairers. torch against onnxruntime: within 1e-4 m (different kernels sum
+    in different orders; measured differences are about 1e-6 m)."""
+    w = request.getfixturevalue(weights)
+    rgb, depth = small_frame.rgb, small_frame.depth_raw
+    rep = Repairer.from_pretrained(w)
+    first = rep.repair(rgb, depth, scale=4 if weights == "random_weights" else 1)
+    again = rep.repair(rgb, depth, scale=first.scale)
+    other = Repairer.from_pretrained(w).repair(rgb, depth, scale=first.scale)
+    assert np.array_equal(first.depth, again.depth) and np.array_equal(first.depth, other.depth)
+    assert np.array_equal(first.rgb, other.rgb) and np.array_equal(first.filled, other.filled)
+    ort = Repairer.from_pretrained(w, backend="onnxruntime").repair(rgb, depth, scale=first.scale)
+    assert np.abs(ort.depth - first.depth).max() < 1e-4
+    assert np.array_equal(ort.filled, first.filled)

@@ -65,7 +65,7 @@ def run_bench(weights: str = "default", size: tuple[int, int] = (640, 480), back
     d = torch.from_numpy(frame.depth_raw)[None, None]
     m = (d > 0).float()
     rgb = torch.from_numpy(frame.rgb.astype(np.float32)).permute(2, 0, 1)[None]
-    mods = [("complete", rep.modules["completion"], (d, m, d), lambda: rep.complete(frame.rgb, frame.depth_raw)),
+    mods = [("complete", rep.modules["completion"], (d, m, d, rgb), lambda: rep.complete(frame.rgb, frame.depth_raw)),
             ("refine", Refiner(), (d, rgb), lambda: rep.refine(frame.rgb, frame.depth_raw))]
     for s in rep.scales:
         lr_rgb, lr_d = frame.rgb[::s, ::s], frame.depth_raw[::s, ::s]

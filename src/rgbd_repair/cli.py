@@ -200,38 +200,76 @@ def cmd_frames(args) -> int:
     return 0
 
 
-def _run_folder(args) -> int:
-    from tqdm import tqdm
+_WORKER: dict = {}
 
+
+def _init_worker(args, threads: int) -> None:
+    """Folder mode with --workers: each process loads its own weights once."""
+    import torch
+
+    torch.set_num_threads(threads)
+    _WORKER.update(args=args, rep=_folder_repairer(args))
+
+
+def _folder_repairer(args):
     from .repairer import Repairer
+
+    return Repairer(backend=args.backend) if args.command == "refine" else _repairer(args)
+
+
+def _folder_job(stem: str, rgb_path: Path, depth_path: Path) -> tuple[str, str | None]:
+    """One frame of folder mode; returns (stem, None) or (stem, the one-line reason it failed)."""
+    args, rep = _WORKER["args"], _WORKER["rep"]
+    out_dir = Path(args.out_dir)
+    out = out_dir / f"{stem}{_out_suffix(args)}"
+    mask_out = out_dir / f"{stem}_filled.png" if args.save_mask else None
+    prev_out = out_dir / f"{stem}_preview.png" if args.save_preview else None
+    try:
+        _process_frame(args, rep, rgb_path, depth_path, out, mask_out, prev_out)
+    except RgbdError as e:
+        return stem, str(e)
+    except Exception as e:  # a frame that breaks anything else is reported and skipped too
+        if args.debug:
+            raise
+        return stem, f"{type(e).__name__}: {e}"
+    return stem, None
+
+
+def _run_folder(args) -> int:
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    import multiprocessing as mp
+
+    from tqdm import tqdm
 
     pairs = _pairs_from_dirs(args)
     out_dir = Path(args.out_dir)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise RgbdError(f"{out_dir}: cannot create the output folder ({e.strerror})") from None
+        raise RgbdError(f"{out_dir}: cannot create the output folder ({e.strerror}); choose another --out-dir") from None
     if not os.access(out_dir, os.W_OK):
         raise RgbdError(f"{out_dir}: the output folder is not writable; choose another --out-dir")
-    rep = Repairer(backend=args.backend) if args.command == "refine" else _repairer(args)
-    suffix = _out_suffix(args)
+    workers = max(1, args.workers)
     failures: list[tuple[str, str]] = []
     t0 = time.time()
-    bar = tqdm(pairs, unit="frame", desc=args.command, disable=args.quiet)
-    for stem, rgb_path, depth_path in bar:
-        out = out_dir / f"{stem}{suffix}"
-        mask_out = out_dir / f"{stem}_filled.png" if args.save_mask else None
-        prev_out = out_dir / f"{stem}_preview.png" if args.save_preview else None
-        try:
-            _process_frame(args, rep, rgb_path, depth_path, out, mask_out, prev_out)
-        except RgbdError as e:
-            failures.append((stem, str(e)))
-            bar.write(f"skipped {stem}: {e}")
-        except Exception as e:  # a frame that breaks anything else is reported and skipped too
-            if args.debug:
-                raise
-            failures.append((stem, f"{type(e).__name__}: {e}"))
-            bar.write(f"skipped {stem}: {type(e).__name__}: {e}")
+    bar = tqdm(total=len(pairs), unit="frame", desc=args.command, disable=args.quiet)
+
+    def done(stem: str, err: str | None) -> None:
+        if err is not None:
+            failures.append((stem, err))
+            bar.write(f"skipped {stem}: {err}")
+        bar.update(1)
+
+    if workers == 1:
+        _WORKER.update(args=args, rep=_folder_repairer(args))
+        for pair in pairs:
+            done(*_folder_job(*pair))
+    else:  # one process per worker, the cores shared between them
+        threads = max(1, (os.cpu_count() or workers) // workers)
+        with ProcessPoolExecutor(workers, mp.get_context("spawn"), _init_worker, (args, threads)) as pool:
+            for fut in as_completed([pool.submit(_folder_job, *pair) for pair in pairs]):
+                done(*fut.result())
+        failures.sort()
     bar.close()
     n_ok = len(pairs) - len(failures)
     dt = time.time() - t0
@@ -334,16 +372,14 @@ def cmd_demo(args) -> int:
 
 def cmd_export(args) -> int:
     from .export import Cascade, export_onnx
-    from .models import Refiner
 
     out = Path(args.out)
     if out.suffix.lower() != ".onnx":
         raise RgbdError(f"{out}: the output should end in .onnx")
+    rep = _repairer(args)  # the refiner's settings belong to the weight set too
     if args.model == "refiner":
-        model = Refiner()
-        kind = "refiner"
+        model, kind = rep.modules["refiner"], "refiner"
     else:
-        rep = _repairer(args)
         if args.model == "completion":
             model, kind = rep.modules["completion"], "completion"
         elif args.model == "sr":
@@ -353,7 +389,7 @@ def cmd_export(args) -> int:
             sr = rep.modules.get(f"sr_x{args.scale}") if args.scale and args.scale > 1 else None
             if args.scale and args.scale > 1 and sr is None:
                 rep._runner(f"sr_x{args.scale}")
-            model, kind = Cascade(rep.modules["completion"], Refiner(), sr), "cascade"
+            model, kind = Cascade(rep.modules["completion"], rep.modules["refiner"], sr), "cascade"
         if model is None:
             raise RgbdError(f"weights {args.weights} have no completion network")
     export_onnx(kind, model, out)
@@ -429,6 +465,8 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--save-mask", help="also write the filled pixels as a PNG mask (folder mode: any value turns it on)")
         sp.add_argument("--save-preview", help="also write a preview PNG (folder mode: any value turns it on)")
         sp.add_argument("--quiet", action="store_true", help="no progress bar")
+        sp.add_argument("--workers", type=int, default=1,
+                        help="folder mode: frames processed in this many processes at once (default 1)")
         if name != "refine":
             model_opts(sp)
         else:

@@ -20,7 +20,7 @@ from torch import nn
 
 from .baselines import initial_fill, sr_base
 from .errors import RgbdError
-from .export import export_onnx
+from .export import export_onnx, input_names
 from .models import Refiner, from_rgbd, to_rgbd
 from .sampling import downsample, upsample
 
@@ -57,16 +57,22 @@ class _TorchRunner:
 
 
 class _OrtRunner:
+    """Takes the graph's inputs in export order (``export.input_names``); inputs the exporter
+    dropped because the module ignores them (``base`` of a self-filling net, ``rgb`` of a
+    depth-only one) are skipped by name."""
+
     def __init__(self, kind: str, module: nn.Module) -> None:
         import onnxruntime as ort
 
         opts = ort.SessionOptions()
         opts.log_severity_level = 3
         self.session = ort.InferenceSession(export_onnx(kind, module.cpu()), opts, providers=["CPUExecutionProvider"])
-        self.names = [i.name for i in self.session.get_inputs()]
+        self.order = input_names(kind, module)
+        self.kept = {i.name for i in self.session.get_inputs()}
 
     def __call__(self, *arrays: np.ndarray) -> np.ndarray:
-        return self.session.run(None, {n: np.ascontiguousarray(a, dtype=np.float32) for n, a in zip(self.names, arrays)})[0]
+        feeds = {n: np.ascontiguousarray(a, dtype=np.float32) for n, a in zip(self.order, arrays) if n in self.kept}
+        return self.session.run(None, feeds)[0]
 
 
 def _check_frame(rgb: np.ndarray | None, depth: np.ndarray, what: str = "depth") -> None:
@@ -120,6 +126,7 @@ class Repairer:
 
         p = Path(name_or_path)
         mods: dict[str, nn.Module] = {}
+        refiner = None
         if p.suffix == ".safetensors" or p.is_dir():
             files = sorted(p.glob("*.safetensors")) if p.is_dir() else [p]
             if not files:
@@ -133,9 +140,10 @@ class Repairer:
             ws = get_weight_set(str(name_or_path))
             for key, wf in ws.files.items():
                 mods[key] = load_module(wf.path, wf.sha256, device=device)
+            refiner = Refiner(**ws.refiner)
             label = f"{ws.name} v{ws.version}"
         sr = {int(k[4:]): m for k, m in mods.items() if k.startswith("sr_x")}
-        return cls(mods.get("completion"), sr, backend=backend, device=device, name=label)
+        return cls(mods.get("completion"), sr, refiner, backend=backend, device=device, name=label)
 
     @property
     def scales(self) -> list[int]:
@@ -149,16 +157,21 @@ class Repairer:
                 have = ", ".join(f"x{s}" for s in self.scales) or "none"
                 raise RgbdError(f"weights {self.name} have no {what} network (super-resolution scales: {have})")
             kind = "sr" if key.startswith("sr_x") else key
-            self._runners[key] = _OrtRunner(kind, module) if self.backend == "onnxruntime" else _TorchRunner(module, self.device)
+            # The refiner has no weights and runs in PyTorch under both backends: exported, its
+            # in-place accumulations into shifted slices become slice-update nodes that
+            # onnxruntime ran 20 times slower (250 ms against 12 ms, 640x480, window 5).
+            ort = self.backend == "onnxruntime" and key != "refiner"
+            self._runners[key] = _OrtRunner(kind, module) if ort else _TorchRunner(module, self.device)
         return self._runners[key]
 
     # ------------------------------------------------------------------ stages
-    def _complete(self, depth: np.ndarray, keep_measured: bool) -> tuple[np.ndarray, np.ndarray]:
+    def _complete(self, depth: np.ndarray, keep_measured: bool, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         mask = depth > 0
         if mask.all():
             return depth.copy(), np.zeros_like(mask)
-        base = initial_fill(depth)
-        pred = self._runner("completion")(_nchw(depth * mask), _nchw(mask), _nchw(base))[0, 0]
+        net = self.modules["completion"]
+        base = initial_fill(depth) if getattr(net, "needs_base", True) else depth  # else unused
+        pred = self._runner("completion")(_nchw(depth * mask), _nchw(mask), _nchw(base), _nchw(rgb))[0, 0]
         floor = 0.9 * float(depth[mask].min())  # a filled pixel is never closer than the nearest measured one * 0.9
         pred = np.maximum(pred, floor).astype(np.float32)
         out = np.where(mask, depth, pred) if keep_measured else pred
@@ -173,7 +186,7 @@ class Repairer:
         _check_frame(rgb, depth)
         self._same_size(rgb, depth)
         t = time.perf_counter()
-        out, filled = self._complete(depth, keep_measured)
+        out, filled = self._complete(depth, keep_measured, rgb)
         return RepairResult(out, rgb.copy(), filled, 1, {"complete": 1e3 * (time.perf_counter() - t)})
 
     def refine(self, rgb: np.ndarray, depth: np.ndarray, keep_measured: bool = True) -> RepairResult:
@@ -200,10 +213,10 @@ class Repairer:
         t = time.perf_counter()
         measured = depth_lr > 0
         filled_lr = np.zeros_like(measured)
-        if not measured.all():
-            depth_lr, filled_lr = self._complete(depth_lr, True)
-        t1 = time.perf_counter()
         rgb_lr = downsample(rgb_hr, scale, "nearest")
+        if not measured.all():
+            depth_lr, filled_lr = self._complete(depth_lr, True, rgb_lr)
+        t1 = time.perf_counter()
         depth, rgb_out = self._sr(rgb_lr, depth_lr, scale, rgb_hr, measured if keep_measured else None)
         return RepairResult(depth, rgb_out, _filled_hr(filled_lr, scale), scale,
                             {"complete": 1e3 * (t1 - t), "upsample": 1e3 * (time.perf_counter() - t1)})
@@ -238,7 +251,7 @@ class Repairer:
         times = {}
         t = time.perf_counter()
         mask = depth > 0
-        completed, filled = self._complete(depth, keep_measured)
+        completed, filled = self._complete(depth, keep_measured, rgb)
         times["complete"] = 1e3 * (time.perf_counter() - t)
         t = time.perf_counter()
         refined = self._refine(rgb, completed, mask if keep_measured else None)

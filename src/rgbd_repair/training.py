@@ -169,8 +169,9 @@ class _Validator:
             if self.cfg.task == "completion":
                 d_np = np.where(hidden, 0, ref).astype(np.float32)
                 mask = torch.from_numpy((~hidden).astype(np.float32))[None, None].to(device)
-                base = torch.from_numpy(initial_fill(d_np))[None, None].to(device)
-                pred = model(torch.from_numpy(d_np)[None, None].to(device), mask, base)[0, 0].cpu().numpy()
+                base = torch.from_numpy(initial_fill(d_np))[None, None].to(device) if model.needs_base else None
+                rgb_t = torch.from_numpy(rgb.astype(np.float32)).permute(2, 0, 1)[None].to(device)
+                pred = model(torch.from_numpy(d_np)[None, None].to(device), mask, base, rgb_t)[0, 0].cpu().numpy()
                 e = depth_errors(pred, ref, hidden)
                 for k in ("rmse", "mae", "rel", "delta1"):
                     out.setdefault(f"hidden_{k}", []).append(e[k])
@@ -255,7 +256,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
     train_frames, val_frames = training_frames(cfg.data)
     bank = hole_bank(cfg.data) if cfg.task == "completion" else []
     if cfg.task == "completion":
-        pairs = CompletionPairs(train_frames, HoleGenerator(bank), (cfg.crop, cfg.crop), cfg.seed)
+        pairs = CompletionPairs(train_frames, HoleGenerator(bank), (cfg.crop, cfg.crop), cfg.seed,
+                                with_base=model.needs_base)
     else:
         pairs = SRPairs(train_frames, cfg.scale, (cfg.crop, cfg.crop), seed=cfg.seed)
     validator = _Validator(cfg, val_frames, bank) if rank == 0 else None
@@ -290,7 +292,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         ids = list(range(step * cfg.batch, (step + 1) * cfg.batch))[rank::world]
         b = {k: v.to(device) for k, v in collate([pairs.sample(i) for i in ids]).items()}
         if cfg.task == "completion":
-            pred = ddp(b["depth"], b["mask"], b["base"])
+            pred = ddp(b["depth"], b["mask"], b.get("base"), b["rgb"])
             loss = completion_loss(pred, b["target"], b["mask"], cfg.w_valid, cfg.w_invalid, cfg.loss_norm)
         else:
             pred = ddp(to_rgbd(b["lr"][:, :3], b["lr"][:, 3:]), to_rgbd(b["base"][:, :3], b["base"][:, 3:]))

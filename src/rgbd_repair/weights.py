@@ -53,6 +53,7 @@ class WeightSet:
     version: str
     description: str
     files: dict[str, WeightFile]
+    refiner: dict = field(default_factory=dict)   # Refiner arguments (it has no weights)
     training: dict = field(default_factory=dict)
     metrics: dict = field(default_factory=dict)
 
@@ -70,7 +71,7 @@ def registry() -> dict[str, WeightSet]:
     for name, e in raw.items():
         files = {m: WeightFile(module=m, **f) for m, f in e["files"].items()}
         out[name] = WeightSet(name=name, version=e["version"], description=e["description"], files=files,
-                              training=e.get("training", {}), metrics=e.get("metrics", {}))
+                              refiner=e.get("refiner", {}), training=e.get("training", {}), metrics=e.get("metrics", {}))
     return out
 
 
