@@ -89,25 +89,3 @@ def random_weights(tmp_path_factory) -> Path:
     _save_random(d / "sr_x4.safetensors", "sr", {"scale": 4}, 1)
     return d
 
-
-LEAN_COMPLETION = {"encoder_channels": [8, 16, 32, 48, 48], "decoder_channels": [48, 32, 16, 8],
-                   "work_scale": 2, "initial_fill": "push_pull", "guide_rgb": True}
-
-
-@pytest.fixture(scope="session")
-def lean_weights(tmp_path_factory) -> Path:
-    """A folder with a randomly initialised network of the ``realtime`` form (half-resolution,
-    self-filling, colour-guided), its head perturbed so that the correction is not zero."""
-    from rgbd_repair.models import build_model
-    from rgbd_repair.training import TrainConfig, save_weights
-
-    d = tmp_path_factory.mktemp("lean")
-    torch.manual_seed(3)
-    model = build_model("completion", **LEAN_COMPLETION)
-    with torch.no_grad():
-        model.head.weight.normal_(0, 0.02)
-        for m in model.modules():
-            if isinstance(m, torch.nn.BatchNorm2d):
-                m.running_var.fill_(0.05)
-    save_weights(model, d / "completion.safetensors", TrainConfig(model=LEAN_COMPLETION), 0, {})
-    return d

@@ -151,7 +151,7 @@ def test_bad_inputs_give_one_line_errors(frame_files, tmp_path, random_weights):
     assert_one_line_error(rc, err, "does not exist")
     (tmp_path / "a_file").write_text("x")  # an output folder that cannot be created or written
     rc, _, err = run("refine", "--rgb", rgb, "--depth", depth, "--out", tmp_path / "a_file" / "o.png")
-    assert_one_line_error(rc, err, "a_file")
+    assert_one_line_error(rc, err, "is a file, not a folder")
     rc, _, err = run("refine", "--rgb-dir", tmp_path, "--depth-dir", tmp_path, "--out-dir", tmp_path / "a_file" / "sub")
     assert_one_line_error(rc, err, "cannot create the output folder")
     assert not (tmp_path / "o.png").exists()

@@ -89,11 +89,11 @@ def _cfg(data, out, **kw):
     return load_config(None, **base)
 
 
-@pytest.mark.parametrize("task", ["completion", "sr"])
-def test_resume_continues_exactly(tiny_dataset, tmp_path, task):
-    full = train(_cfg(tiny_dataset, tmp_path / "a", task=task), progress=False)
-    train(_cfg(tiny_dataset, tmp_path / "b", task=task, steps=2), progress=False)
-    train(_cfg(tiny_dataset, tmp_path / "b", task=task), resume=True, progress=False)
+@pytest.mark.parametrize("task,arch", [("completion", ""), ("sr", ""), ("sr", "sr_fast")])
+def test_resume_continues_exactly(tiny_dataset, tmp_path, task, arch):
+    full = train(_cfg(tiny_dataset, tmp_path / "a", task=task, arch=arch), progress=False)
+    train(_cfg(tiny_dataset, tmp_path / "b", task=task, arch=arch, steps=2), progress=False)
+    train(_cfg(tiny_dataset, tmp_path / "b", task=task, arch=arch), resume=True, progress=False)
     a = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=False)["model"]
     b = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=False)["model"]
     assert all(torch.equal(a[k], b[k]) for k in a)
@@ -102,7 +102,9 @@ def test_resume_continues_exactly(tiny_dataset, tmp_path, task):
     assert (tmp_path / "b" / "best.safetensors").exists() and (tmp_path / "b" / "config.json").exists()
     assert full, "validation metrics are returned"
     with pytest.raises(RgbdError, match="already holds a run"):
-        train(_cfg(tiny_dataset, tmp_path / "a", task=task), progress=False)
+        train(_cfg(tiny_dataset, tmp_path / "a", task=task, arch=arch), progress=False)
+    with pytest.raises(RgbdError, match="does not do completion"):
+        _cfg(tiny_dataset, tmp_path / "c", task="completion", arch="sr_fast")
 
 
 def _ddp_worker(rank, world, port, data, out):

@@ -3,12 +3,11 @@
 import numpy as np
 import pytest
 import torch
-import torch.nn.functional as F
 
 from rgbd_repair import Repairer, RgbdError
 from rgbd_repair.baselines import initial_fill
 from rgbd_repair.export import Cascade, export_onnx
-from rgbd_repair.models import CompletionNet, Refiner, SuperResolutionNet, count_parameters, push_pull_fill, to_rgbd
+from rgbd_repair.models import CompletionNet, Refiner, SuperResolutionNet, count_parameters, to_rgbd
 from rgbd_repair.sampling import upsample_torch
 
 
@@ -161,29 +160,20 @@ def test_onnxruntime_backend_matches_torch(random_weights, small_frame):
     assert np.abs(a.depth - b.depth).max() < 1e-4
 
 
-@pytest.mark.parametrize("hw", [(1, 1), (3, 5), (37, 53), (479, 641)])
-def test_half_resolution_colour_guided_form_any_size(hw):
-    from .conftest import LEAN_COMPLETION
-
-    net = CompletionNet(**LEAN_COMPLETION).eval()
-    assert not net.needs_base
-    d = torch.rand(1, 1, *hw) * 3 + 0.5
-    m = (torch.rand(1, 1, *hw) > 0.3).float()
-    m.view(-1)[0] = 1
-    rgb = torch.rand(1, 3, *hw) * 255
-    with torch.no_grad():
-        y = net(d * m, m, None, rgb)
-        # untrained (head at zero) it returns its push-pull fill of the every-second-pixel grid
-        # (padded to a multiple of 32 as inside), interpolated back
-        dl, ml = d[..., ::2, ::2] * m[..., ::2, ::2], m[..., ::2, ::2]
-        h, w = dl.shape[-2:]
-        pad = (0, (-w) % 32, 0, (-h) % 32)
-        fill = push_pull_fill(F.pad(dl, pad), F.pad(ml, pad))[..., :h, :w]
-        start = upsample_torch(fill, 2)[..., : hw[0], : hw[1]]
-    assert y.shape == (1, 1, *hw) and torch.isfinite(y).all()
-    assert torch.allclose(y, start, atol=1e-5)
-    with pytest.raises(ValueError, match="pass rgb"):
-        net(d * m, m)
+@pytest.mark.parametrize("hw", [(1, 1), (3, 5), (37, 53), (72, 96)])
+def test_completion_on_a_coarser_grid_keeps_measured_pixels(random_weights, small_frame, hw):
+    rgb, depth = small_frame.rgb[: hw[0], : hw[1]].copy(), small_frame.depth_raw[: hw[0], : hw[1]].copy()
+    depth.flat[0] = 1.5  # at least one measured pixel
+    full = Repairer.from_pretrained(random_weights)
+    coarse = Repairer.from_pretrained(random_weights)
+    coarse.completion_scale = 4
+    for rep in (full, coarse):
+        out = rep.repair(rgb, depth)
+        m = depth > 0
+        assert out.depth.shape == depth.shape and np.isfinite(out.depth).all() and (out.depth > 0).all()
+        assert np.array_equal(out.depth[m], depth[m])
+    with pytest.raises(RgbdError, match="completion_scale"):
+        Repairer(completion_scale=3)
 
 
 def test_sr_up_channels_must_fit_the_pixel_shuffle():
@@ -192,28 +182,46 @@ def test_sr_up_channels_must_fit_the_pixel_shuffle():
         SuperResolutionNet(4, up_channels=24)
 
 
-def test_lean_network_under_both_backends(lean_weights, small_frame):
-    # its ONNX graph has no 'base' input (it fills by itself); the runner feeds inputs by name
-    a = Repairer.from_pretrained(lean_weights).repair(small_frame.rgb, small_frame.depth_raw)
-    b = Repairer.from_pretrained(lean_weights, backend="onnxruntime").repair(small_frame.rgb, small_frame.depth_raw)
-    mask = small_frame.depth_raw > 0
-    assert np.array_equal(a.depth[mask], small_frame.depth_raw[mask])
-    assert np.abs(a.depth - b.depth).max() < 1e-4
-
-
-@pytest.mark.parametrize("weights", ["random_weights", "lean_weights"])
-def test_determinism_bit_identical_runs_and_backends_within_tolerance(weights, request, small_frame):
+@pytest.mark.parametrize("completion_scale", [1, 4])
+def test_determinism_bit_identical_runs_and_backends_within_tolerance(completion_scale, random_weights, small_frame):
     """Same input, weights and thread count: bit-identical output, from one Repairer called twice
     and from two Repairers. torch against onnxruntime: within 1e-4 m (different kernels sum
     in different orders; measured differences are about 1e-6 m)."""
-    w = request.getfixturevalue(weights)
     rgb, depth = small_frame.rgb, small_frame.depth_raw
-    rep = Repairer.from_pretrained(w)
-    first = rep.repair(rgb, depth, scale=4 if weights == "random_weights" else 1)
-    again = rep.repair(rgb, depth, scale=first.scale)
-    other = Repairer.from_pretrained(w).repair(rgb, depth, scale=first.scale)
+
+    def load(backend="torch"):
+        rep = Repairer.from_pretrained(random_weights, backend=backend)
+        rep.completion_scale = completion_scale
+        return rep
+
+    rep = load()
+    first = rep.repair(rgb, depth, scale=4)
+    again = rep.repair(rgb, depth, scale=4)
+    other = load().repair(rgb, depth, scale=4)
     assert np.array_equal(first.depth, again.depth) and np.array_equal(first.depth, other.depth)
     assert np.array_equal(first.rgb, other.rgb) and np.array_equal(first.filled, other.filled)
-    ort = Repairer.from_pretrained(w, backend="onnxruntime").repair(rgb, depth, scale=first.scale)
+    ort = load("onnxruntime").repair(rgb, depth, scale=4)
     assert np.abs(ort.depth - first.depth).max() < 1e-4
     assert np.array_equal(ort.filled, first.filled)
+
+
+@pytest.mark.parametrize("scale", [2, 4])
+def test_fast_guided_sr_starts_at_its_base_and_exports(scale):
+    from rgbd_repair.models import FastGuidedSR
+
+    net = FastGuidedSR(scale, channels=8, layers=3).eval()
+    x = torch.rand(1, 4, 7, 9)
+    base = torch.rand(1, 4, 7 * scale, 9 * scale)
+    with torch.no_grad():
+        assert torch.equal(net(x, base), base)  # untrained: the joint bilateral start, unchanged
+        assert torch.allclose(net(x), upsample_torch(x, scale, "bilinear"))
+        for p in net.parameters():
+            p.normal_(0, 0.1)
+        y = net(x, base)
+    assert y.shape == base.shape and torch.equal(y[:, :3], base[:, :3]) and not torch.equal(y, base)
+    sess = _ort(export_onnx("sr", net))
+    for h, w in ((5, 6), (11, 13)):
+        x, base = torch.rand(1, 4, h, w), torch.rand(1, 4, h * scale, w * scale)
+        out = sess.run(None, {"rgbd": x.numpy(), "base": base.numpy()})[0]
+        with torch.no_grad():
+            assert np.abs(out - net(x, base).numpy()).max() < 1e-5

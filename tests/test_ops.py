@@ -214,3 +214,37 @@ def test_operator_modules_at_odd_sizes(hw):
     masks = depth_adaptive_masks(torch.rand(2, 1, *hw))
     assert DepthAdaptiveConv2d(3, 4)(x, masks).shape == (2, 4, *hw)
     assert JointBilateralFilter()(torch.rand(2, 1, *hw) + 1, torch.rand(2, 3, *hw)).shape == (2, 1, *hw)
+
+
+def _jbu_reference(rgb_hr, depth_lr, s, radius=2, ss=0.5, sr=50.0):
+    """Joint bilateral upsampling written pixel by pixel from its formula."""
+    h, w = depth_lr.shape
+    out = np.zeros((h * s, w * s))
+    rgb = rgb_hr.astype(np.float64)
+    for Y in range(h * s):
+        for X in range(w * s):
+            num = den = 0.0
+            for dy in range(-radius + 1, radius + 1):
+                for dx in range(-radius + 1, radius + 1):
+                    qy, qx = min(max(Y // s + dy, 0), h - 1), min(max(X // s + dx, 0), w - 1)
+                    if depth_lr[qy, qx] <= 0:
+                        continue
+                    c = rgb[min(qy * s, h * s - 1), min(qx * s, w * s - 1)] - rgb[Y, X]
+                    wgt = np.exp(-((qy - Y / s) ** 2 + (qx - X / s) ** 2) / (2 * ss**2) - (c @ c) / (2 * sr**2))
+                    num += wgt * depth_lr[qy, qx]
+                    den += wgt
+            out[Y, X] = num / den if den > 1e-12 else depth_lr[min((Y + s // 2) // s, h - 1), min((X + s // 2) // s, w - 1)]
+    return out
+
+
+@pytest.mark.parametrize("scale,hw", [(2, (5, 7)), (4, (3, 4)), (2, (1, 1))])
+def test_joint_bilateral_upsample_matches_formula(scale, hw):
+    from rgbd_repair.baselines import joint_bilateral_upsample
+
+    rng = np.random.default_rng(scale)
+    d = rng.uniform(0.5, 4.0, hw).astype(np.float32)
+    d[rng.random(hw) < 0.2] = 0
+    rgb = rng.integers(0, 256, (hw[0] * scale, hw[1] * scale, 3)).astype(np.uint8)
+    out = joint_bilateral_upsample(rgb, d, scale)
+    assert out.shape == (hw[0] * scale, hw[1] * scale)
+    np.testing.assert_allclose(out, _jbu_reference(rgb, d, scale), rtol=1e-5, atol=1e-5)

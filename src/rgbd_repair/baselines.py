@@ -14,12 +14,15 @@ guided-filter upsampling (He et al. 2010).
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 import scipy.ndimage as ndi
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 import torch
+import torch.nn.functional as F
 
 from .sampling import upsample, upsample_torch
 
@@ -200,36 +203,54 @@ def _interp(mode: str):
 
 def joint_bilateral_upsample(rgb_hr: np.ndarray, depth_lr: np.ndarray, scale: int, radius: int = 2,
                              sigma_space: float = 0.5, sigma_range: float = 50.0) -> np.ndarray:
-    """Joint bilateral upsampling (Kopf et al. 2007): each output pixel averages the
-    low-resolution samples within ``radius`` low-resolution pixels, weighted by spatial
-    distance (in low-resolution pixels) and by the high-resolution colour difference between
-    the pixel and the sample's position. Missing samples get weight 0. The defaults were tuned
-    on NYU-v2 train frames at x4 (sigma_space 0.5, sigma_range 50: 4.84 cm against bilinear's
-    5.85 cm; sigma_space 1 and 2 were worse than bilinear)."""
-    H, W = depth_lr.shape[0] * scale, depth_lr.shape[1] * scale
-    rgb = torch.from_numpy(rgb_hr[:H, :W].astype(np.float32)).permute(2, 0, 1)
-    dl = torch.from_numpy(depth_lr.astype(np.float32))
-    h, w = dl.shape
-    ys = torch.arange(H, dtype=torch.float32) / scale
-    xs = torch.arange(W, dtype=torch.float32) / scale
-    y0, x0 = torch.floor(ys).long(), torch.floor(xs).long()
-    num = torch.zeros(H, W)
-    den = torch.zeros(H, W)
-    for dy in range(-radius + 1, radius + 1):
-        qy = (y0 + dy).clamp(0, h - 1)
-        wy = torch.exp(-((qy.float() - ys) ** 2) / (2 * sigma_space**2))
-        for dx in range(-radius + 1, radius + 1):
-            qx = (x0 + dx).clamp(0, w - 1)
-            wx = torch.exp(-((qx.float() - xs) ** 2) / (2 * sigma_space**2))
-            dq = dl[qy][:, qx]
-            cq = rgb[:, (qy * scale).clamp(max=H - 1)][:, :, (qx * scale).clamp(max=W - 1)]
-            diff = ((cq - rgb) ** 2).sum(0)
-            wgt = wy[:, None] * wx[None, :] * torch.exp(-diff / (2 * sigma_range**2)) * (dq > 0)
-            num += wgt * dq
-            den += wgt
-    out = torch.where(den > 1e-12, num / den.clamp_min(1e-12), torch.zeros_like(num))
-    base = upsample_torch(dl[None, None], scale, "nearest")[0, 0]
-    return torch.where(den > 1e-12, out, base).numpy().astype(np.float32)
+    """Joint bilateral upsampling (Kopf et al. 2007): each output pixel ``Y`` averages the
+    low-resolution samples ``q = floor(Y / s) + d`` for ``d`` in ``-radius+1 .. radius`` (per
+    axis, clamped to the frame), weighted by ``exp(-|q - Y/s|^2 / (2 sigma_space^2))`` (distance
+    in low-resolution pixels) and by ``exp(-||I(Y) - I(q*s)||^2 / (2 sigma_range^2))``, the
+    high-resolution colour difference between the pixel and the sample's position. Missing
+    samples get weight 0; a pixel without any falls back to its nearest sample. The defaults were
+    tuned on NYU-v2 train frames at x4 (sigma_space 0.5, sigma_range 50: 4.84 cm against
+    bilinear's 5.85 cm; sigma_space 1 and 2 were worse than bilinear).
+
+    Computed with shifted slices rather than gathers: the sample ``floor(Y/s) + d`` of every
+    pixel is the nearest-floor up-sampled frame shifted by ``d * s`` pixels (edge-replicated), so
+    each tap is a handful of whole-frame operations (measured 640x480 x2: 25 ms, against 160 ms
+    for indexed gathers)."""
+    h, w = depth_lr.shape
+    H, W = h * scale, w * scale
+    dl = torch.from_numpy(np.ascontiguousarray(depth_lr, dtype=np.float32))[None, None]
+    rgb = torch.from_numpy(rgb_hr[:H, :W].astype(np.float32)).permute(2, 0, 1)[None]
+    lo, hi = radius - 1, radius  # taps d = -lo .. hi
+
+    def floor_up(x: torch.Tensor) -> torch.Tensor:  # value of sample floor(Y/s), padded for the shifts
+        up = x.repeat_interleave(scale, dim=2).repeat_interleave(scale, dim=3)
+        return F.pad(up, (lo * scale, hi * scale, lo * scale, hi * scale), mode="replicate")
+
+    dq_all = floor_up(dl)
+    cq_all = floor_up(rgb[:, :, ::scale, ::scale].contiguous()) * (1.0 / (math.sqrt(2.0) * sigma_range))
+    g = rgb * (1.0 / (math.sqrt(2.0) * sigma_range))
+
+    def space(n: int, m: int, d: int) -> torch.Tensor:  # exp(-|q - Y/s|^2 / 2 sigma^2), q clamped
+        pos = torch.arange(n * scale, dtype=torch.float32) / scale
+        q = (torch.floor(pos) + d).clamp(0, m - 1)
+        return torch.exp(-((q - pos) ** 2) / (2 * sigma_space**2))
+
+    num = torch.zeros(1, 1, H, W)
+    den = torch.zeros(1, 1, H, W)
+    for dy in range(-lo, hi + 1):
+        wy = space(h, h, dy).view(1, 1, H, 1)
+        ys = slice((dy + lo) * scale, (dy + lo) * scale + H)
+        for dx in range(-lo, hi + 1):
+            wx = space(w, w, dx).view(1, 1, 1, W)
+            xs = slice((dx + lo) * scale, (dx + lo) * scale + W)
+            dq = dq_all[:, :, ys, xs]
+            wgt = (cq_all[:, :, ys, xs] - g).square_().sum(1, keepdim=True).clamp_max_(60.0).neg_().exp_()
+            wgt = wgt.mul_(wy * wx).mul_(dq > 0)
+            num.addcmul_(wgt, dq)
+            den.add_(wgt)
+    ok = den > 1e-12
+    out = torch.where(ok, num / den.clamp_min(1e-12), upsample_torch(dl, scale, "nearest"))
+    return out[0, 0].numpy().astype(np.float32)
 
 
 def _box(a: np.ndarray, r: int) -> np.ndarray:
@@ -254,13 +275,15 @@ def guided_filter_upsample(rgb_hr: np.ndarray, depth_lr: np.ndarray, scale: int,
 
 
 def sr_base(rgb_lr: np.ndarray, depth_lr: np.ndarray, scale: int, rgb_hr: np.ndarray | None = None) -> np.ndarray:
-    """The estimate the super-resolution network corrects, HxWx4 (colour 0..255, depth metres):
-    colour interpolated bilinearly, depth by joint bilateral upsampling guided by ``rgb_hr``
-    when it is known, else bilinearly."""
-    colour = upsample(rgb_lr.astype(np.float32), scale, "bilinear")
+    """The estimate the super-resolution network corrects, HxWx4 (colour 0..255, depth metres).
+    With the full-resolution colour ``rgb_hr`` known (guided up-sampling): that colour, and depth
+    by joint bilateral upsampling guided by it. Without: both interpolated bilinearly."""
     if rgb_hr is not None:
+        H, W = depth_lr.shape[0] * scale, depth_lr.shape[1] * scale
+        colour = rgb_hr[:H, :W].astype(np.float32)
         depth = joint_bilateral_upsample(rgb_hr, depth_lr, scale)
     else:
+        colour = upsample(rgb_lr.astype(np.float32), scale, "bilinear")
         depth = np.maximum(upsample(depth_lr, scale, "bilinear"), 0)
     return np.concatenate([colour, depth[:, :, None]], 2).astype(np.float32)
 

@@ -53,7 +53,7 @@ def time_call(fn, warmup: int = 3, runs: int = 15) -> float:
 
 def run_bench(weights: str = "default", size: tuple[int, int] = (640, 480), backend: str = "torch",
               runs: int = 15) -> dict:
-    from .models import Refiner, to_rgbd
+    from .models import to_rgbd
     from .repairer import Repairer
     from .synthetic import demo_frame
 
@@ -63,10 +63,12 @@ def run_bench(weights: str = "default", size: tuple[int, int] = (640, 480), back
     frame = demo_frame(w, h)
     rows = []
     d = torch.from_numpy(frame.depth_raw)[None, None]
-    m = (d > 0).float()
     rgb = torch.from_numpy(frame.rgb.astype(np.float32)).permute(2, 0, 1)[None]
-    mods = [("complete", rep.modules["completion"], (d, m, d, rgb), lambda: rep.complete(frame.rgb, frame.depth_raw)),
-            ("refine", Refiner(), (d, rgb), lambda: rep.refine(frame.rgb, frame.depth_raw))]
+    cs = rep.completion_scale  # the network's arithmetic is counted on the grid it runs on
+    dc = d[..., ::cs, ::cs].contiguous()
+    mc = (dc > 0).float()
+    mods = [("complete", rep.modules["completion"], (dc, mc, dc), lambda: rep.complete(frame.rgb, frame.depth_raw)),
+            ("refine", rep.modules["refiner"], (d, rgb), lambda: rep.refine(frame.rgb, frame.depth_raw))]
     for s in rep.scales:
         lr_rgb, lr_d = frame.rgb[::s, ::s], frame.depth_raw[::s, ::s]
         x = to_rgbd(torch.from_numpy(lr_rgb.astype(np.float32)).permute(2, 0, 1)[None],
@@ -82,12 +84,14 @@ def run_bench(weights: str = "default", size: tuple[int, int] = (640, 480), back
                      "gflop_per_s": gflop / (ms / 1e3) if np.isfinite(gflop) else float("nan"),
                      "floor_ms": floor_ms, "ratio_to_floor": ms / floor_ms if np.isfinite(floor_ms) else float("nan")})
     return {"size": f"{w}x{h}", "backend": backend, "weights": rep.name, "threads": torch.get_num_threads(),
+            "completion_scale": cs, "refiner_window": rep.modules["refiner"].config["window"],
             "peak_gflop_per_s": peak, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
             "rows": rows}
 
 
 def format_table(res: dict) -> str:
-    lines = [f"rgbd-repair bench: {res['size']}, backend {res['backend']}, weights {res['weights']}, "
+    lines = [f"rgbd-repair bench: {res['size']}, backend {res['backend']}, weights {res['weights']} "
+             f"(completion on 1/{res['completion_scale']} grid, refiner window {res['refiner_window']}), "
              f"{res['threads']} threads, matmul peak {res['peak_gflop_per_s']:.1f} GFLOP/s, peak RSS {res['peak_rss_mb']:.0f} MB",
              "", "| module | median ms | fps | GFLOP | GFLOP/s | floor ms | x floor |", "|---|---|---|---|---|---|---|"]
     for r in res["rows"]:

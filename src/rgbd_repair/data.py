@@ -79,7 +79,6 @@ class CompletionPairs:
     holes: HoleGenerator
     crop: tuple[int, int] | None = (256, 256)
     seed: int = 0
-    with_base: bool = True          # False: no ``base`` (a network that fills by itself)
 
     def __post_init__(self) -> None:
         _require_train(self.frames)
@@ -94,15 +93,13 @@ class CompletionPairs:
             hidden[hidden.shape[0] // 2, hidden.shape[1] // 2] = False
         mask = (~hidden).astype(np.float32)
         depth = (ref * mask).astype(np.float32)
-        out = {
+        return {
             "depth": torch.from_numpy(depth)[None],
+            "base": torch.from_numpy(initial_fill(depth))[None],
             "mask": torch.from_numpy(mask)[None],
             "target": torch.from_numpy(ref)[None],
             "rgb": torch.from_numpy(rgb.astype(np.float32)).permute(2, 0, 1),
         }
-        if self.with_base:
-            out["base"] = torch.from_numpy(initial_fill(depth))[None]
-        return out
 
 
 @dataclass

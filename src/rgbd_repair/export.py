@@ -3,9 +3,7 @@
 Graphs (inputs -> outputs, batch 1 or more, any H and W):
 
 * ``completion``: ``depth`` (B,1,H,W) metres, ``mask`` (B,1,H,W), ``base`` (B,1,H,W) the
-  initial fill (``baselines.initial_fill``), ``rgb`` (B,3,H,W) 0..255 -> ``depth``; a network
-  that ignores an input (``base`` with ``initial_fill="push_pull"``, ``rgb`` without
-  ``guide_rgb``) has a graph without it
+  initial fill (``baselines.initial_fill``) -> ``depth``
 * ``refiner``: ``depth`` (B,1,H,W) metres, ``rgb`` (B,3,H,W) 0..255 -> ``depth``
 * ``sr``: ``rgbd`` (B,4,h,w) normalised, ``base`` (B,4,s*h,s*w) the estimate it corrects
   (``baselines.sr_base``) -> ``rgbd`` (B,4,s*h,s*w)
@@ -28,7 +26,7 @@ from torch import Tensor, nn
 
 from .models import to_rgbd
 
-__all__ = ["Cascade", "export_onnx", "input_names", "OPSET"]
+__all__ = ["Cascade", "export_onnx", "OPSET"]
 
 OPSET = 17
 
@@ -42,7 +40,7 @@ class Cascade(nn.Module):
 
     def forward(self, depth: Tensor, rgb: Tensor, base: Tensor):
         mask = (depth > 0).to(depth.dtype)
-        filled = self.completion(depth, mask, base, rgb)
+        filled = self.completion(depth, mask, base)
         filled = torch.where(mask > 0, depth, filled.clamp_min(1e-3))
         refined = self.refiner(filled, rgb)
         refined = torch.where(mask > 0, depth, refined)
@@ -57,7 +55,7 @@ def _example(kind: str, model: nn.Module) -> tuple[tuple[Tensor, ...], list[str]
     m = (torch.rand(1, 1, h, w) > 0.3).float()
     rgb = torch.rand(1, 3, h, w) * 255
     if kind == "completion":
-        return (d * m, m, d, rgb), ["depth", "mask", "base", "rgb"], ["depth_out"]
+        return (d * m, m, d), ["depth", "mask", "base"], ["depth_out"]
     if kind == "refiner":
         return (d, rgb), ["depth", "rgb"], ["depth_out"]
     if kind == "sr":
@@ -67,11 +65,6 @@ def _example(kind: str, model: nn.Module) -> tuple[tuple[Tensor, ...], list[str]
         outs = ["depth_out"] + (["rgbd_out"] if getattr(model, "sr", None) is not None else [])
         return (d * m, rgb, d), ["depth", "rgb", "base"], outs
     raise ValueError(f"unknown graph kind {kind!r}")
-
-
-def input_names(kind: str, model: nn.Module) -> list[str]:
-    """The graph's input names in the order its module takes them."""
-    return _example(kind, model)[1]
 
 
 def export_onnx(kind: str, model: nn.Module, path: str | os.PathLike | None = None) -> bytes:

@@ -384,6 +384,8 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file and a rename."""
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
+    if folder.exists() and not folder.is_dir():
+        raise RgbdError(f"{path}: {folder} is a file, not a folder; choose another output path")
     if not folder.is_dir():
         raise RgbdError(f"{path}: the output folder {folder} does not exist; create it first")
     try:

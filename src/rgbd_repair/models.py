@@ -21,7 +21,8 @@ from .ops import (DEFAULT_DEPTH_THRESHOLD, DepthAdaptiveConv2d, JointBilateralFi
                   depth_adaptive_masks)
 from .sampling import upsample_torch
 
-__all__ = ["DEPTH_SCALE_M", "push_pull_fill", "CompletionNet", "Refiner", "SuperResolutionNet", "to_rgbd", "from_rgbd",
+__all__ = ["DEPTH_SCALE_M", "push_pull_fill", "CompletionNet", "Refiner", "SuperResolutionNet", "FastGuidedSR",
+           "to_rgbd", "from_rgbd",
            "build_model", "count_parameters"]
 
 DEPTH_SCALE_M = 10.0
@@ -97,31 +98,17 @@ class CompletionNet(nn.Module):
     we measured); without ``base`` the parameter-free :func:`push_pull_fill` is used, so the
     graph also runs alone. ``residual=False`` is the paper's form (``base`` is then ignored).
     Measurements behind this: docs/METHOD.md.
-
-    Two options serve the ``realtime`` weights (docs/MODEL_CARD.md): ``initial_fill="push_pull"``
-    computes the initial fill inside (:func:`push_pull_fill`, about 1 ms against Telea's 40 ms
-    at 640x480) and ignores ``base``; ``work_scale=2`` runs the UNet on every second pixel of
-    each axis and interpolates its output bilinearly back to the input size (a quarter of the
-    arithmetic; the refiner then restores colour edges at full resolution); ``guide_rgb=True``
-    gives AConv1 the colour image too (``forward(depth, mask, base, rgb)``, rgb on 0..255).
     """
 
     def __init__(self, encoder_channels=(16, 32, 64, 128, 128), encoder_kernels=(7, 5, 3, 3, 3),
-                 decoder_channels=(128, 64, 64, 16), residual: bool = True, work_scale: int = 1,
-                 initial_fill: str = "telea", guide_rgb: bool = False) -> None:
+                 decoder_channels=(128, 64, 64, 16), residual: bool = True) -> None:
         super().__init__()
         assert len(encoder_channels) == len(encoder_kernels) == len(decoder_channels) + 1
-        if initial_fill not in ("telea", "push_pull"):
-            raise ValueError(f"initial_fill must be 'telea' or 'push_pull', got {initial_fill!r}")
-        if work_scale not in (1, 2, 4):
-            raise ValueError(f"work_scale must be 1, 2 or 4, got {work_scale}")
         self.config = dict(encoder_channels=list(encoder_channels), encoder_kernels=list(encoder_kernels),
-                           decoder_channels=list(decoder_channels), residual=residual, work_scale=work_scale,
-                           initial_fill=initial_fill, guide_rgb=guide_rgb)
-        self.residual, self.work_scale, self.initial_fill = residual, work_scale, initial_fill
-        self.guide_rgb = guide_rgb
+                           decoder_channels=list(decoder_channels), residual=residual)
+        self.residual = residual
         self.multiple = 2 ** len(encoder_channels)
-        cins = [1 + int(residual) + 3 * int(guide_rgb), *encoder_channels[:-1]]
+        cins = [1 + int(residual), *encoder_channels[:-1]]
         self.encoder = nn.ModuleList(_EncoderStage(ci, co, k) for ci, co, k in zip(cins, encoder_channels, encoder_kernels))
         dec = []
         cin = encoder_channels[-1]
@@ -134,28 +121,7 @@ class CompletionNet(nn.Module):
         if residual:
             nn.init.zeros_(self.head.weight)
 
-    @property
-    def needs_base(self) -> bool:
-        """Whether ``forward`` uses a caller's Telea fill (else ``base`` is ignored)."""
-        return self.residual and self.initial_fill == "telea"
-
-    def forward(self, depth: Tensor, mask: Tensor, base: Tensor | None = None, rgb: Tensor | None = None) -> Tensor:
-        if not self.needs_base:
-            base = None
-        if not self.guide_rgb:
-            rgb = None
-        elif rgb is None:
-            raise ValueError("this CompletionNet is colour-guided (guide_rgb=True): pass rgb (B,3,H,W) on 0..255")
-        s = self.work_scale
-        if s == 1:
-            return self._forward(depth, mask, base, rgb)
-        # complete on the grid of every s-th pixel (sampling.py's convention), interpolate back
-        h, w = depth.shape[-2:]
-        sub = (..., slice(None, None, s), slice(None, None, s))
-        y = self._forward(depth[sub], mask[sub], None if base is None else base[sub], None if rgb is None else rgb[sub])
-        return upsample_torch(y, s, "bilinear")[..., :h, :w]
-
-    def _forward(self, depth: Tensor, mask: Tensor, base: Tensor | None, rgb: Tensor | None) -> Tensor:
+    def forward(self, depth: Tensor, mask: Tensor, base: Tensor | None = None) -> Tensor:
         h, w = depth.shape[-2:]
         ph, pw = (-h) % self.multiple, (-w) % self.multiple
         mask = mask.to(depth.dtype)
@@ -168,8 +134,6 @@ class CompletionNet(nn.Module):
         x, m = x0, m0
         if self.residual:  # the encoder sees the raw depth (masked) and the fill (valid everywhere)
             x, m = _concat(x0, m0, coarse, torch.ones_like(m0))
-        if rgb is not None:  # and the colour, valid everywhere
-            x, m = _concat(x, m, F.pad(rgb.to(depth.dtype) / 255.0, (0, pw, 0, ph)), torch.ones_like(m0))
         for stage in self.encoder:
             feats.append((x, m))
             x, m = stage(x, m)
@@ -225,7 +189,7 @@ class SuperResolutionNet(nn.Module):
     Up-sampling: 3x3 convolution to ``max(128, 8 * scale^2)`` channels (128 as in the paper at
     x2 and x4; more at x8 so that 8 channels remain after the shuffle), pixel shuffle, 1x1
     convolution to 4 channels, tanh. ``up_channels`` overrides that width (a multiple of
-    ``scale^2``; the lean ``realtime`` x2 network uses 32).
+    ``scale^2``).
 
     ``residual=True`` (our default, a deviation from the paper) adds the tanh output to a
     high-resolution estimate ``base`` (B, 4, s*h, s*w) in the same normalised form, so the network
@@ -273,11 +237,56 @@ class SuperResolutionNet(nn.Module):
         return y
 
 
-_ARCHS = {"completion": CompletionNet, "sr": SuperResolutionNet, "refiner": Refiner}
+class FastGuidedSR(nn.Module):
+    """Lean guided super-resolution by ``scale`` for the ``realtime`` weights (not in the paper).
+
+    ``forward(rgbd, base) -> rgbd`` with the interface of :class:`SuperResolutionNet`:
+    ``rgbd`` (B,4,h,w) normalised, ``base`` (B,4,s*h,s*w) normalised (colour: the
+    full-resolution image where known; depth: joint bilateral upsampling, see
+    :func:`rgbd_repair.baselines.sr_base`). The network sees the full-resolution colour, the
+    joint bilateral depth and the bilinear depth, rearranged onto the low-resolution grid
+    (pixel unshuffle, so that every convolution runs on h*w positions) beside the
+    low-resolution depth; ``layers`` 3x3 convolutions of ``channels`` channels with LeakyReLU
+    predict a depth correction for each of the s*s sub-pixels (pixel shuffle), added to the
+    joint bilateral depth. The last layer starts at zero, so the untrained network returns
+    ``base``; the colour is returned as ``base``'s.
+    """
+
+    def __init__(self, scale: int = 2, channels: int = 32, layers: int = 4) -> None:
+        super().__init__()
+        if scale not in (2, 4, 8):
+            raise ValueError(f"scale must be 2, 4 or 8, got {scale}")
+        self.scale = scale
+        self.config = dict(scale=scale, channels=channels, layers=layers)
+        cin = 5 * scale * scale + 1
+        convs = []
+        for _ in range(layers - 1):
+            convs.append(nn.Conv2d(cin, channels, 3, padding=1))
+            cin = channels
+        self.body = nn.ModuleList(convs)
+        self.out = nn.Conv2d(cin, scale * scale, 3, padding=1)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+        self.unshuffle, self.shuffle = nn.PixelUnshuffle(scale), nn.PixelShuffle(scale)
+
+    def forward(self, rgbd: Tensor, base: Tensor | None = None) -> Tensor:
+        s = self.scale
+        bilinear = upsample_torch(rgbd, s, "bilinear")
+        if base is None:
+            base = bilinear
+        hr = torch.cat([base[:, 3:4], bilinear[:, 3:4], base[:, :3]], 1)
+        x = torch.cat([self.unshuffle(hr), rgbd[:, 3:4]], 1)
+        for conv in self.body:
+            x = F.leaky_relu(conv(x), _SLOPE)
+        depth = base[:, 3:4] + self.shuffle(self.out(x))
+        return torch.cat([base[:, :3], depth], 1)
+
+
+_ARCHS = {"completion": CompletionNet, "sr": SuperResolutionNet, "sr_fast": FastGuidedSR, "refiner": Refiner}
 
 
 def build_model(arch: str, **kwargs) -> nn.Module:
-    """Build a model by architecture name (``completion``, ``sr``, ``refiner``) and arguments."""
+    """Build a model by architecture name (``completion``, ``sr``, ``sr_fast``, ``refiner``) and arguments."""
     if arch not in _ARCHS:
         raise ValueError(f"unknown architecture {arch!r}; one of {sorted(_ARCHS)}")
     return _ARCHS[arch](**kwargs)

@@ -227,7 +227,10 @@ def joint_bilateral_filter(depth: Tensor, rgb: Tensor, window: int = 9, sigma_sp
             continue
         here = (..., slice(ya, yb), slice(xa, xb))
         there = (..., slice(ya + dy, yb + dy), slice(xa + dx, xb + dx))
-        wgt = (g[here] - g[there]).square_().sum(dim=1, keepdim=True).neg_().exp_()
+        # the exponent is capped at -60: exp(-60) ~ 1e-26 is zero against the centre's weight 1,
+        # while the denormal floats below ~1e-38 that real colour differences would produce run
+        # ten times slower on x86 (measured: 88 ms against 35 ms on a TUM frame)
+        wgt = (g[here] - g[there]).square_().sum(dim=1, keepdim=True).clamp_max_(60.0).neg_().exp_()
         gs = math.exp(-(dy * dy + dx * dx) / (2.0 * sigma_space**2))
         acc[here].addcmul_(wgt, src[there], value=gs)
         acc[there].addcmul_(wgt, src[here], value=gs)

@@ -20,7 +20,7 @@ from torch import nn
 
 from .baselines import initial_fill, sr_base
 from .errors import RgbdError
-from .export import export_onnx, input_names
+from .export import export_onnx
 from .models import Refiner, from_rgbd, to_rgbd
 from .sampling import downsample, upsample
 
@@ -57,22 +57,16 @@ class _TorchRunner:
 
 
 class _OrtRunner:
-    """Takes the graph's inputs in export order (``export.input_names``); inputs the exporter
-    dropped because the module ignores them (``base`` of a self-filling net, ``rgb`` of a
-    depth-only one) are skipped by name."""
-
     def __init__(self, kind: str, module: nn.Module) -> None:
         import onnxruntime as ort
 
         opts = ort.SessionOptions()
         opts.log_severity_level = 3
         self.session = ort.InferenceSession(export_onnx(kind, module.cpu()), opts, providers=["CPUExecutionProvider"])
-        self.order = input_names(kind, module)
-        self.kept = {i.name for i in self.session.get_inputs()}
+        self.names = [i.name for i in self.session.get_inputs()]
 
     def __call__(self, *arrays: np.ndarray) -> np.ndarray:
-        feeds = {n: np.ascontiguousarray(a, dtype=np.float32) for n, a in zip(self.order, arrays) if n in self.kept}
-        return self.session.run(None, feeds)[0]
+        return self.session.run(None, {n: np.ascontiguousarray(a, dtype=np.float32) for n, a in zip(self.names, arrays)})[0]
 
 
 def _check_frame(rgb: np.ndarray | None, depth: np.ndarray, what: str = "depth") -> None:
@@ -103,13 +97,23 @@ def _nchw(a: np.ndarray) -> np.ndarray:
 
 
 class Repairer:
-    """Runs the three modules on NumPy frames with the torch or onnxruntime backend."""
+    """Runs the three modules on NumPy frames with the torch or onnxruntime backend.
+
+    ``completion_scale`` s > 1 (the ``realtime`` weights use 4) runs the completion network on
+    every s-th pixel of each axis (the sampling grid of :mod:`rgbd_repair.sampling`) with its
+    initial fill computed there too, and interpolates the estimate bilinearly back to full size:
+    s*s times less arithmetic. Measured pixels are still kept at full resolution, and the
+    refiner then restores colour edges in the filled regions. A weight set's registry entry
+    carries this setting and the refiner's (``settings``, ``refiner``)."""
 
     def __init__(self, completion: nn.Module | None = None, sr: dict[int, nn.Module] | None = None,
                  refiner: nn.Module | None = None, backend: str = "torch", device: str = "cpu",
-                 name: str = "custom") -> None:
+                 name: str = "custom", completion_scale: int = 1) -> None:
         if backend not in ("torch", "onnxruntime"):
             raise RgbdError(f"unknown backend {backend!r}; use torch or onnxruntime")
+        if completion_scale not in (1, 2, 4, 8):
+            raise RgbdError(f"completion_scale must be 1, 2, 4 or 8, got {completion_scale}")
+        self.completion_scale = completion_scale
         if backend == "onnxruntime" and device != "cpu":
             raise RgbdError("the onnxruntime backend runs on the CPU here; use backend='torch' for a GPU")
         self.name, self.backend, self.device = name, backend, device
@@ -126,7 +130,7 @@ class Repairer:
 
         p = Path(name_or_path)
         mods: dict[str, nn.Module] = {}
-        refiner = None
+        refiner, settings = None, {}
         if p.suffix == ".safetensors" or p.is_dir():
             files = sorted(p.glob("*.safetensors")) if p.is_dir() else [p]
             if not files:
@@ -140,10 +144,10 @@ class Repairer:
             ws = get_weight_set(str(name_or_path))
             for key, wf in ws.files.items():
                 mods[key] = load_module(wf.path, wf.sha256, device=device)
-            refiner = Refiner(**ws.refiner)
+            refiner, settings = Refiner(**ws.refiner), ws.settings
             label = f"{ws.name} v{ws.version}"
         sr = {int(k[4:]): m for k, m in mods.items() if k.startswith("sr_x")}
-        return cls(mods.get("completion"), sr, refiner, backend=backend, device=device, name=label)
+        return cls(mods.get("completion"), sr, refiner, backend=backend, device=device, name=label, **settings)
 
     @property
     def scales(self) -> list[int]:
@@ -165,13 +169,18 @@ class Repairer:
         return self._runners[key]
 
     # ------------------------------------------------------------------ stages
-    def _complete(self, depth: np.ndarray, keep_measured: bool, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _complete(self, depth: np.ndarray, keep_measured: bool) -> tuple[np.ndarray, np.ndarray]:
         mask = depth > 0
         if mask.all():
             return depth.copy(), np.zeros_like(mask)
-        net = self.modules["completion"]
-        base = initial_fill(depth) if getattr(net, "needs_base", True) else depth  # else unused
-        pred = self._runner("completion")(_nchw(depth * mask), _nchw(mask), _nchw(base), _nchw(rgb))[0, 0]
+        s = self.completion_scale
+        if s > 1 and (depth[::s, ::s] > 0).any():
+            dl = depth[::s, ::s]
+            ml = dl > 0
+            pred = self._runner("completion")(_nchw(dl * ml), _nchw(ml), _nchw(initial_fill(dl)))[0, 0]
+            pred = upsample(np.where(ml, dl, pred), s, "bilinear")[: depth.shape[0], : depth.shape[1]]
+        else:  # full resolution (also when the coarse grid holds no measured pixel)
+            pred = self._runner("completion")(_nchw(depth * mask), _nchw(mask), _nchw(initial_fill(depth)))[0, 0]
         floor = 0.9 * float(depth[mask].min())  # a filled pixel is never closer than the nearest measured one * 0.9
         pred = np.maximum(pred, floor).astype(np.float32)
         out = np.where(mask, depth, pred) if keep_measured else pred
@@ -186,7 +195,7 @@ class Repairer:
         _check_frame(rgb, depth)
         self._same_size(rgb, depth)
         t = time.perf_counter()
-        out, filled = self._complete(depth, keep_measured, rgb)
+        out, filled = self._complete(depth, keep_measured)
         return RepairResult(out, rgb.copy(), filled, 1, {"complete": 1e3 * (time.perf_counter() - t)})
 
     def refine(self, rgb: np.ndarray, depth: np.ndarray, keep_measured: bool = True) -> RepairResult:
@@ -213,10 +222,10 @@ class Repairer:
         t = time.perf_counter()
         measured = depth_lr > 0
         filled_lr = np.zeros_like(measured)
-        rgb_lr = downsample(rgb_hr, scale, "nearest")
         if not measured.all():
-            depth_lr, filled_lr = self._complete(depth_lr, True, rgb_lr)
+            depth_lr, filled_lr = self._complete(depth_lr, True)
         t1 = time.perf_counter()
+        rgb_lr = downsample(rgb_hr, scale, "nearest")
         depth, rgb_out = self._sr(rgb_lr, depth_lr, scale, rgb_hr, measured if keep_measured else None)
         return RepairResult(depth, rgb_out, _filled_hr(filled_lr, scale), scale,
                             {"complete": 1e3 * (t1 - t), "upsample": 1e3 * (time.perf_counter() - t1)})
@@ -251,7 +260,7 @@ class Repairer:
         times = {}
         t = time.perf_counter()
         mask = depth > 0
-        completed, filled = self._complete(depth, keep_measured, rgb)
+        completed, filled = self._complete(depth, keep_measured)
         times["complete"] = 1e3 * (time.perf_counter() - t)
         t = time.perf_counter()
         refined = self._refine(rgb, completed, mask if keep_measured else None)

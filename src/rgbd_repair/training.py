@@ -45,6 +45,7 @@ from .sampling import downsample, upsample
 __all__ = ["TrainConfig", "load_config", "train"]
 
 TASK_ARCH = {"completion": "completion", "sr": "sr"}
+TASK_ARCHS = {"completion": ("completion",), "sr": ("sr", "sr_fast")}
 
 
 @dataclass
@@ -52,6 +53,7 @@ class TrainConfig:
     """Training settings; defaults follow the SPEC (Adam, lr 1e-4, batch 4 / 8, loss weights)."""
 
     task: str = "completion"
+    arch: str = ""                  # "": the task's network (completion / sr); or "sr_fast"
     data: str = "../shared/data"
     out: str = "runs/completion"
     steps: int = 20000
@@ -78,6 +80,9 @@ class TrainConfig:
         c = TrainConfig(**asdict(self))
         if c.task not in TASK_ARCH:
             raise RgbdError(f"unknown training task {c.task!r}; use completion or sr")
+        c.arch = c.arch or TASK_ARCH[c.task]
+        if c.arch not in TASK_ARCHS[c.task]:
+            raise RgbdError(f"architecture {c.arch!r} does not do {c.task}; use one of {TASK_ARCHS[c.task]}")
         if c.batch <= 0:
             c.batch = 4 if c.task == "completion" else 8
         if c.crop <= 0:
@@ -169,9 +174,8 @@ class _Validator:
             if self.cfg.task == "completion":
                 d_np = np.where(hidden, 0, ref).astype(np.float32)
                 mask = torch.from_numpy((~hidden).astype(np.float32))[None, None].to(device)
-                base = torch.from_numpy(initial_fill(d_np))[None, None].to(device) if model.needs_base else None
-                rgb_t = torch.from_numpy(rgb.astype(np.float32)).permute(2, 0, 1)[None].to(device)
-                pred = model(torch.from_numpy(d_np)[None, None].to(device), mask, base, rgb_t)[0, 0].cpu().numpy()
+                base = torch.from_numpy(initial_fill(d_np))[None, None].to(device)
+                pred = model(torch.from_numpy(d_np)[None, None].to(device), mask, base)[0, 0].cpu().numpy()
                 e = depth_errors(pred, ref, hidden)
                 for k in ("rmse", "mae", "rel", "delta1"):
                     out.setdefault(f"hidden_{k}", []).append(e[k])
@@ -209,7 +213,7 @@ def _truncate_log(path: Path, step: int) -> None:
 
 def save_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig, step: int, metrics: dict) -> None:
     """Weights as safetensors, with the architecture, its arguments, step and metrics as metadata."""
-    meta = {"arch": TASK_ARCH[cfg.task], "arch_args": json.dumps(cfg.model), "step": str(step),
+    meta = {"arch": cfg.arch or TASK_ARCH[cfg.task], "arch_args": json.dumps(cfg.model), "step": str(step),
             "metrics": json.dumps(metrics), "config": json.dumps(asdict(cfg))}
     tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     tmp = path.with_suffix(".tmp")
@@ -239,7 +243,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         (run / "config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
 
     torch.manual_seed(cfg.seed)
-    model = build_model(TASK_ARCH[cfg.task], **cfg.model).to(device)
+    model = build_model(cfg.arch, **cfg.model).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     start, elapsed, best = 0, 0.0, float("inf")
     if resume:
@@ -256,8 +260,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
     train_frames, val_frames = training_frames(cfg.data)
     bank = hole_bank(cfg.data) if cfg.task == "completion" else []
     if cfg.task == "completion":
-        pairs = CompletionPairs(train_frames, HoleGenerator(bank), (cfg.crop, cfg.crop), cfg.seed,
-                                with_base=model.needs_base)
+        pairs = CompletionPairs(train_frames, HoleGenerator(bank), (cfg.crop, cfg.crop), cfg.seed)
     else:
         pairs = SRPairs(train_frames, cfg.scale, (cfg.crop, cfg.crop), seed=cfg.seed)
     validator = _Validator(cfg, val_frames, bank) if rank == 0 else None
@@ -292,7 +295,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         ids = list(range(step * cfg.batch, (step + 1) * cfg.batch))[rank::world]
         b = {k: v.to(device) for k, v in collate([pairs.sample(i) for i in ids]).items()}
         if cfg.task == "completion":
-            pred = ddp(b["depth"], b["mask"], b.get("base"), b["rgb"])
+            pred = ddp(b["depth"], b["mask"], b["base"])
             loss = completion_loss(pred, b["target"], b["mask"], cfg.w_valid, cfg.w_invalid, cfg.loss_norm)
         else:
             pred = ddp(to_rgbd(b["lr"][:, :3], b["lr"][:, 3:]), to_rgbd(b["base"][:, :3], b["base"][:, 3:]))

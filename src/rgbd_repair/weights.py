@@ -54,6 +54,7 @@ class WeightSet:
     description: str
     files: dict[str, WeightFile]
     refiner: dict = field(default_factory=dict)   # Refiner arguments (it has no weights)
+    settings: dict = field(default_factory=dict)  # Repairer arguments (completion_scale)
     training: dict = field(default_factory=dict)
     metrics: dict = field(default_factory=dict)
 
@@ -71,7 +72,7 @@ def registry() -> dict[str, WeightSet]:
     for name, e in raw.items():
         files = {m: WeightFile(module=m, **f) for m, f in e["files"].items()}
         out[name] = WeightSet(name=name, version=e["version"], description=e["description"], files=files,
-                              refiner=e.get("refiner", {}), training=e.get("training", {}), metrics=e.get("metrics", {}))
+                              refiner=e.get("refiner", {}), settings=e.get("settings", {}), training=e.get("training", {}), metrics=e.get("metrics", {}))
     return out
 
 
