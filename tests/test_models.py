@@ -116,6 +116,17 @@ def test_registry_entries_match_their_files():
         assert Repairer.from_pretrained(name).modules["completion"] is not None
 
 
+def test_realtime_weight_set_loads_with_its_settings(small_frame):
+    rep = Repairer.from_pretrained("realtime")
+    assert rep.completion_scale == 4 and rep.modules["refiner"].config["window"] == 5 and rep.scales == [2]
+    assert rep.modules["completion"] is not None
+    out = rep.repair(small_frame.rgb, small_frame.depth_raw)
+    m = small_frame.depth_raw > 0
+    assert np.array_equal(out.depth[m], small_frame.depth_raw[m]) and (out.depth > 0).all()
+    up = rep.upsample(small_frame.rgb, small_frame.depth_raw[::2, ::2].copy(), 2)
+    assert up.depth.shape == small_frame.depth_raw.shape
+
+
 def _ort(data):
     import onnxruntime as ort
 
@@ -174,12 +185,6 @@ def test_completion_on_a_coarser_grid_keeps_measured_pixels(random_weights, smal
         assert np.array_equal(out.depth[m], depth[m])
     with pytest.raises(RgbdError, match="completion_scale"):
         Repairer(completion_scale=3)
-
-
-def test_sr_up_channels_must_fit_the_pixel_shuffle():
-    assert SuperResolutionNet(2, 16, 16, 1, up_channels=16)(torch.rand(1, 4, 5, 7)).shape == (1, 4, 10, 14)
-    with pytest.raises(ValueError, match="multiple of scale"):
-        SuperResolutionNet(4, up_channels=24)
 
 
 @pytest.mark.parametrize("completion_scale", [1, 4])

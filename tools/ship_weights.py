@@ -2,10 +2,13 @@
 
     python tools/ship_weights.py --name default --version 1 \
         --file completion=runs/completion/best.safetensors --file sr_x4=runs/sr_x4/best.safetensors \
-        --description "..." --training docs/training_default.json [--metrics eval.json]
+        --description "..." --training docs/training_default.json [--metrics eval.json] \
+        [--refiner '{"window": 9}'] [--settings '{"completion_scale": 1}']
 
 Each file's safetensors metadata already holds its architecture and arguments; the registry adds
-sha256, size, the training summary and measured metrics (see rgbd_repair.weights).
+sha256, size, the training summary and measured metrics (see rgbd_repair.weights). A file that
+already lies in the package's weights folder (another set's) is referenced, not copied.
+``--refiner`` and ``--settings`` are the Refiner's and the Repairer's arguments for this set.
 """
 
 from __future__ import annotations
@@ -26,6 +29,8 @@ def main() -> None:
     ap.add_argument("--file", action="append", required=True, help="module=path (completion, sr_x4, ...)")
     ap.add_argument("--training", help="JSON file with the training summary")
     ap.add_argument("--metrics", help="JSON file with measured metrics")
+    ap.add_argument("--refiner", default="{}", help="JSON: Refiner arguments (window, sigma_space, sigma_range)")
+    ap.add_argument("--settings", default="{}", help="JSON: Repairer arguments (completion_scale)")
     a = ap.parse_args()
     WEIGHTS_DIR.mkdir(exist_ok=True)
     reg = json.loads(_REGISTRY.read_text()) if _REGISTRY.exists() else {}
@@ -33,11 +38,15 @@ def main() -> None:
     for spec in a.file:
         module, src = spec.split("=", 1)
         meta = read_metadata(src)
-        dest = WEIGHTS_DIR / f"{a.name}_{module}.safetensors"
-        shutil.copyfile(src, dest)
+        if Path(src).resolve().parent == WEIGHTS_DIR.resolve():
+            dest = Path(src).resolve()
+        else:
+            dest = WEIGHTS_DIR / f"{a.name}_{module}.safetensors"
+            shutil.copyfile(src, dest)
         files[module] = {"filename": dest.name, "arch": meta["arch"], "arch_args": meta["arch_args"],
                          "sha256": sha256_of(dest), "size_bytes": dest.stat().st_size, "metrics": meta["metrics"]}
     reg[a.name] = {"version": a.version, "description": a.description, "files": files,
+                   "refiner": json.loads(a.refiner), "settings": json.loads(a.settings),
                    "training": json.loads(Path(a.training).read_text()) if a.training else {},
                    "metrics": json.loads(Path(a.metrics).read_text()) if a.metrics else {}}
     _REGISTRY.write_text(json.dumps(reg, indent=2) + "\n")

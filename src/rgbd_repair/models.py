@@ -188,8 +188,7 @@ class SuperResolutionNet(nn.Module):
     and shared by every feature-extraction layer (AConv0, the 5 dense blocks, AConv6).
     Up-sampling: 3x3 convolution to ``max(128, 8 * scale^2)`` channels (128 as in the paper at
     x2 and x4; more at x8 so that 8 channels remain after the shuffle), pixel shuffle, 1x1
-    convolution to 4 channels, tanh. ``up_channels`` overrides that width (a multiple of
-    ``scale^2``).
+    convolution to 4 channels, tanh.
 
     ``residual=True`` (our default, a deviation from the paper) adds the tanh output to a
     high-resolution estimate ``base`` (B, 4, s*h, s*w) in the same normalised form, so the network
@@ -201,20 +200,17 @@ class SuperResolutionNet(nn.Module):
     """
 
     def __init__(self, scale: int = 4, features: int = 64, growth: int = 64, blocks: int = 5,
-                 threshold: float = DEFAULT_DEPTH_THRESHOLD, residual: bool = True,
-                 up_channels: int | None = None) -> None:
+                 threshold: float = DEFAULT_DEPTH_THRESHOLD, residual: bool = True) -> None:
         super().__init__()
         if scale not in (2, 4, 8):
             raise ValueError(f"scale must be 2, 4 or 8, got {scale}")
         self.scale, self.threshold, self.residual = scale, threshold, residual
-        up = max(128, 8 * scale * scale) if up_channels is None else int(up_channels)
-        if up % (scale * scale):
-            raise ValueError(f"up_channels must be a multiple of scale^2 = {scale * scale}, got {up}")
         self.config = dict(scale=scale, features=features, growth=growth, blocks=blocks, threshold=threshold,
-                           residual=residual, up_channels=up)
+                           residual=residual)
         self.conv0 = DepthAdaptiveConv2d(4, features, 3)
         self.blocks = nn.ModuleList(_DenseBlock(features + i * growth, growth) for i in range(blocks))
         self.conv6 = DepthAdaptiveConv2d(features + blocks * growth, features, 3)
+        up = max(128, 8 * scale * scale)
         self.conv7 = nn.Conv2d(2 * features, up, 3, padding=1)
         self.shuffle = nn.PixelShuffle(scale)
         self.out = nn.Conv2d(up // (scale * scale), 4, 1)

@@ -62,6 +62,9 @@ class _OrtRunner:
 
         opts = ort.SessionOptions()
         opts.log_severity_level = 3
+        # no busy-waiting after a run: its spinning threads would take the cores from the next
+        # stage (the refiner runs in PyTorch), measured 60 ms against 28 ms for complete + refine
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         self.session = ort.InferenceSession(export_onnx(kind, module.cpu()), opts, providers=["CPUExecutionProvider"])
         self.names = [i.name for i in self.session.get_inputs()]
 

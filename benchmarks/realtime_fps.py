@@ -1,0 +1,62 @@
+"""Frames per second of complete + refine through the Python API, on real frames.
+
+    python benchmarks/realtime_fps.py [--data ../shared/data] [--weights realtime,default] [--frames 5] [--runs 20]
+
+``rgbd-repair bench`` times the built-in rendered room; this script times ``Repairer.repair`` on
+real 640x480 test frames of each source of ``index.csv`` (their hole fractions differ, and the
+Telea fill's time grows with the holes), ``--frames`` per source, ``--runs`` timed calls each after
+3 warm-up calls, and prints the median per source and weight set. Do not run it beside a training job.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from rgbd_repair import Repairer
+from rgbd_repair.io import read_depth, read_index, read_rgb
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default="../shared/data")
+    ap.add_argument("--weights", default="realtime,default")
+    ap.add_argument("--frames", type=int, default=5)
+    ap.add_argument("--runs", type=int, default=20)
+    a = ap.parse_args()
+    frames = {}
+    for f in read_index(a.data, split="test"):
+        if f.source.startswith("middlebury"):
+            continue
+        lst = frames.setdefault(f.source, [])
+        if len(lst) < a.frames:
+            rgb, depth = read_rgb(f.rgb_path), read_depth(f.depth_path, f.depth_format)
+            if depth.shape == (480, 640):
+                lst.append((rgb, depth))
+    print(f"complete + refine, Repairer.repair, 640x480, {torch.get_num_threads()} threads, "
+          f"median of {a.runs} runs after 3 warm-up calls\n")
+    print("| weights | source | frames | holes % | median ms | fps |")
+    print("|---|---|---|---|---|---|")
+    for name in a.weights.split(","):
+        rep = Repairer.from_pretrained(name)
+        for src, lst in frames.items():
+            if not lst:
+                continue
+            ts = []
+            for rgb, depth in lst:
+                for _ in range(3):
+                    rep.repair(rgb, depth)
+                for _ in range(a.runs):
+                    t = time.perf_counter()
+                    rep.repair(rgb, depth)
+                    ts.append(time.perf_counter() - t)
+            ms = 1e3 * float(np.median(ts))
+            holes = 100 * float(np.mean([(d == 0).mean() for _, d in lst]))
+            print(f"| {rep.name} | {src} | {len(lst)} | {holes:.1f} | {ms:.1f} | {1e3 / ms:.1f} |")
+
+
+if __name__ == "__main__":
+    main()
