@@ -232,7 +232,7 @@ def test_huge_frame_is_refused_with_a_message(tmp_path, random_weights):
     write_depth(tmp_path / "d.png", np.full((3000, 4000), 2.0, np.float32), "uint16_mm")
     rc, _, err = run("complete", "--rgb", tmp_path / "c.png", "--depth", tmp_path / "d.png", "--out", tmp_path / "o.png",
                      "--weights", random_weights)
-    assert_one_line_error(rc, err, "over the 8 MP limit")
+    assert_one_line_error(rc, err, "d.png: depth is 4000x3000, over the 8 MP limit")
     assert not (tmp_path / "o.png").exists()
 
 

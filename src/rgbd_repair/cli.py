@@ -109,17 +109,22 @@ def _process_frame(args, rep, rgb_path: Path, depth_path: Path, out: Path, mask_
     _refuse_overwrite([p for p in (out, mask_out, preview_out) if p], [rgb_path, depth_path])
     rgb = read_rgb(rgb_path)
     depth = read_depth(depth_path, fmt)
+    from .io import check_pair
+
     cmd = args.command
     keep = args.keep_measured
-    if cmd == "upsample":
-        res = rep.upsample(rgb, depth, args.scale, keep_measured=keep)
-    elif cmd == "repair":
-        res = rep.repair(rgb, depth, scale=args.scale, keep_measured=keep)
-    else:
-        from .io import check_pair
-
+    s = args.scale or 1
+    if cmd != "upsample" and not (cmd == "repair" and s > 1 and rgb.shape[:2] == (depth.shape[0] * s, depth.shape[1] * s)):
         check_pair(rgb, depth, rgb_path, depth_path)
-        res = getattr(rep, cmd)(rgb, depth, keep_measured=keep)
+    try:
+        if cmd == "upsample":
+            res = rep.upsample(rgb, depth, args.scale, keep_measured=keep)
+        elif cmd == "repair":
+            res = rep.repair(rgb, depth, scale=args.scale, keep_measured=keep)
+        else:
+            res = getattr(rep, cmd)(rgb, depth, keep_measured=keep)
+    except RgbdError as e:  # the Repairer works on arrays: name the file
+        raise RgbdError(f"{depth_path}: {e}") from None
     writes = [(out, lambda p: write_depth(p, res.depth, out_fmt))]
     if mask_out:
         writes.append((mask_out, lambda p: _mask_png(p, res.filled)))
