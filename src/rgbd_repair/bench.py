@@ -119,5 +119,10 @@ def _cmd_bench(args) -> int:
     except ValueError:
         raise RgbdError(f"--size {args.size!r}: give WxH, e.g. 640x480") from None
     res = run_bench(args.profile, (w, h), args.backend, args.runs)
-    print(json.dumps(res, indent=1) if args.json else format_table(res))
+    if args.json:  # strict JSON: a missing FLOP floor is null, not NaN
+        res["rows"] = [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in r.items()}
+                       for r in res["rows"]]
+        print(json.dumps(res, indent=1, allow_nan=False))
+    else:
+        print(format_table(res))
     return 0

@@ -44,8 +44,7 @@ from .sampling import downsample, upsample
 
 __all__ = ["TrainConfig", "load_config", "train"]
 
-TASK_ARCH = {"completion": "completion", "sr": "sr"}
-TASK_ARCHS = {"completion": ("completion",), "sr": ("sr", "sr_fast")}
+TASK_ARCHS = {"completion": ("completion",), "sr": ("sr", "sr_fast")}  # the first is the task's default
 
 
 @dataclass
@@ -78,9 +77,9 @@ class TrainConfig:
 
     def resolved(self) -> "TrainConfig":
         c = TrainConfig(**asdict(self))
-        if c.task not in TASK_ARCH:
+        if c.task not in TASK_ARCHS:
             raise RgbdError(f"unknown training task {c.task!r}; use completion or sr")
-        c.arch = c.arch or TASK_ARCH[c.task]
+        c.arch = c.arch or TASK_ARCHS[c.task][0]
         if c.arch not in TASK_ARCHS[c.task]:
             raise RgbdError(f"architecture {c.arch!r} does not do {c.task}; use one of {TASK_ARCHS[c.task]}")
         if c.batch <= 0:
@@ -213,7 +212,7 @@ def _truncate_log(path: Path, step: int) -> None:
 
 def save_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig, step: int, metrics: dict) -> None:
     """Weights as safetensors, with the architecture, its arguments, step and metrics as metadata."""
-    meta = {"arch": cfg.arch or TASK_ARCH[cfg.task], "arch_args": json.dumps(cfg.model), "step": str(step),
+    meta = {"arch": cfg.arch or TASK_ARCHS[cfg.task][0], "arch_args": json.dumps(cfg.model), "step": str(step),
             "metrics": json.dumps(metrics), "config": json.dumps(asdict(cfg))}
     tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     tmp = path.with_suffix(".tmp")
