@@ -118,7 +118,7 @@ def test_registry_entries_match_their_files():
 
 def test_realtime_weight_set_loads_with_its_settings(small_frame):
     rep = Repairer.from_pretrained("realtime")
-    assert rep.completion_scale == 4 and rep.modules["refiner"].config["window"] == 5 and rep.scales == [2]
+    assert rep.completion_scale == 4 and rep.modules["refiner"].config["window"] == 5 and rep.scales == [2, 4]
     assert rep.modules["completion"] is not None
     out = rep.repair(small_frame.rgb, small_frame.depth_raw)
     m = small_frame.depth_raw > 0
