@@ -102,15 +102,13 @@ def _mask_png(path: Path, mask) -> None:
 
 def _process_frame(args, rep, rgb_path: Path, depth_path: Path, out: Path, mask_out: Path | None,
                    preview_out: Path | None) -> dict:
-    from .io import get_format, read_depth, read_rgb, write_depth, write_rgb
+    from .io import check_pair, get_format, read_depth, read_rgb, write_depth, write_rgb
 
     fmt = get_format(args.depth_format)
     out_fmt = get_format(args.out_format) if args.out_format else fmt
     _refuse_overwrite([p for p in (out, mask_out, preview_out) if p], [rgb_path, depth_path])
     rgb = read_rgb(rgb_path)
     depth = read_depth(depth_path, fmt)
-    from .io import check_pair
-
     cmd = args.command
     keep = args.keep_measured
     s = args.scale or 1

@@ -216,8 +216,8 @@ def joint_bilateral_filter(depth: Tensor, rgb: Tensor, window: int = 9, sigma_sp
     # colour scaled so that its squared distance is already ||I(p)-I(q)||^2 / (2 sigma_range^2)
     g = rgb.to(depth.dtype) * (1.0 / (math.sqrt(2.0) * sigma_range))
     # The weight of the pair (p, p + o) equals that of (p + o, p): each unordered pair of pixels
-    # is weighed once, for half of the offsets, and accumulated into both ends in place (six
-    # passes over the frame per pair of offsets; measured 35 ms against 47 ms for the plain form).
+    # is weighed once, for half of the offsets, and accumulated into both ends in place
+    # (measured at 640x480: 35 ms against 47 ms for separate numerator and denominator sums).
     for dy, dx in _offsets(window):
         if (dy, dx) <= (0, 0):
             continue

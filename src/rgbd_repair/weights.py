@@ -72,7 +72,8 @@ def registry() -> dict[str, WeightSet]:
     for name, e in raw.items():
         files = {m: WeightFile(module=m, **f) for m, f in e["files"].items()}
         out[name] = WeightSet(name=name, version=e["version"], description=e["description"], files=files,
-                              refiner=e.get("refiner", {}), settings=e.get("settings", {}), training=e.get("training", {}), metrics=e.get("metrics", {}))
+                              refiner=e.get("refiner", {}), settings=e.get("settings", {}),
+                              training=e.get("training", {}), metrics=e.get("metrics", {}))
     return out
 
 
