@@ -78,16 +78,16 @@ def test_hole_masks_stay_inside_the_frame(small_frame, shape, seed):
 
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(shape=st.tuples(st.integers(3, 40), st.integers(3, 40)), p=st.floats(0.05, 0.9), seed=st.integers(0, 99))
-def test_cascade_preserves_measured_pixels(random_weights, shape, p, seed):
-    from rgbd_repair import Repairer
-
+@given(shape=st.tuples(st.integers(3, 40), st.integers(3, 40)), p=st.floats(0.05, 0.9), seed=st.integers(0, 99),
+       completion_scale=st.sampled_from([1, 4]))
+def test_cascade_preserves_measured_pixels(random_weights, shape, p, seed, completion_scale):
     rng = np.random.default_rng(seed)
     depth = (rng.random(shape) * 4 + 0.3).astype(np.float32)
     depth[rng.random(shape) < p] = 0
     depth.flat[0] = 1.0
     rgb = rng.integers(0, 256, (*shape, 3)).astype(np.uint8)
     rep = _cached(random_weights)
+    rep.completion_scale = completion_scale  # full resolution, and the realtime weights' coarse grid
     out = rep.repair(rgb, depth)
     m = depth > 0
     assert np.array_equal(out.depth[m], depth[m]) and np.isfinite(out.depth).all() and (out.depth > 0).all()
