@@ -248,7 +248,7 @@ def test_mesh_with_open3d(frame_files, tmp_path):
 def test_bench_prints_a_table_and_strict_json(random_weights):
     rc, out, err = run("bench", "--size", "64x48", "--runs", "1", "--profile", random_weights)
     assert rc == 0, err
-    assert "| module | median ms | fps | GFLOP | GFLOP/s | floor ms | x floor |" in out and "matmul peak" in out
+    assert "| module | median ms | fps | GFLOP | GFLOP/s | floor ms | x floor | peak MB |" in out and "matmul peak" in out
     rc, out, err = run("bench", "--size", "64x48", "--runs", "1", "--profile", random_weights, "--json")
     assert rc == 0, err
     assert "NaN" not in out and "Infinity" not in out  # strict JSON
@@ -257,3 +257,4 @@ def test_bench_prints_a_table_and_strict_json(random_weights):
     assert set(rows) == {"complete", "refine", "upsample x4", "complete + refine"}
     assert all(r["median_ms"] > 0 for r in rows.values()) and rows["refine"]["gflop"] is None
     assert rows["complete"]["gflop"] > 0 and res["peak_gflop_per_s"] > 0 and res["size"] == "64x48"
+    assert all(r["peak_extra_mb"] >= 0 for r in rows.values())

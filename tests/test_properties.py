@@ -43,7 +43,7 @@ def test_region_adaptive_finite_and_mask_never_shrinks(shape, k, stride, p, seed
     assert torch.isfinite(y).all()
     if stride == 1:
         assert (nm >= m).all()
-    else:  # every valid input pixel lies in the window of some output pixel that is valid
+    elif k >= stride:  # every input pixel lies in some output window (not so for k=1 at stride 2)
         assert nm.sum() >= min(m.sum(), 1) * (1 if m.any() else 0)
 
 

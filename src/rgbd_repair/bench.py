@@ -2,7 +2,9 @@
 
 The floor is measured in the same run: a large float32 matmul gives the machine's achievable
 GFLOP/s, and each module's FLOP count (PyTorch's FLOP counter, multiply-add = 2) divided by it
-is the time it could not beat. Never run it beside a training job: they share the cores.
+is the time it could not beat. "peak MB" is the resident memory one more call of the module adds,
+at its peak, to what the process held before it (sampled every millisecond, after the timed
+calls, so that the sampling does not slow them). Never run it beside a training job: they share the cores.
 """
 
 from __future__ import annotations
@@ -51,6 +53,43 @@ def time_call(fn, warmup: int = 3, runs: int = 15) -> float:
     return 1e3 * float(np.median(ts))
 
 
+def _rss_mb() -> float:
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return float("nan")
+
+
+class _PeakRss:
+    """Samples this process's resident memory every millisecond while the block runs;
+    ``.extra_mb`` is the peak above the level at entry (NaN where /proc is absent)."""
+
+    def __enter__(self) -> "_PeakRss":
+        import threading
+
+        self.start = _rss_mb()
+        self.peak = self.start
+        self._stop = threading.Event()
+
+        def sample() -> None:
+            while not self._stop.is_set():
+                self.peak = max(self.peak, _rss_mb())
+                self._stop.wait(0.001)
+
+        self._thread = threading.Thread(target=sample, daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.extra_mb = self.peak - self.start
+
+
 def run_bench(weights: str = "default", size: tuple[int, int] = (640, 480), backend: str = "torch",
               runs: int = 15) -> dict:
     from .models import to_rgbd
@@ -79,10 +118,13 @@ def run_bench(weights: str = "default", size: tuple[int, int] = (640, 480), back
     for name, module, inputs, call in mods:
         gflop = count_gflop(module, *inputs) if module is not None else float("nan")
         ms = time_call(call, runs=runs)
+        with _PeakRss() as mem:  # apart from the timed calls: the sampling thread takes the GIL
+            call()
         floor_ms = 1e3 * gflop / peak if np.isfinite(gflop) else float("nan")
         rows.append({"module": name, "median_ms": ms, "fps": 1e3 / ms, "gflop": gflop,
                      "gflop_per_s": gflop / (ms / 1e3) if np.isfinite(gflop) else float("nan"),
-                     "floor_ms": floor_ms, "ratio_to_floor": ms / floor_ms if np.isfinite(floor_ms) else float("nan")})
+                     "floor_ms": floor_ms, "ratio_to_floor": ms / floor_ms if np.isfinite(floor_ms) else float("nan"),
+                     "peak_extra_mb": mem.extra_mb})
     return {"size": f"{w}x{h}", "backend": backend, "weights": rep.name, "threads": torch.get_num_threads(),
             "completion_scale": cs, "refiner_window": rep.modules["refiner"].config["window"],
             "peak_gflop_per_s": peak, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
@@ -93,11 +135,12 @@ def format_table(res: dict) -> str:
     lines = [f"rgbd-repair bench: {res['size']}, backend {res['backend']}, weights {res['weights']} "
              f"(completion on 1/{res['completion_scale']} grid, refiner window {res['refiner_window']}), "
              f"{res['threads']} threads, matmul peak {res['peak_gflop_per_s']:.1f} GFLOP/s, peak RSS {res['peak_rss_mb']:.0f} MB",
-             "", "| module | median ms | fps | GFLOP | GFLOP/s | floor ms | x floor |", "|---|---|---|---|---|---|---|"]
+             "", "| module | median ms | fps | GFLOP | GFLOP/s | floor ms | x floor | peak MB |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in res["rows"]:
         f = lambda v, p=1: "-" if not np.isfinite(v) else f"{v:.{p}f}"  # noqa: E731
         lines.append(f"| {r['module']} | {f(r['median_ms'])} | {f(r['fps'])} | {f(r['gflop'], 2)} | "
-                     f"{f(r['gflop_per_s'])} | {f(r['floor_ms'])} | {f(r['ratio_to_floor'], 2)} |")
+                     f"{f(r['gflop_per_s'])} | {f(r['floor_ms'])} | {f(r['ratio_to_floor'], 2)} | {f(r['peak_extra_mb'], 0)} |")
     return "\n".join(lines)
 
 
