@@ -214,8 +214,8 @@ def joint_bilateral_upsample(rgb_hr: np.ndarray, depth_lr: np.ndarray, scale: in
 
     Computed with shifted slices rather than gathers: the sample ``floor(Y/s) + d`` of every
     pixel is the nearest-floor up-sampled frame shifted by ``d * s`` pixels (edge-replicated), so
-    each tap is a handful of whole-frame operations (measured 640x480 x2: 25 ms, against 160 ms
-    for indexed gathers)."""
+    each tap is a handful of whole-frame operations (measured at 640x480 output, 2 threads: 26 ms at
+    x2 and 22 ms at x4, against 78 and 83 ms for indexed gathers; the outputs agree within 2e-6 m)."""
     h, w = depth_lr.shape
     H, W = h * scale, w * scale
     dl = torch.from_numpy(np.ascontiguousarray(depth_lr, dtype=np.float32))[None, None]
