@@ -17,18 +17,8 @@ import argparse
 import torch
 
 from rgbd_repair.bench import count_gflop, measure_peak_gflops, time_call
-from rgbd_repair.export import export_onnx
+from rgbd_repair.export import ort_session
 from rgbd_repair.models import CompletionNet, SuperResolutionNet
-
-
-def _ort(kind: str, model: torch.nn.Module):
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    opts.log_severity_level = 3
-    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    sess = ort.InferenceSession(export_onnx(kind, model), opts, providers=["CPUExecutionProvider"])
-    return sess, [i.name for i in sess.get_inputs()]
 
 
 def main() -> None:
@@ -54,7 +44,8 @@ def main() -> None:
         gflop = count_gflop(net, *inputs)
         with torch.inference_mode():
             t_torch = time_call(lambda: net(*inputs), warmup=2, runs=a.runs)
-        sess, names = _ort(kind, net)
+        sess = ort_session(kind, net)
+        names = [i.name for i in sess.get_inputs()]
         feeds = {n: x.numpy() for n, x in zip(names, inputs)}
         t_ort = time_call(lambda: sess.run(None, feeds), warmup=2, runs=a.runs)
         fm, fq = 1e3 * gflop / peak, 1e3 * gflop / a.quoted

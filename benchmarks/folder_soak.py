@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rgbd_repair.bench import rss_mb
 from rgbd_repair.io import write_depth, write_rgb
 from rgbd_repair.synthetic import demo_frame
 
@@ -42,17 +43,15 @@ def _children(pid: int) -> list[int]:
     return out
 
 
-def _rss_mb(pid: int) -> float:
+def _tree_rss_mb(pid: int) -> float:
     """Resident memory of ``pid`` and all its descendants (MB)."""
     total, stack = 0.0, [pid]
     while stack:
         p = stack.pop()
-        try:
-            for line in Path(f"/proc/{p}/status").read_text().splitlines():
-                if line.startswith("VmRSS:"):
-                    total += int(line.split()[1]) / 1024
-        except OSError:
+        mb = rss_mb(p)
+        if mb != mb:  # gone (NaN)
             continue
+        total += mb
         stack += _children(p)
     return total
 
@@ -78,7 +77,7 @@ def soak(rgb_dir: Path, depth_dir: Path, out_dir: Path, n: int, workers: int, we
     samples = []  # (seconds, frames written, MB)
     while proc.poll() is None:
         written = sum(1 for _ in out_dir.glob("*.png")) if out_dir.exists() else 0
-        samples.append((time.time() - t0, written, _rss_mb(proc.pid)))
+        samples.append((time.time() - t0, written, _tree_rss_mb(proc.pid)))
         time.sleep(0.25)
     out, err = proc.communicate()
     if proc.returncode != 0:

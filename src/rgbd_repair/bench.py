@@ -16,7 +16,7 @@ import time
 import numpy as np
 import torch
 
-__all__ = ["measure_peak_gflops", "count_gflop", "time_call", "run_bench", "add_bench_parser"]
+__all__ = ["measure_peak_gflops", "count_gflop", "time_call", "rss_mb", "run_bench", "add_bench_parser"]
 
 
 def measure_peak_gflops(n: int = 2048, repeats: int = 5) -> float:
@@ -53,9 +53,10 @@ def time_call(fn, warmup: int = 3, runs: int = 15) -> float:
     return 1e3 * float(np.median(ts))
 
 
-def _rss_mb() -> float:
+def rss_mb(pid: int | str = "self") -> float:
+    """Resident memory of a process in MB, from /proc (NaN where it cannot be read)."""
     try:
-        with open("/proc/self/status") as fh:
+        with open(f"/proc/{pid}/status") as fh:
             for line in fh:
                 if line.startswith("VmRSS:"):
                     return int(line.split()[1]) / 1024
@@ -71,13 +72,13 @@ class _PeakRss:
     def __enter__(self) -> "_PeakRss":
         import threading
 
-        self.start = _rss_mb()
+        self.start = rss_mb()
         self.peak = self.start
         self._stop = threading.Event()
 
         def sample() -> None:
             while not self._stop.is_set():
-                self.peak = max(self.peak, _rss_mb())
+                self.peak = max(self.peak, rss_mb())
                 self._stop.wait(0.001)
 
         self._thread = threading.Thread(target=sample, daemon=True)

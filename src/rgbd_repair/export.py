@@ -26,7 +26,7 @@ from torch import Tensor, nn
 
 from .models import to_rgbd
 
-__all__ = ["Cascade", "export_onnx", "OPSET"]
+__all__ = ["Cascade", "export_onnx", "ort_session", "OPSET"]
 
 OPSET = 17
 
@@ -86,3 +86,15 @@ def export_onnx(kind: str, model: nn.Module, path: str | os.PathLike | None = No
 
         write_bytes_atomic(Path(path), data)
     return data
+
+
+def ort_session(kind: str, model: nn.Module):
+    """An onnxruntime CPU session of ``export_onnx(kind, model)``, quiet and without busy-waiting
+    after a run: spinning threads would take the cores from the next stage (the refiner runs in
+    PyTorch), measured 60 ms against 28 ms for complete + refine of the realtime weights."""
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.log_severity_level = 3
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    return ort.InferenceSession(export_onnx(kind, model.cpu()), opts, providers=["CPUExecutionProvider"])

@@ -20,7 +20,7 @@ from torch import nn
 
 from .baselines import initial_fill, sr_base
 from .errors import RgbdError
-from .export import export_onnx
+from .export import ort_session
 from .models import Refiner, from_rgbd, to_rgbd
 from .sampling import downsample, upsample
 
@@ -58,14 +58,7 @@ class _TorchRunner:
 
 class _OrtRunner:
     def __init__(self, kind: str, module: nn.Module) -> None:
-        import onnxruntime as ort
-
-        opts = ort.SessionOptions()
-        opts.log_severity_level = 3
-        # no busy-waiting after a run: its spinning threads would take the cores from the next
-        # stage (the refiner runs in PyTorch), measured 60 ms against 28 ms for complete + refine
-        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        self.session = ort.InferenceSession(export_onnx(kind, module.cpu()), opts, providers=["CPUExecutionProvider"])
+        self.session = ort_session(kind, module)
         self.names = [i.name for i in self.session.get_inputs()]
 
     def __call__(self, *arrays: np.ndarray) -> np.ndarray:
@@ -177,13 +170,13 @@ class Repairer:
         if mask.all():
             return depth.copy(), np.zeros_like(mask)
         s = self.completion_scale
-        if s > 1 and (depth[::s, ::s] > 0).any():
-            dl = depth[::s, ::s]
-            ml = dl > 0
-            pred = self._runner("completion")(_nchw(dl * ml), _nchw(ml), _nchw(initial_fill(dl)))[0, 0]
-            pred = upsample(np.where(ml, dl, pred), s, "bilinear")[: depth.shape[0], : depth.shape[1]]
-        else:  # full resolution (also when the coarse grid holds no measured pixel)
-            pred = self._runner("completion")(_nchw(depth * mask), _nchw(mask), _nchw(initial_fill(depth)))[0, 0]
+        if s > 1 and not (depth[::s, ::s] > 0).any():
+            s = 1  # the coarse grid holds no measured pixel: complete at full resolution
+        grid = depth[::s, ::s]
+        gm = grid > 0
+        pred = self._runner("completion")(_nchw(grid * gm), _nchw(gm), _nchw(initial_fill(grid)))[0, 0]
+        if s > 1:
+            pred = upsample(np.where(gm, grid, pred), s, "bilinear")[: depth.shape[0], : depth.shape[1]]
         floor = 0.9 * float(depth[mask].min())  # a filled pixel is never closer than the nearest measured one * 0.9
         pred = np.maximum(pred, floor).astype(np.float32)
         out = np.where(mask, depth, pred) if keep_measured else pred
