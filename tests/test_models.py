@@ -75,14 +75,19 @@ def test_measured_pixels_preserved_bit_exactly_and_deterministic(random_weights,
 def test_upsample_keeps_measured_low_resolution_pixels(random_weights, small_frame):
     rep = Repairer.from_pretrained(random_weights)
     lr = small_frame.depth_raw[::4, ::4].copy()
-    out = rep.upsample(small_frame.rgb, lr, 4)
+    out = rep.upsample(small_frame.rgb, lr, 4, grid="corner")
     assert out.depth.shape == small_frame.depth_raw.shape and out.rgb.shape == small_frame.rgb.shape
     m = lr > 0
     assert np.array_equal(out.depth[::4, ::4][m], lr[m])
+    assert out.measured is not None and np.array_equal(out.measured[::4, ::4], m) and out.measured.sum() == m.sum()
+    centre = rep.upsample(small_frame.rgb, lr, 4)  # the default grid: a block average, nothing put back
+    assert centre.measured is None and centre.depth.shape == out.depth.shape
     rep2 = rep.repair(small_frame.rgb[::4, ::4].copy(), lr, scale=4)
     assert rep2.depth.shape == small_frame.depth_raw.shape and rep2.rgb.dtype == np.uint8
     with pytest.raises(RgbdError, match="must be 96x72"):
-        rep.upsample(small_frame.rgb[:70], lr, 4)
+        rep.upsample(small_frame.rgb[:68], lr, 4)
+    near = rep.upsample(small_frame.rgb[:70, :95], lr, 4)  # within scale-1 pixels: edge-extended
+    assert near.depth.shape == (72, 96) and near.rgb.shape == (72, 96, 3)
     with pytest.raises(RgbdError, match="no super-resolution x2"):
         rep.upsample(small_frame.rgb, small_frame.depth_raw[::2, ::2].copy(), 2)
 

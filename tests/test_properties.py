@@ -33,7 +33,7 @@ def test_integer_round_trip(tmp_path_factory, fmt, shape, data):
 
 
 @SETTINGS
-@given(shape=shapes, k=st.sampled_from([1, 3, 5, 7]), stride=st.sampled_from([1, 2]), p=st.floats(0, 1), seed=st.integers(0, 99))
+@given(shape=shapes, k=st.sampled_from([1, 3, 5, 7]), stride=st.sampled_from([1, 2]), p=st.floats(0, 1, allow_subnormal=False), seed=st.integers(0, 99))
 def test_region_adaptive_finite_and_mask_never_shrinks(shape, k, stride, p, seed):
     g = torch.Generator().manual_seed(seed)
     x = torch.randn(1, 2, *shape, generator=g) * 100
@@ -78,7 +78,7 @@ def test_hole_masks_stay_inside_the_frame(small_frame, shape, seed):
 
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(shape=st.tuples(st.integers(3, 40), st.integers(3, 40)), p=st.floats(0.05, 0.9), seed=st.integers(0, 99),
+@given(shape=st.tuples(st.integers(3, 40), st.integers(3, 40)), p=st.floats(0.05, 0.9, allow_subnormal=False), seed=st.integers(0, 99),
        completion_scale=st.sampled_from([1, 4]))
 def test_cascade_preserves_measured_pixels(random_weights, shape, p, seed, completion_scale):
     rng = np.random.default_rng(seed)

@@ -358,7 +358,7 @@ def cmd_demo(args) -> int:
     line = ""
     if 4 in rep.scales:
         lr = frame.depth_raw[::4, ::4]
-        sr = rep.upsample(frame.rgb, lr, 4)
+        sr = rep.upsample(frame.rgb, lr, 4, grid="corner")
         files["x4 super-resolution preview"] = out / "preview_x4.png"
         writes.append((files["x4 super-resolution preview"],
                        lambda p: write_rgb(p, depth_panel(frame.rgb, lr, sr.depth, None, "input 160x120", "x4 output"))))

@@ -143,3 +143,109 @@ class SRPairs:
 
 def collate(samples: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
     return {k: torch.stack([s[k] for s in samples]) for k in samples[0]}
+
+
+# ----------------------------------------------------------------------------- guided super-resolution
+
+GUIDED_SR_SOURCES = {"nyuv2": 0.6, "rgbdd": 0.4}  # training sources and how often a sample draws from each
+GUIDED_SR_VAL = {"nyuv2": VAL_FRAMES, "rgbdd": 25, "7scenes_redkitchen": 40}  # held-out validation frames
+
+
+def guided_sr_frames(data_dir: str | Path) -> tuple[dict[str, list[Frame]], list[Frame]]:
+    """``(train frames by source, validation frames)`` for :class:`GuidedSRPairs`: the last
+    ``GUIDED_SR_VAL[s]`` train-split frames of NYU-v2 and RGB-D-D and the first 40 of 7-Scenes
+    (never trained on) are held out; nothing of a test split is read."""
+    train: dict[str, list[Frame]] = {}
+    val: list[Frame] = []
+    for s, n in GUIDED_SR_VAL.items():
+        fs = read_index(data_dir, source=s, split="train")
+        if len(fs) <= n and s in GUIDED_SR_SOURCES:
+            raise RgbdError(f"{data_dir}: only {len(fs)} train frames of {s}; need more than {n}")
+        if s in GUIDED_SR_SOURCES:
+            train[s], val = fs[:-n], val + fs[-n:]
+        else:
+            val += fs[:n]
+    for fs in train.values():
+        _require_train(fs)
+    return train, val
+
+
+class FrameStore:
+    """Decoded frames held in memory (uint8 colour, float32 metres) so that a training step
+    reads no file: the training cache. About 2 MB a 640x480 frame."""
+
+    def __init__(self, frames: list[Frame], progress: bool = False) -> None:
+        from tqdm import tqdm
+
+        self.frames = frames
+        self.rgb, self.depth = [], []
+        for f in tqdm(frames, desc="load frames", unit="frame", disable=not progress):
+            rgb, d = f.load()
+            h, w = min(rgb.shape[0], d.shape[0]), min(rgb.shape[1], d.shape[1])
+            self.rgb.append(np.ascontiguousarray(rgb[:h, :w]))
+            self.depth.append(np.ascontiguousarray(d[:h, :w]))
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+
+def guided_sr_example(rgb: np.ndarray, ref: np.ndarray, scale: int, method: str, grid: str):
+    """One guided super-resolution example from a frame: ``(x, mu, lr)`` with ``x, mu`` from
+    :func:`rgbd_repair.models.guided_inputs` ((6,H,W) and (1,1,1)) for the reference's size
+    cropped to what the grid covers, and ``lr`` the low-resolution depth (metres, holes filled
+    with the nearest valid value). The reference is down-sampled by ``method`` on ``grid``."""
+    from .baselines import nearest_fill
+    from .models import guided_inputs
+
+    lr = downsample(ref, scale, method, depth=True, grid=grid)
+    if (lr == 0).any() and (lr > 0).any():
+        lr = nearest_fill(None, lr)
+    H, W = lr.shape[0] * scale, lr.shape[1] * scale
+    t_rgb = torch.from_numpy(np.ascontiguousarray(rgb[:H, :W], dtype=np.float32)).permute(2, 0, 1)[None]
+    x, mu = guided_inputs(t_rgb, torch.from_numpy(lr.astype(np.float32))[None, None], scale, grid)
+    return x[0], mu[0], lr
+
+
+@dataclass
+class GuidedSRPairs:
+    """Training pairs for :class:`rgbd_repair.models.GuidedSR`, drawn from a :class:`FrameStore`.
+
+    Each sample draws a source (``GUIDED_SR_SOURCES`` weights), a frame, a scale from
+    ``scales``, a pixel grid (center / corner, half each), a down-sampler (bicubic half the
+    time, else nearest or bilinear), a depth scaling factor in [0.6, 1.6] (so that no sensor's
+    range is special) and a horizontal flip. The low resolution is computed on a crop with a
+    margin of ``4 * scale`` pixels, so that the crop's edge does not change it. ``sample(n)``:
+    ``x`` (6, c, c), ``mu`` (1, 1, 1), ``target`` (1, c, c) metres, ``valid`` (1, c, c)."""
+
+    stores: dict[str, FrameStore]
+    crop: int = 128
+    scales: tuple[int, ...] = (2, 4, 8)
+    scale_weights: tuple[float, ...] = (0.35, 0.45, 0.2)
+    seed: int = 0
+
+    def sample(self, n: int) -> dict[str, torch.Tensor]:
+        rng = np.random.default_rng([self.seed, n])
+        names = list(self.stores)
+        p = np.array([GUIDED_SR_SOURCES.get(s, 1.0) for s in names], np.float64)
+        store = self.stores[names[int(rng.choice(len(names), p=p / p.sum()))]]
+        k = int(rng.integers(len(store)))
+        rgb, ref = store.rgb[k], store.depth[k]
+        s = int(rng.choice(self.scales, p=np.asarray(self.scale_weights) / sum(self.scale_weights)))
+        grid = "center" if rng.random() < 0.5 else "corner"
+        method = "bicubic" if rng.random() < 0.5 else ("nearest" if rng.random() < 0.5 else "bilinear")
+        pad = 4 * s
+        size = self.crop + 2 * pad
+        h, w = ref.shape
+        y = s * int(rng.integers(0, (h - size) // s + 1))
+        x0 = s * int(rng.integers(0, (w - size) // s + 1))
+        ref_c = ref[y : y + size, x0 : x0 + size] * np.float32(np.exp(rng.uniform(np.log(0.6), np.log(1.6))))
+        rgb_c = rgb[y : y + size, x0 : x0 + size]
+        if rng.random() < 0.5:
+            ref_c, rgb_c = ref_c[:, ::-1], rgb_c[:, ::-1]
+        ref_c, rgb_c = np.ascontiguousarray(ref_c), np.ascontiguousarray(rgb_c)
+        if not (ref_c > 0).any():
+            ref_c = np.full_like(ref_c, 1.0)
+        xin, mu, _ = guided_sr_example(rgb_c, ref_c, s, method, grid)
+        sl = slice(pad, pad + self.crop)
+        target = torch.from_numpy(ref_c[sl, sl])[None]
+        return {"x": xin[:, sl, sl].contiguous(), "mu": mu, "target": target, "valid": (target > 0).float()}

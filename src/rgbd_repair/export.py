@@ -7,6 +7,8 @@ Graphs (inputs -> outputs, batch 1 or more, any H and W):
 * ``refiner``: ``depth`` (B,1,H,W) metres, ``rgb`` (B,3,H,W) 0..255 -> ``depth``
 * ``sr``: ``rgbd`` (B,4,h,w) normalised, ``base`` (B,4,s*h,s*w) the estimate it corrects
   (``baselines.sr_base``) -> ``rgbd`` (B,4,s*h,s*w)
+* ``sr_guided``: ``x`` (B,6,H,W), ``mu`` (B,1,1,1) from ``models.guided_inputs`` -> ``depth``
+  (B,1,H,W) metres
 * ``cascade``: ``depth``, ``rgb``, ``base`` -> ``depth`` (completed, measured pixels kept, refined) and,
   with a super-resolution net, ``rgbd`` at s times the size.
 
@@ -58,6 +60,8 @@ def _example(kind: str, model: nn.Module) -> tuple[tuple[Tensor, ...], list[str]
         return (d * m, m, d), ["depth", "mask", "base"], ["depth_out"]
     if kind == "refiner":
         return (d, rgb), ["depth", "rgb"], ["depth_out"]
+    if kind == "sr_guided":
+        return (torch.rand(1, 6, 64, 96), torch.full((1, 1, 1, 1), 2.0)), ["x", "mu"], ["depth_out"]
     if kind == "sr":
         s = model.scale
         return (torch.rand(1, 4, 16, 24), torch.rand(1, 4, 16 * s, 24 * s)), ["rgbd", "base"], ["rgbd_out"]
@@ -73,7 +77,9 @@ def export_onnx(kind: str, model: nn.Module, path: str | os.PathLike | None = No
     Returns the serialised model; also writes it atomically to ``path`` when given.
     """
     args, in_names, out_names = _example(kind, model)
-    axes = {n: {0: "batch", 2: f"{n}_height", 3: f"{n}_width"} for n in in_names + out_names}
+    axes = {n: {0: "batch", 2: f"{n}_height", 3: f"{n}_width"} for n in in_names + out_names if n != "mu"}
+    if "mu" in in_names:
+        axes["mu"] = {0: "batch"}
     buf = io.BytesIO()
     model = model.eval()
     with warnings.catch_warnings(), torch.no_grad():
@@ -97,4 +103,5 @@ def ort_session(kind: str, model: nn.Module):
     opts = ort.SessionOptions()
     opts.log_severity_level = 3
     opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    opts.add_session_config_entry("session.set_denormal_as_zero", "1")  # latency independent of content
     return ort.InferenceSession(export_onnx(kind, model.cpu()), opts, providers=["CPUExecutionProvider"])

@@ -34,6 +34,7 @@ renamed over the target, so an interrupted run never leaves a half-written file.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import os
 import re
@@ -115,12 +116,44 @@ class DepthFormat:
             with np.errstate(divide="ignore"):
                 v = np.rint(MIDDLEBURY_FOCAL_BASELINE_MM / np.where(valid, d * 1000.0, 1.0) - self.dmin)
             v = np.clip(v, 1, 255)
-        elif self.kind == "sunrgbd":
-            mm = np.clip(np.rint(d * 1000.0), 0, 8191).astype(np.uint32)
+        elif self.kind == "sunrgbd":  # a 16-bit rotation: every millimetre value 0..65535 fits
+            mm = np.clip(np.rint(d * 1000.0), 0, 65535).astype(np.uint32)
             v = ((mm << 3) | (mm >> 13)) & 0xFFFF
         else:  # pragma: no cover
             raise AssertionError(self.kind)
         return np.where(valid, v, 0).astype(dtype)
+
+    @property
+    def range_m(self) -> tuple[float, float]:
+        """The smallest and largest depth (metres) this format stores without changing it by
+        more than half a step (a smaller value would round to 0 = missing, a larger one clip)."""
+        if self.kind == "float":
+            return (0.0, float(np.finfo(np.float32).max))
+        if self.kind == "middlebury":  # disparity 1..255
+            fb = MIDDLEBURY_FOCAL_BASELINE_MM / 1000.0
+            return (fb / (255.5 + self.dmin), fb / (0.5 + self.dmin) if self.dmin > 0 else float("inf"))
+        upm = 1000.0 if self.kind == "sunrgbd" else self.units_per_metre
+        top = (2**self.bits - 1) - (1 if self.missing_65535 else 0)
+        return (0.5 / upm, (top + 0.5) / upm)
+
+    def check_range(self, depth_m: np.ndarray, path: object = "<array>", estimated: np.ndarray | None = None) -> np.ndarray:
+        """Depth ready for :meth:`from_metres`: measured values outside :attr:`range_m` are
+        refused with a message (never altered); ``estimated`` pixels (filled by the tool) are
+        clipped into the range."""
+        lo, hi = self.range_m
+        d = np.asarray(depth_m, dtype=np.float64)
+        out = (d > 0) & ((d < lo) | (d >= hi))
+        if estimated is not None and out.any():
+            est = np.asarray(estimated, bool) & out
+            d = np.where(est, np.clip(d, lo, np.nextafter(hi, 0)), d)
+            out &= ~est
+        if out.any():
+            bad = d[out]
+            raise RgbdError(
+                f"{path}: {int(out.sum())} depth values ({bad.min():.4g} .. {bad.max():.4g} m) do not fit "
+                f"format {self.name}, which stores {lo:.4g} .. {hi:.4g} m; they would be changed on write. "
+                "Choose a format that holds them with --out-format (float_m keeps any value)")
+        return d
 
     @property
     def step_m(self) -> float:
@@ -136,7 +169,7 @@ class DepthFormat:
 
 PRESETS: dict[str, str] = {
     "kinect_v1": "uint16_mm",
-    "kinect_v2": "uint16_scale10000",
+    "kinect_v2": "uint16_scale10000_m65535",
     "azure_kinect": "uint16_mm",
     "realsense_d400": "uint16_mm",
     "realsense_l515": "uint16_scale4000",
@@ -266,10 +299,29 @@ def _parse_pfm(data: bytes, path: Path) -> np.ndarray:
     return a.astype(np.float32)
 
 
+@contextlib.contextmanager
+def _quiet_stderr():
+    """Silence what the C decoders print on fd 2 (``libpng error: ...``): a damaged file gets
+    our one-line message instead."""
+    try:
+        saved = os.dup(2)
+    except OSError:  # no fd 2 to silence
+        yield
+        return
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def _decode_image(data: bytes, path: Path) -> np.ndarray:
     if data[:2] == b"P5":
         return _parse_pgm(data, path)
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    with _quiet_stderr():
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise RgbdError(f"{path}: not a readable image (truncated or not PNG/JPEG/PGM); re-export the file")
     return img
@@ -380,6 +432,12 @@ def read_depth(path: str | os.PathLike, fmt: str | DepthFormat, validate: bool =
     return depth
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file and a rename."""
     path = Path(path)
@@ -396,6 +454,7 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
+            os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; an ordinary write respects the umask
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
@@ -421,9 +480,12 @@ def _encode_image(path: Path, img: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def write_depth(path: str | os.PathLike, depth_m: np.ndarray, fmt: str | DepthFormat) -> None:
+def write_depth(path: str | os.PathLike, depth_m: np.ndarray, fmt: str | DepthFormat,
+                estimated: np.ndarray | None = None) -> None:
     """Write float metres (0 = missing) in ``fmt``, atomically. The file type follows the
-    extension: .png/.pgm for integer formats, .npy/.pfm for ``float_m``."""
+    extension: .png/.pgm for integer formats, .npy/.pfm for ``float_m``. A value the format
+    cannot hold is refused (:meth:`DepthFormat.check_range`) unless it is marked in
+    ``estimated`` (pixels the tool filled), which is clipped into the format's range."""
     f = get_format(fmt)
     path = Path(path)
     depth_m = np.asarray(depth_m)
@@ -431,7 +493,7 @@ def write_depth(path: str | os.PathLike, depth_m: np.ndarray, fmt: str | DepthFo
         raise RgbdError(f"{path}: depth to write must be 2-D (H, W), got shape {depth_m.shape}")
     if not np.all(np.isfinite(depth_m)):
         raise RgbdError(f"{path}: refusing to write NaN or infinite depth; mark missing pixels with 0")
-    enc = f.from_metres(depth_m)
+    enc = f.from_metres(f.check_range(depth_m, path, estimated))
     suffix = path.suffix.lower()
     if f.kind == "float":
         if suffix == ".npy":
@@ -460,6 +522,9 @@ def read_rgb(path: str | os.PathLike) -> np.ndarray:
     16-bit colour scaled to 8 bits."""
     path = Path(path)
     img = _decode_image(_read_bytes(path), path)
+    if img.dtype == np.uint16 and (img.ndim == 2 or img.shape[2] == 1):
+        raise RgbdError(f"{path}: is a 16-bit single-channel image, which is depth, not colour; "
+                        "give the colour image as --rgb (swap --rgb and --depth?)")
     if img.dtype == np.uint16:
         img = (img >> 8).astype(np.uint8)
     elif img.dtype != np.uint8:

@@ -13,6 +13,8 @@ Units at the module boundary:
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -22,7 +24,7 @@ from .ops import (DEFAULT_DEPTH_THRESHOLD, DepthAdaptiveConv2d, JointBilateralFi
 from .sampling import upsample_torch
 
 __all__ = ["DEPTH_SCALE_M", "push_pull_fill", "CompletionNet", "Refiner", "SuperResolutionNet", "FastGuidedSR",
-           "to_rgbd", "from_rgbd",
+           "GuidedSR", "guided_inputs", "to_rgbd", "from_rgbd",
            "build_model", "count_parameters"]
 
 DEPTH_SCALE_M = 10.0
@@ -278,7 +280,77 @@ class FastGuidedSR(nn.Module):
         return torch.cat([base[:, :3], depth], 1)
 
 
-_ARCHS = {"completion": CompletionNet, "sr": SuperResolutionNet, "sr_fast": FastGuidedSR, "refiner": Refiner}
+def guided_inputs(rgb_hr: Tensor, depth_lr_m: Tensor, scale: int, grid: str = "center",
+                  mu: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """The input of :class:`GuidedSR` from colour (B,3,H,W) on 0..255 and low-resolution depth
+    (B,1,h,w) in metres without holes, on pixel grid ``grid``. Returns ``(x, mu)``: ``x``
+    (B, 6, s*h, s*w) holds colour / 255, the bicubic and the nearest up-sampled depth at the
+    true positions of that grid in relative units ``(d - mu) / (0.1 mu)``, and a constant
+    ``log2(scale) / 3`` channel; ``mu`` (B,1,1,1) is the mean low-resolution depth (or the one
+    given, e.g. the whole frame's when the frame is processed in tiles). Relative units make
+    the network's corrections the same size on a 1 m table top and a 8 m corridor."""
+    if mu is None:
+        mu = depth_lr_m.mean(dim=(1, 2, 3), keepdim=True).clamp_min(1e-3)
+    bic = upsample_torch(depth_lr_m, scale, "bicubic", grid)
+    near = upsample_torch(depth_lr_m, scale, "nearest", grid)
+    unit = 0.1 * mu
+    code = torch.full_like(bic, math.log2(scale) / 3.0)
+    H, W = bic.shape[-2:]
+    return torch.cat([rgb_hr[..., :H, :W] / 255.0, (bic - mu) / unit, (near - mu) / unit, code], 1), mu
+
+
+class GuidedSR(nn.Module):
+    """Guided depth super-resolution on the full-resolution grid, for any scale and either
+    pixel grid (not in the paper; docs/METHOD.md).
+
+    ``forward(x, mu) -> depth``: ``x, mu`` from :func:`guided_inputs`, (B, 6, H, W) with any H
+    and W (padded to a multiple of 4 inside, cropped back); returns (B, 1, H, W) depth in
+    metres: the bicubic channel plus a learned correction, in the relative units of ``x``. The scale and the grid
+    enter only through the up-sampled inputs (and the scale channel), so one set of weights
+    serves x2, x4 and x8 on both grids. A small UNet: two 3x3 convolutions at full resolution
+    on colour and depth, two strided stages to 1/4, ``mid_blocks`` residual 3x3 convolutions
+    there, and pixel-shuffle up-sampling added to the skips. The last layer starts at zero, so
+    the untrained network returns bicubic up-sampling.
+    """
+
+    def __init__(self, widths=(16, 32, 64), mid_blocks: int = 3) -> None:
+        super().__init__()
+        c0, c1, c2 = widths
+        self.config = dict(widths=list(widths), mid_blocks=mid_blocks)
+        self.multiple = 4
+        self.in0 = nn.Conv2d(6, c0, 3, padding=1)
+        self.in1 = nn.Conv2d(c0, c0, 3, padding=1)
+        self.down1 = nn.Conv2d(c0, c1, 3, stride=2, padding=1)
+        self.conv1 = nn.Conv2d(c1, c1, 3, padding=1)
+        self.down2 = nn.Conv2d(c1, c2, 3, stride=2, padding=1)
+        self.mid = nn.ModuleList(nn.Conv2d(c2, c2, 3, padding=1) for _ in range(mid_blocks))
+        self.up2 = nn.Conv2d(c2, 4 * c1, 1)
+        self.dec1 = nn.Conv2d(c1, c1, 3, padding=1)
+        self.up1 = nn.Conv2d(c1, 4 * c0, 1)
+        self.dec0 = nn.Conv2d(c0, c0, 3, padding=1)
+        self.out = nn.Conv2d(c0, 1, 3, padding=1)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+
+    def forward(self, x: Tensor, mu: Tensor) -> Tensor:
+        h, w = x.shape[-2:]
+        ph, pw = (-h) % self.multiple, (-w) % self.multiple
+        if ph or pw:
+            x = F.pad(x, (0, pw, 0, ph), mode="replicate")
+        act = lambda t: F.leaky_relu(t, _SLOPE)  # noqa: E731
+        f0 = act(self.in1(act(self.in0(x))))
+        f1 = act(self.conv1(act(self.down1(f0))))
+        f2 = act(self.down2(f1))
+        for conv in self.mid:
+            f2 = f2 + act(conv(f2))
+        g1 = act(self.dec1(F.pixel_shuffle(self.up2(f2), 2) + f1))
+        g0 = act(self.dec0(F.pixel_shuffle(self.up1(g1), 2) + f0))
+        y = x[:, 3:4, :h, :w] + self.out(g0)[:, :, :h, :w]
+        return mu * (1.0 + 0.1 * y)
+
+
+_ARCHS = {"completion": CompletionNet, "sr": SuperResolutionNet, "sr_fast": FastGuidedSR, "sr_guided": GuidedSR,
+          "refiner": Refiner}
 
 
 def build_model(arch: str, **kwargs) -> nn.Module:

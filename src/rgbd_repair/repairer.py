@@ -21,21 +21,27 @@ from torch import nn
 from .baselines import initial_fill, sr_base
 from .errors import RgbdError
 from .export import ort_session
-from .models import Refiner, from_rgbd, to_rgbd
-from .sampling import downsample, upsample
+from .models import GuidedSR, Refiner, from_rgbd, guided_inputs, to_rgbd
+from .sampling import check_grid, downsample, regrid, upsample
 
 __all__ = ["RepairResult", "Repairer"]
 
-# Frames above this many pixels are refused with a message rather than risking the memory of
-# a small robot computer (the completion network holds about 1.5 kB of activations a pixel).
+# Frames above this many pixels (input, or output of super-resolution) are refused with a
+# message rather than risking the memory of a small robot computer (the completion network holds
+# about 1.5 kB of activations a pixel; super-resolution runs in tiles, see SR_TILE).
 MAX_PIXELS = 8_000_000
+# Super-resolution output is computed in tiles of this many pixels a side (plus SR_OVERLAP on
+# each side, discarded), so that its memory does not grow with the frame.
+SR_TILE = 512
+SR_OVERLAP = 48
 
 
 @dataclass
 class RepairResult:
     """``depth`` float32 metres (0 = still missing), ``rgb`` uint8 at the output resolution,
     ``filled`` bool: pixels that were missing in the input and now hold an estimate (for
-    super-resolution: output pixels whose nearest input pixel was missing). ``scale`` is the
+    super-resolution: output pixels whose nearest input pixel was missing). ``measured`` bool:
+    output pixels that hold a measured input value unchanged (None: none do). ``scale`` is the
     output / input size ratio; ``timings_ms`` the time of each stage."""
 
     depth: np.ndarray
@@ -43,6 +49,7 @@ class RepairResult:
     filled: np.ndarray
     scale: int = 1
     timings_ms: dict[str, float] = field(default_factory=dict)
+    measured: np.ndarray | None = None
 
 
 class _TorchRunner:
@@ -65,7 +72,7 @@ class _OrtRunner:
         return self.session.run(None, {n: np.ascontiguousarray(a, dtype=np.float32) for n, a in zip(self.names, arrays)})[0]
 
 
-def _check_frame(rgb: np.ndarray | None, depth: np.ndarray, what: str = "depth") -> None:
+def _check_frame(rgb: np.ndarray | None, depth: np.ndarray, what: str = "depth", scale: int = 1) -> None:
     if not isinstance(depth, np.ndarray) or depth.ndim != 2:
         raise RgbdError(f"{what} must be a 2-D float32 array (H, W) in metres, got {getattr(depth, 'shape', type(depth))}")
     if depth.dtype != np.float32:
@@ -74,17 +81,51 @@ def _check_frame(rgb: np.ndarray | None, depth: np.ndarray, what: str = "depth")
         raise RgbdError(f"{what} holds NaN, infinite or negative values; mark missing pixels with 0")
     if not (depth > 0).any():
         raise RgbdError(f"{what} has no valid pixel (all 0 = missing); nothing to repair from")
-    if depth.size > MAX_PIXELS:
-        raise RgbdError(f"{what} is {depth.shape[1]}x{depth.shape[0]}, over the {MAX_PIXELS // 10**6} MP limit; "
-                        "downscale the frame or process it in crops")
+    if depth.size * scale * scale > MAX_PIXELS:
+        out = f" (x{scale}: {depth.shape[1] * scale}x{depth.shape[0] * scale} output)" if scale > 1 else ""
+        raise RgbdError(f"{what} is {depth.shape[1]}x{depth.shape[0]}{out}, over the {MAX_PIXELS // 10**6} MP limit; "
+                        "downscale the frame, use a smaller --scale, or process it in crops")
     if rgb is not None:
         if not isinstance(rgb, np.ndarray) or rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
             raise RgbdError(f"rgb must be uint8 HxWx3, got {getattr(rgb, 'dtype', type(rgb))} {getattr(rgb, 'shape', '')}")
 
 
-def _filled_hr(filled_lr: np.ndarray, scale: int) -> np.ndarray:
+def _filled_hr(filled_lr: np.ndarray, scale: int, grid: str) -> np.ndarray:
     """Output pixels whose nearest input pixel was missing."""
-    return upsample(filled_lr.astype(np.float32), scale, "nearest") > 0.5
+    return upsample(filled_lr.astype(np.float32), scale, "nearest", grid) > 0.5
+
+
+def fit_colour(rgb_hr: np.ndarray, h: int, w: int, scale: int) -> np.ndarray:
+    """The guide colour for x``scale`` of an ``h`` x ``w`` depth: exactly ``scale*h`` x
+    ``scale*w``. A colour image up to ``scale - 1`` pixels larger or smaller in each axis (a
+    frame whose size is not a multiple of the scale, down-sampled with rounding either way) is
+    cropped at the bottom/right or extended there by edge replication."""
+    H, W = h * scale, w * scale
+    if abs(rgb_hr.shape[0] - H) >= scale or abs(rgb_hr.shape[1] - W) >= scale:
+        raise RgbdError(f"for x{scale} the colour image must be {W}x{H} (depth is {w}x{h}; up to {scale - 1} pixels "
+                        f"more or less in each axis are accepted), got {rgb_hr.shape[1]}x{rgb_hr.shape[0]}; check --scale")
+    out = rgb_hr[:H, :W]
+    if out.shape[:2] != (H, W):
+        out = np.pad(out, ((0, H - out.shape[0]), (0, W - out.shape[1]), (0, 0)), mode="edge")
+    return np.ascontiguousarray(out)
+
+
+def drop_outliers(depth: np.ndarray, max_size: int | None = None, max_jump: float = 0.05) -> np.ndarray:
+    """Isolated readings (sensor speckle, flying pixels): connected groups of at most
+    ``max_size`` measured pixels (default 0.02 % of the frame, at least 4) whose depth differs
+    by more than ``max_jump`` (relative) from every measured neighbour around them. Returns the
+    boolean mask of such pixels. OpenCV's ``filterSpeckles`` on log-depth does the grouping."""
+    import cv2
+
+    valid = depth > 0
+    if not valid.any():
+        return np.zeros_like(valid)
+    size = max(4, int(2e-4 * depth.size)) if max_size is None else int(max_size)
+    logd = np.zeros(depth.shape, np.int16)
+    logd[valid] = np.clip(np.rint(1000.0 * np.log(np.maximum(depth[valid], 1e-3) / 1e-3)), 1, 32767).astype(np.int16)
+    cleaned = logd.copy()
+    cv2.filterSpeckles(cleaned, 0, size, int(round(1000.0 * np.log1p(max_jump))))
+    return valid & (cleaned == 0)
 
 
 def _nchw(a: np.ndarray) -> np.ndarray:
@@ -100,11 +141,26 @@ class Repairer:
     initial fill computed there too, and interpolates the estimate bilinearly back to full size:
     s*s times less arithmetic. Measured pixels are still kept at full resolution, and the
     refiner then restores colour edges in the filled regions. A weight set's registry entry
-    carries this setting and the refiner's (``settings``, ``refiner``)."""
+    carries this setting and the refiner's (``settings``, ``refiner``).
+
+    ``outliers="drop"`` removes isolated measured readings before completion
+    (:func:`drop_outliers`: specks of a few pixels far from every neighbour, such as the near
+    readings at a Kinect v2 frame's edge) and fills them like holes; the default ``"keep"``
+    never touches a measured pixel. ``progress=True`` shows a bar over the tiles of a large
+    super-resolution output.
+
+    Latency does not depend on content: the Repairer makes PyTorch flush denormal floats to
+    zero (``torch.set_flush_denormal``, process-wide) and its onnxruntime sessions treat them as
+    zero; a noisy frame once ran 35 times slower without."""
 
     def __init__(self, completion: nn.Module | None = None, sr: dict[int, nn.Module] | None = None,
                  refiner: nn.Module | None = None, backend: str = "torch", device: str = "cpu",
-                 name: str = "custom", completion_scale: int = 1) -> None:
+                 name: str = "custom", completion_scale: int = 1, outliers: str = "keep",
+                 progress: bool = False) -> None:
+        torch.set_flush_denormal(True)
+        if outliers not in ("keep", "drop"):
+            raise RgbdError(f"outliers must be 'keep' or 'drop', got {outliers!r}")
+        self.outliers, self.progress = outliers, progress
         if backend not in ("torch", "onnxruntime"):
             raise RgbdError(f"unknown backend {backend!r}; use torch or onnxruntime")
         if completion_scale not in (1, 2, 4, 8):
@@ -119,9 +175,11 @@ class Repairer:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_pretrained(cls, name_or_path: str | Path = "default", backend: str = "torch", device: str = "cpu") -> "Repairer":
+    def from_pretrained(cls, name_or_path: str | Path = "default", backend: str = "torch", device: str = "cpu",
+                        **kwargs) -> "Repairer":
         """Load a shipped weight set by name, a single ``.safetensors`` file, or a folder of them
-        (``completion.safetensors``, ``sr_x4.safetensors`` ...). Nothing is downloaded."""
+        (``completion.safetensors``, ``sr_x4.safetensors`` ...). Nothing is downloaded.
+        ``kwargs`` (``outliers``, ``progress``) go to the constructor."""
         from .weights import get_weight_set, load_module, read_metadata
 
         p = Path(name_or_path)
@@ -133,8 +191,13 @@ class Repairer:
                 raise RgbdError(f"{p}: no .safetensors files in this folder")
             for f in files:
                 meta = read_metadata(f)
-                key = "completion" if meta["arch"] == "completion" else f"sr_x{meta['arch_args'].get('scale', 4)}"
-                mods[key] = load_module(f, device=device)
+                m = load_module(f, device=device)
+                if meta["arch"] == "completion":
+                    mods["completion"] = m
+                elif meta["arch"] == "sr_guided":  # one network for every scale
+                    mods.update({f"sr_x{s}": m for s in (2, 4, 8)})
+                else:
+                    mods[f"sr_x{meta['arch_args'].get('scale', 4)}"] = m
             label = str(p)
         else:
             ws = get_weight_set(str(name_or_path))
@@ -143,7 +206,8 @@ class Repairer:
             refiner, settings = Refiner(**ws.refiner), ws.settings
             label = f"{ws.name} v{ws.version}"
         sr = {int(k[4:]): m for k, m in mods.items() if k.startswith("sr_x")}
-        return cls(mods.get("completion"), sr, refiner, backend=backend, device=device, name=label, **settings)
+        return cls(mods.get("completion"), sr, refiner, backend=backend, device=device, name=label,
+                   **{**settings, **kwargs})
 
     @property
     def scales(self) -> list[int]:
@@ -156,7 +220,7 @@ class Repairer:
                 what = "completion" if key == "completion" else f"super-resolution x{key[4:]}"
                 have = ", ".join(f"x{s}" for s in self.scales) or "none"
                 raise RgbdError(f"weights {self.name} have no {what} network (super-resolution scales: {have})")
-            kind = "sr" if key.startswith("sr_x") else key
+            kind = ("sr_guided" if isinstance(module, GuidedSR) else "sr") if key.startswith("sr_x") else key
             # The refiner has no weights and runs in PyTorch under both backends: exported, its
             # in-place accumulations into shifted slices become slice-update nodes that
             # onnxruntime ran 20 times slower (250 ms against 12 ms, 640x480, window 5).
@@ -166,6 +230,8 @@ class Repairer:
 
     # ------------------------------------------------------------------ stages
     def _complete(self, depth: np.ndarray, keep_measured: bool) -> tuple[np.ndarray, np.ndarray]:
+        if self.outliers == "drop":
+            depth = np.where(drop_outliers(depth), 0, depth).astype(np.float32)
         mask = depth > 0
         if mask.all():
             return depth.copy(), np.zeros_like(mask)
@@ -177,7 +243,9 @@ class Repairer:
         pred = self._runner("completion")(_nchw(grid * gm), _nchw(gm), _nchw(initial_fill(grid)))[0, 0]
         if s > 1:
             pred = upsample(np.where(gm, grid, pred), s, "bilinear")[: depth.shape[0], : depth.shape[1]]
-        floor = 0.9 * float(depth[mask].min())  # a filled pixel is never closer than the nearest measured one * 0.9
+        # a filled pixel is never closer than 0.9 x the 1st percentile of the measured depth: a
+        # percentile, not the minimum, so that a few spurious near readings do not pull it down
+        floor = 0.9 * float(np.percentile(depth[mask], 1))
         pred = np.maximum(pred, floor).astype(np.float32)
         out = np.where(mask, depth, pred) if keep_measured else pred
         return out.astype(np.float32), ~mask
@@ -192,7 +260,8 @@ class Repairer:
         self._same_size(rgb, depth)
         t = time.perf_counter()
         out, filled = self._complete(depth, keep_measured)
-        return RepairResult(out, rgb.copy(), filled, 1, {"complete": 1e3 * (time.perf_counter() - t)})
+        return RepairResult(out, rgb.copy(), filled, 1, {"complete": 1e3 * (time.perf_counter() - t)},
+                            ~filled if keep_measured else None)
 
     def refine(self, rgb: np.ndarray, depth: np.ndarray, keep_measured: bool = True) -> RepairResult:
         """Colour-guided joint bilateral refinement; small holes with valid neighbours get filled."""
@@ -201,73 +270,124 @@ class Repairer:
         t = time.perf_counter()
         mask = depth > 0
         out = self._refine(rgb, depth, mask if keep_measured else None)
-        return RepairResult(out, rgb.copy(), (~mask) & (out > 0), 1, {"refine": 1e3 * (time.perf_counter() - t)})
+        return RepairResult(out, rgb.copy(), (~mask) & (out > 0), 1, {"refine": 1e3 * (time.perf_counter() - t)},
+                            mask if keep_measured else None)
 
     def upsample(self, rgb_hr: np.ndarray, depth_lr: np.ndarray, scale: int | None = None,
-                 keep_measured: bool = True) -> RepairResult:
-        """Guided super-resolution: ``rgb_hr`` at the target size, ``depth_lr`` ``scale`` times smaller.
-        Holes in ``depth_lr`` are completed first. With ``keep_measured`` every measured
-        low-resolution pixel ``(i, j)`` appears unchanged at ``(i*scale, j*scale)``."""
-        _check_frame(rgb_hr, depth_lr, "depth_lr")
-        h, w = depth_lr.shape
+                 keep_measured: bool = True, grid: str = "center") -> RepairResult:
+        """Guided super-resolution of ``depth_lr`` (h x w) to exactly ``scale*h`` x ``scale*w``,
+        guided by ``rgb_hr`` at that size (up to ``scale - 1`` pixels more or less in each axis
+        are accepted: :func:`fit_colour`). ``grid`` says where a low-resolution pixel sits
+        (:mod:`rgbd_repair.sampling`): ``center`` for real low-resolution sensors and resized
+        images, ``corner`` for every s-th pixel. Holes in ``depth_lr`` are completed first. With
+        ``keep_measured`` on the corner grid every measured pixel ``(i, j)`` appears unchanged at
+        ``(i*scale, j*scale)``; on the center grid a low-resolution pixel is the average of a
+        block, not one output pixel, so nothing is put back."""
+        check_grid(grid)
+        h, w = depth_lr.shape if isinstance(depth_lr, np.ndarray) and depth_lr.ndim == 2 else (0, 0)
         if scale is None:
-            scale = rgb_hr.shape[0] // max(h, 1)
-        if rgb_hr.shape[:2] != (h * scale, w * scale):
-            raise RgbdError(f"for x{scale} the colour image must be {w * scale}x{h * scale} (depth is {w}x{h}), "
-                            f"got {rgb_hr.shape[1]}x{rgb_hr.shape[0]}; check --scale")
+            scale = max(1, int(round(rgb_hr.shape[0] / max(h, 1))))
+        _check_frame(None, depth_lr, "depth_lr", scale)
+        _check_frame(rgb_hr, depth_lr, "depth_lr")
+        rgb_hr = fit_colour(rgb_hr, h, w, scale)
         t = time.perf_counter()
         measured = depth_lr > 0
         filled_lr = np.zeros_like(measured)
         if not measured.all():
             depth_lr, filled_lr = self._complete(depth_lr, True)
         t1 = time.perf_counter()
-        rgb_lr = downsample(rgb_hr, scale, "nearest")
-        depth, rgb_out = self._sr(rgb_lr, depth_lr, scale, rgb_hr, measured if keep_measured else None)
-        return RepairResult(depth, rgb_out, _filled_hr(filled_lr, scale), scale,
-                            {"complete": 1e3 * (t1 - t), "upsample": 1e3 * (time.perf_counter() - t1)})
+        rgb_lr = downsample(rgb_hr, scale, "nearest", grid=grid)
+        depth, rgb_out, kept = self._sr(rgb_lr, depth_lr, scale, rgb_hr, measured if keep_measured else None, grid)
+        return RepairResult(depth, rgb_out, _filled_hr(filled_lr, scale, grid), scale,
+                            {"complete": 1e3 * (t1 - t), "upsample": 1e3 * (time.perf_counter() - t1)}, kept)
 
     def _sr(self, rgb_lr: np.ndarray, depth_lr: np.ndarray, scale: int, rgb_hr: np.ndarray | None,
-            keep: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-        """Super-resolve; returns (depth metres, uint8 colour) at ``scale`` times the size. Pixels of
-        ``depth_lr`` marked in ``keep`` reappear unchanged at ``(i*scale, j*scale)``; the colour is
-        ``rgb_hr`` where given, else the network's."""
-        runner = self._runner(f"sr_x{scale}")
-        x = to_rgbd(torch.from_numpy(_nchw(rgb_lr)), torch.from_numpy(_nchw(depth_lr))).numpy()
-        b = torch.from_numpy(_nchw(sr_base(rgb_lr, depth_lr, scale, rgb_hr)))
-        rgb_out, depth = from_rgbd(torch.from_numpy(runner(x, to_rgbd(b[:, :3], b[:, 3:]).numpy())))
-        depth = np.maximum(depth[0, 0].numpy(), 0.0).astype(np.float32)
-        if keep is not None:
-            depth[::scale, ::scale][keep] = depth_lr[keep]
-        if rgb_hr is None:
-            rgb_hr = np.clip(np.rint(rgb_out[0].permute(1, 2, 0).numpy()), 0, 255).astype(np.uint8)
-        return depth, rgb_hr.copy()
+            keep: np.ndarray | None, grid: str) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Super-resolve in tiles of ``SR_TILE`` output pixels (each with ``SR_OVERLAP`` of
+        context, discarded), so that memory stays bounded whatever the output size; returns
+        (depth metres, uint8 colour, mask of output pixels holding a kept measured value). The
+        colour is ``rgb_hr`` where given, else the network's (paper network) or the bicubic
+        up-sampled colour (GuidedSR). A network trained on the corner grid only (``sr``,
+        ``sr_fast``) gets center-grid input resampled onto the corner grid first (:func:`regrid`)."""
+        s = scale
+        key = f"sr_x{s}"
+        runner = self._runner(key)
+        guided = isinstance(self.modules[key], GuidedSR)
+        h, w = depth_lr.shape
+        net_grid = grid if guided else "corner"
+        d_in = depth_lr if grid == net_grid else regrid(depth_lr, s, grid, net_grid)
+        colour_from_net = rgb_hr is None and not guided
+        if rgb_hr is None and guided:
+            rgb_hr = np.clip(np.rint(upsample(rgb_lr.astype(np.float32), s, "bicubic", grid)), 0, 255).astype(np.uint8)
+        mu = np.full((1, 1, 1, 1), max(float(d_in.mean()), 1e-3), np.float32)
+        depth = np.zeros((h * s, w * s), np.float32)
+        colour = np.zeros((h * s, w * s, 3), np.float32) if colour_from_net else None
+        t_lr = max(SR_TILE // s, 8)
+        o_lr = max(16, -(-SR_OVERLAP // s) + 2)
+        tiles = [(y, min(y + t_lr, h), x, min(x + t_lr, w)) for y in range(0, h, t_lr) for x in range(0, w, t_lr)]
+        if self.progress and len(tiles) > 4:  # a long frame: say how far it is
+            from tqdm import tqdm
 
-    def repair(self, rgb: np.ndarray, depth: np.ndarray, scale: int = 1, keep_measured: bool = True) -> RepairResult:
-        """All three stages: complete, refine, and (``scale`` > 1) super-resolve.
+            tiles = tqdm(tiles, desc=f"upsample x{s}", unit="tile", leave=False)
+        for y0, y1, x0, x1 in tiles:
+            ya, yb, xa, xb = max(y0 - o_lr, 0), min(y1 + o_lr, h), max(x0 - o_lr, 0), min(x1 + o_lr, w)
+            d_t = d_in[ya:yb, xa:xb]
+            hr_t = None if rgb_hr is None else rgb_hr[s * ya : s * yb, s * xa : s * xb]
+            if guided:
+                x, _ = guided_inputs(torch.from_numpy(_nchw(hr_t)), torch.from_numpy(_nchw(d_t)), s, grid,
+                                     torch.from_numpy(mu))
+                pred = runner(x.numpy(), mu)[0, 0]
+            else:
+                lr_t = rgb_lr[ya:yb, xa:xb]
+                x = to_rgbd(torch.from_numpy(_nchw(lr_t)), torch.from_numpy(_nchw(d_t))).numpy()
+                b = torch.from_numpy(_nchw(sr_base(lr_t, d_t, s, hr_t)))
+                rgb_t, d_out = from_rgbd(torch.from_numpy(runner(x, to_rgbd(b[:, :3], b[:, 3:]).numpy())))
+                pred = d_out[0, 0].numpy()
+                if colour is not None:
+                    colour[s * y0 : s * y1, s * x0 : s * x1] = rgb_t[0].permute(1, 2, 0).numpy()[
+                        s * (y0 - ya) : s * (y1 - ya), s * (x0 - xa) : s * (x1 - xa)]
+            depth[s * y0 : s * y1, s * x0 : s * x1] = pred[s * (y0 - ya) : s * (y1 - ya), s * (x0 - xa) : s * (x1 - xa)]
+        depth = np.maximum(depth, 0.0)
+        kept = None
+        if keep is not None and grid == "corner":
+            depth[::s, ::s][keep] = depth_lr[keep]
+            kept = np.zeros(depth.shape, bool)
+            kept[::s, ::s] = keep
+        if colour is not None:
+            rgb_hr = np.clip(np.rint(colour), 0, 255).astype(np.uint8)
+        return depth, rgb_hr.copy(), kept
+
+    def repair(self, rgb: np.ndarray, depth: np.ndarray, scale: int = 1, keep_measured: bool = True,
+               grid: str = "center") -> RepairResult:
+        """All three stages: complete, refine, and (``scale`` > 1) super-resolve on ``grid``
+        (see :meth:`upsample`).
 
         ``rgb`` may be at the depth's size (the output colour then comes from the network) or
-        already ``scale`` times larger (it is then used as the output colour)."""
+        already about ``scale`` times larger (:func:`fit_colour`; it is then the guide and the
+        output colour)."""
+        check_grid(grid)
+        _check_frame(None, depth, "depth", scale)
         _check_frame(rgb, depth)
         h, w = depth.shape
         rgb_hr = None
-        if scale > 1 and rgb.shape[:2] == (h * scale, w * scale):
-            rgb_hr, rgb = rgb, downsample(rgb, scale, "nearest")
+        if scale > 1 and rgb.shape[:2] != (h, w):
+            rgb_hr = fit_colour(rgb, h, w, scale)
+            rgb = downsample(rgb_hr, scale, "nearest", grid=grid)
         self._same_size(rgb, depth)
         times = {}
         t = time.perf_counter()
-        mask = depth > 0
         completed, filled = self._complete(depth, keep_measured)
         times["complete"] = 1e3 * (time.perf_counter() - t)
         t = time.perf_counter()
-        refined = self._refine(rgb, completed, mask if keep_measured else None)
+        refined = self._refine(rgb, completed, ~filled if keep_measured else None)
         refined = np.where(refined > 0, refined, completed)
         times["refine"] = 1e3 * (time.perf_counter() - t)
         if scale == 1:
-            return RepairResult(refined, rgb.copy(), filled, 1, times)
+            return RepairResult(refined, rgb.copy(), filled, 1, times, ~filled if keep_measured else None)
         t = time.perf_counter()
-        depth_hr, rgb_out = self._sr(rgb, refined, scale, rgb_hr, mask if keep_measured else None)
+        depth_hr, rgb_out, kept = self._sr(rgb, refined, scale, rgb_hr, ~filled if keep_measured else None, grid)
         times["upsample"] = 1e3 * (time.perf_counter() - t)
-        return RepairResult(depth_hr, rgb_out, _filled_hr(filled, scale), scale, times)
+        return RepairResult(depth_hr, rgb_out, _filled_hr(filled, scale, grid), scale, times, kept)
 
     @staticmethod
     def _same_size(rgb: np.ndarray, depth: np.ndarray) -> None:

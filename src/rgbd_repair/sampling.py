@@ -1,96 +1,189 @@
-"""Down- and up-sampling on one pixel grid.
+"""Down- and up-sampling by an integer factor on an explicit pixel grid.
 
-Convention (the super-resolution protocol of the SPEC): low-resolution pixel ``(i, j)`` sits at
-full-resolution pixel ``(i * s, j * s)``; nearest down-sampling is ``a[::s, ::s]``. The
-bilinear and bicubic down-samplers low-pass with their kernel (stretched by ``s``) and sample
-on that same grid, so a network or baseline sees the same geometry whichever sampler made
-its input. Up-sampling interpolates at the true positions ``x / s``. Missing depth (0) never
-leaks into a valid pixel: filtering is normalised by the valid weight.
+Two conventions for where low-resolution pixel ``i`` sits on the full-resolution grid
+(``GRIDS``):
+
+* ``center`` (the default of the tool): pixel ``i`` covers full-resolution pixels
+  ``s*i .. s*i+s-1`` and sits at their centre, ``s*i + (s-1)/2``. This is what a real
+  low-resolution sensor registered to a colour camera delivers, what any image resize makes
+  (OpenCV, PIL, ``F.interpolate(align_corners=False)``) and the protocol of the guided depth
+  super-resolution literature (bicubic down-sampling of the reference cropped to a multiple
+  of ``s``; ``h // s`` rows).
+* ``corner`` ("every s-th pixel"): pixel ``i`` sits on full-resolution pixel ``s*i``; nearest
+  down-sampling is ``a[::s, ::s]`` (``ceil(h / s)`` rows).
+
+Every resampling is one separable linear map, ``R_y @ a @ R_x^T``, with the rows of ``R``
+built the way PIL builds them: the kernel (nearest, bilinear, or Keys bicubic with a = -0.5)
+is stretched by ``s`` when down-sampling (anti-aliasing), evaluated at the true positions,
+truncated at the frame border and renormalised. On the ``center`` grid this reproduces PIL's
+``Image.resize`` (tested), so our literature-protocol numbers are comparable with published
+ones. Missing depth (0) never leaks into a valid pixel: ``depth=True`` normalises by the
+valid weight.
 """
 
 from __future__ import annotations
 
-import cv2
+from functools import lru_cache
+
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-__all__ = ["DOWNSAMPLERS", "downsample", "upsample", "upsample_torch"]
+__all__ = ["DOWNSAMPLERS", "GRIDS", "check_grid", "lr_size", "resample_matrix", "downsample", "upsample",
+           "upsample_torch", "regrid"]
 
 DOWNSAMPLERS = ("nearest", "bilinear", "bicubic")
+GRIDS = ("center", "corner")
 
 
-def _kernel(scale: int, method: str) -> np.ndarray:
+def check_grid(grid: str) -> str:
+    if grid not in GRIDS:
+        from .errors import RgbdError
+
+        raise RgbdError(f"unknown pixel grid {grid!r}; use 'center' (a resized or real low-resolution image) "
+                        "or 'corner' (every s-th pixel)")
+    return grid
+
+
+def lr_size(n: int, scale: int, grid: str) -> int:
+    """Low-resolution length of a full-resolution length ``n``."""
+    return (n + scale - 1) // scale if grid == "corner" else max(n // scale, 1)
+
+
+def _kernel(t: np.ndarray, method: str) -> np.ndarray:
+    t = np.abs(t)
     if method == "bilinear":
-        t = np.arange(-scale + 1, scale) / scale
-        k = 1.0 - np.abs(t)
-    elif method == "bicubic":  # Keys, a = -0.5
-        t = np.abs(np.arange(-2 * scale + 1, 2 * scale) / scale)
+        return np.maximum(1.0 - t, 0.0)
+    if method == "bicubic":  # Keys, a = -0.5 (PIL, MATLAB)
         a = -0.5
-        k = np.where(t <= 1, (a + 2) * t**3 - (a + 3) * t**2 + 1,
-                     np.where(t < 2, a * t**3 - 5 * a * t**2 + 8 * a * t - 4 * a, 0.0))
+        return np.where(t <= 1, (a + 2) * t**3 - (a + 3) * t**2 + 1,
+                        np.where(t < 2, a * t**3 - 5 * a * t**2 + 8 * a * t - 4 * a, 0.0))
+    raise ValueError(f"unknown resampling method {method!r}; use one of {DOWNSAMPLERS}")
+
+
+@lru_cache(maxsize=256)
+def _matrix(n_in: int, n_out: int, factor: float, method: str, grid: str) -> np.ndarray:
+    i = np.arange(n_out, dtype=np.float64)
+    if grid == "corner":
+        pos = i * factor
     else:
-        raise ValueError(f"unknown down-sampler {method!r}; use one of {DOWNSAMPLERS}")
-    return (k / k.sum()).astype(np.float64)
+        pos = (i + 0.5) * factor - 0.5
+    m = np.zeros((n_out, n_in), np.float64)
+    if method == "nearest":
+        j = np.clip(np.floor(pos + 0.5), 0, n_in - 1).astype(int)
+        m[np.arange(n_out), j] = 1.0
+        return m
+    stretch = max(factor, 1.0)
+    support = (1.0 if method == "bilinear" else 2.0) * stretch
+    j = np.arange(n_in, dtype=np.float64)
+    d = j[None, :] - pos[:, None]
+    m = np.where(np.abs(d) < support, _kernel(d / stretch, method), 0.0)
+    s = m.sum(1, keepdims=True)
+    bad = np.abs(s[:, 0]) < 1e-12
+    if bad.any():  # a position outside the frame: its nearest pixel
+        m[bad] = 0.0
+        m[np.flatnonzero(bad), np.clip(np.rint(pos[bad]), 0, n_in - 1).astype(int)] = 1.0
+        s = m.sum(1, keepdims=True)
+    return m / s
 
 
-def _out_size(n: int, scale: int) -> int:
-    return (n + scale - 1) // scale
+def resample_matrix(n_in: int, n_out: int, factor: float, method: str, grid: str) -> np.ndarray:
+    """``(n_out, n_in)`` matrix taking a signal of ``n_in`` samples to ``n_out``; output sample
+    ``i`` sits at input coordinate ``i * factor`` (corner) or ``(i + .5) * factor - .5`` (center)."""
+    check_grid(grid)
+    return _matrix(int(n_in), int(n_out), float(factor), method, grid).copy()
 
 
-def downsample(a: np.ndarray, scale: int, method: str = "nearest", depth: bool = False) -> np.ndarray:
-    """Down-sample an HxW or HxWxC array by an integer ``scale`` onto the ``[::scale]`` grid.
+def _apply(a: np.ndarray, ry: np.ndarray, rx: np.ndarray) -> np.ndarray:
+    """``ry @ a @ rx.T`` over the first two axes of an HxW or HxWxC array (float64)."""
+    a = a.astype(np.float64)
+    if a.ndim == 2:
+        return ry @ a @ rx.T
+    return np.einsum("ih,hwc,jw->ijc", ry, a, rx, optimize=True)
+
+
+def downsample(a: np.ndarray, scale: int, method: str = "nearest", depth: bool = False,
+               grid: str = "corner") -> np.ndarray:
+    """Down-sample an HxW or HxWxC array by an integer ``scale`` onto ``grid``.
 
     ``depth=True`` treats 0 as missing: the filter is normalised by the valid weight and a low
-    pixel whose window holds no valid value stays 0.
+    pixel whose window is mostly missing stays 0. uint8 input gives rounded uint8.
     """
+    check_grid(grid)
     if scale == 1:
         return a.copy()
+    H, W = a.shape[:2]
+    h, w = lr_size(H, scale, grid), lr_size(W, scale, grid)
+    ry, rx = _matrix(H, h, float(scale), method, grid), _matrix(W, w, float(scale), method, grid)
     if method == "nearest":
-        return np.ascontiguousarray(a[::scale, ::scale])
-    k = _kernel(scale, method)
-    src = a.astype(np.float64)
+        iy, ix = ry.argmax(1), rx.argmax(1)
+        return np.ascontiguousarray(a[iy][:, ix])
     if depth:
-        valid = (src > 0).astype(np.float64)
-        num = cv2.sepFilter2D(src * valid, -1, k, k, borderType=cv2.BORDER_REFLECT)
-        den = cv2.sepFilter2D(valid, -1, k, k, borderType=cv2.BORDER_REFLECT)
-        out = np.where(den > 1e-6, num / np.maximum(den, 1e-6), 0.0)
-        out = np.where((src > 0) | (den > 0.5), out, 0.0)  # mostly-missing windows stay missing
+        valid = (a > 0).astype(np.float64)
+        num = _apply(np.where(a > 0, a, 0), ry, rx)
+        den = _apply(valid, ry, rx)
+        out = np.where(den > 0.5, num / np.maximum(den, 1e-6), 0.0)  # mostly-missing windows stay missing
         out = np.maximum(out, 0.0)
     else:
-        out = cv2.sepFilter2D(src, -1, k, k, borderType=cv2.BORDER_REFLECT)
-    out = out[::scale, ::scale]
+        out = _apply(a, ry, rx)
     if a.dtype == np.uint8:
         return np.clip(np.rint(out), 0, 255).astype(np.uint8)
     return out.astype(a.dtype)
 
 
-def upsample_torch(x: torch.Tensor, scale: int, mode: str = "bilinear") -> torch.Tensor:
-    """(B, C, h, w) -> (B, C, h*s, w*s), interpolating at low-resolution coordinate ``x / s``.
+def upsample_torch(x: torch.Tensor, scale: int, mode: str = "bilinear", grid: str = "corner") -> torch.Tensor:
+    """(B, C, h, w) -> (B, C, h*s, w*s), interpolated at the true positions of ``grid``.
 
-    The last low-resolution row and column are extended by replication (the full-resolution
-    pixels past ``(h - 1) * s`` have no right neighbour).
-    """
+    Nearest and bilinear are written with ``F.interpolate`` (so that an exported graph keeps
+    dynamic sizes; the values equal the matrix form's, tested); bicubic uses the matrices, since
+    PyTorch's bicubic kernel (a = -0.75) is not PIL's."""
+    check_grid(grid)
     if scale == 1:
         return x
     h, w = x.shape[-2:]
+    if mode == "nearest" and grid == "center":
+        return F.interpolate(x, scale_factor=float(scale), mode="nearest")
+    if mode == "bilinear" and grid == "center":
+        return F.interpolate(x, scale_factor=float(scale), mode="bilinear", align_corners=False)
+    if mode == "nearest":  # corner: sample round(Y / s)
+        iy = torch.clamp(torch.div(torch.arange(h * scale, device=x.device) + scale // 2, scale, rounding_mode="floor"), max=h - 1)
+        ix = torch.clamp(torch.div(torch.arange(w * scale, device=x.device) + scale // 2, scale, rounding_mode="floor"), max=w - 1)
+        return x[:, :, iy][:, :, :, ix]
+    if mode == "bilinear":  # corner: the last row and column extend by replication
+        xp = F.pad(x, (0, 1, 0, 1), mode="replicate")
+        full = F.interpolate(xp, size=(h * scale + 1, w * scale + 1), mode="bilinear", align_corners=True)
+        return full[:, :, : h * scale, : w * scale]
+    ry = torch.from_numpy(_matrix(h, h * scale, 1.0 / scale, mode, grid)).to(x.dtype)
+    rx = torch.from_numpy(_matrix(w, w * scale, 1.0 / scale, mode, grid)).to(x.dtype)
+    return torch.matmul(torch.matmul(ry, x), rx.T)
+
+
+def upsample(a: np.ndarray, scale: int, mode: str = "bilinear", grid: str = "corner") -> np.ndarray:
+    """NumPy form of :func:`upsample_torch` for HxW or HxWxC arrays (float32 result)."""
+    check_grid(grid)
+    if scale == 1:
+        return a.astype(np.float32)
+    h, w = a.shape[:2]
+    ry = _matrix(h, h * scale, 1.0 / scale, mode, grid)
+    rx = _matrix(w, w * scale, 1.0 / scale, mode, grid)
     if mode == "nearest":
-        idx_y = torch.clamp(torch.div(torch.arange(h * scale, device=x.device) + scale // 2, scale, rounding_mode="floor"), max=h - 1)
-        idx_x = torch.clamp(torch.div(torch.arange(w * scale, device=x.device) + scale // 2, scale, rounding_mode="floor"), max=w - 1)
-        return x[:, :, idx_y][:, :, :, idx_x]
-    ext = 1 if mode == "bilinear" else 2
-    xp = F.pad(x, (0, ext, 0, ext), mode="replicate")
-    if mode == "bicubic":
-        xp = F.pad(xp, (1, 0, 1, 0), mode="replicate")
-        full = F.interpolate(xp, size=((h + 2) * scale + 1, (w + 2) * scale + 1), mode="bicubic", align_corners=True)
-        return full[:, :, scale : scale + h * scale, scale : scale + w * scale]
-    full = F.interpolate(xp, size=(h * scale + 1, w * scale + 1), mode=mode, align_corners=True)
-    return full[:, :, : h * scale, : w * scale]
+        return np.ascontiguousarray(a[ry.argmax(1)][:, rx.argmax(1)]).astype(np.float32)
+    return _apply(a, ry, rx).astype(np.float32)
 
 
-def upsample(a: np.ndarray, scale: int, mode: str = "bilinear") -> np.ndarray:
-    """NumPy form of :func:`upsample_torch` for HxW or HxWxC arrays (float result)."""
-    t = torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
-    t = t[None, None] if t.ndim == 2 else t.permute(2, 0, 1)[None]
-    out = upsample_torch(t, scale, mode)[0]
-    return (out[0] if a.ndim == 2 else out.permute(1, 2, 0)).numpy()
+def regrid(lr: np.ndarray, scale: int, src: str, dst: str) -> np.ndarray:
+    """Resample a low-resolution HxW depth from grid ``src`` to grid ``dst`` (same size): the
+    samples move by ``(s-1)/(2s)`` low-resolution pixels, interpolated bicubically (clamped to
+    the input's range so that no overshoot appears at edges). Missing pixels must be filled first."""
+    check_grid(src), check_grid(dst)
+    if src == dst or scale == 1:
+        return lr.copy()
+    h, w = lr.shape
+    shift = (scale - 1) / (2.0 * scale) * (1 if src == "center" else -1)  # corner pos in center coords: -shift
+    def mat(n: int) -> np.ndarray:
+        pos = np.arange(n) - shift
+        d = np.arange(n)[None, :] - pos[:, None]
+        m = np.where(np.abs(d) < 2, _kernel(d, "bicubic"), 0.0)
+        return m / m.sum(1, keepdims=True)
+    out = mat(h) @ lr.astype(np.float64) @ mat(w).T
+    return np.clip(out, lr.min(), lr.max()).astype(lr.dtype)

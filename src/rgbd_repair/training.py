@@ -34,7 +34,8 @@ from safetensors.torch import save_file
 from torch.nn.parallel import DistributedDataParallel
 
 from .baselines import initial_fill, sr_base
-from .data import CompletionPairs, SRPairs, collate, hole_bank, training_frames
+from .data import (CompletionPairs, FrameStore, GuidedSRPairs, SRPairs, collate, guided_sr_example, guided_sr_frames,
+                   hole_bank, training_frames)
 from .errors import RgbdError
 from .holes import HoleGenerator
 from .io import read_depth, read_rgb
@@ -44,7 +45,7 @@ from .sampling import downsample, upsample
 
 __all__ = ["TrainConfig", "load_config", "train"]
 
-TASK_ARCHS = {"completion": ("completion",), "sr": ("sr", "sr_fast")}  # the first is the task's default
+TASK_ARCHS = {"completion": ("completion",), "sr": ("sr", "sr_fast", "sr_guided")}  # the first is the task's default
 
 
 @dataclass
@@ -86,7 +87,7 @@ class TrainConfig:
             c.batch = 4 if c.task == "completion" else 8
         if c.crop <= 0:
             c.crop = 256 if c.task == "completion" else 128
-        if c.task == "sr":
+        if c.task == "sr" and c.arch != "sr_guided":  # GuidedSR serves every scale; validated at c.scale
             c.model = {"scale": c.scale, **c.model}
             c.scale = int(c.model["scale"])
         return c
@@ -141,6 +142,49 @@ def _atomic_torch_save(obj, path: Path) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     torch.save(obj, tmp)
     os.replace(tmp, path)
+
+
+class _GuidedValidator:
+    """Validation of :class:`rgbd_repair.models.GuidedSR` on the held-out frames of
+    :func:`rgbd_repair.data.guided_sr_frames` (NYU-v2, RGB-D-D, 7-Scenes): x4, even frames on the
+    center grid with bicubic down-sampling (the literature's protocol), odd frames on the corner
+    grid with every 4th pixel (ours). RMSE in cm over valid pixels after a 6-pixel crop; the
+    selection key is the mean over sources of our RMSE divided by bicubic up-sampling's."""
+
+    key = "ratio_to_bicubic"
+
+    def __init__(self, frames, scale: int = 4) -> None:
+        self.items, self.scale = [], scale
+        for i, f in enumerate(frames):
+            rgb, ref = f.load()
+            h, w = min(rgb.shape[0], ref.shape[0]), min(rgb.shape[1], ref.shape[1])
+            grid, method = ("center", "bicubic") if i % 2 == 0 else ("corner", "nearest")
+            H, W = (h // scale) * scale, (w // scale) * scale
+            rgb, ref = rgb[:H, :W], ref[:H, :W]
+            x, mu, lr = guided_sr_example(rgb, ref, scale, method, grid)
+            bic = upsample(lr, scale, "bicubic", grid)
+            self.items.append((f.source, x[None], mu[None], ref, rmse_cm_cropped(bic, ref)))
+
+    @torch.no_grad()
+    def __call__(self, model, device) -> dict[str, float]:
+        model.eval()
+        per: dict[str, list[tuple[float, float]]] = {}
+        for source, x, mu, ref, bic in self.items:
+            pred = model(x.to(device), mu.to(device))[0, 0].clamp_min(0).cpu().numpy()
+            per.setdefault(source, []).append((rmse_cm_cropped(pred, ref), bic))
+        model.train()
+        res = {}
+        for source, v in per.items():
+            res[f"{source}_rmse_cm"] = float(np.mean([a for a, _ in v]))
+            res[f"{source}_bicubic_cm"] = float(np.mean([b for _, b in v]))
+        res["ratio_to_bicubic"] = float(np.mean([res[f"{s}_rmse_cm"] / res[f"{s}_bicubic_cm"] for s in per]))
+        return res
+
+
+def grad_norms(model: torch.nn.Module) -> dict[str, float]:
+    """The gradient norm of every weight tensor (biases and norms left out), for the log."""
+    return {n: float(p.grad.norm()) for n, p in model.named_parameters()
+            if p.grad is not None and p.ndim > 1}
 
 
 class _Validator:
@@ -256,13 +300,20 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
             _truncate_log(log_path, start)
     ddp = DistributedDataParallel(model) if world > 1 else model
 
-    train_frames, val_frames = training_frames(cfg.data)
-    bank = hole_bank(cfg.data) if cfg.task == "completion" else []
-    if cfg.task == "completion":
-        pairs = CompletionPairs(train_frames, HoleGenerator(bank), (cfg.crop, cfg.crop), cfg.seed)
+    guided = cfg.arch == "sr_guided"
+    if guided:
+        by_source, val_frames = guided_sr_frames(cfg.data)
+        stores = {s: FrameStore(fs, progress and rank == 0) for s, fs in by_source.items()}
+        pairs = GuidedSRPairs(stores, cfg.crop, seed=cfg.seed)
+        validator = _GuidedValidator(val_frames, cfg.scale) if rank == 0 else None
     else:
-        pairs = SRPairs(train_frames, cfg.scale, (cfg.crop, cfg.crop), seed=cfg.seed)
-    validator = _Validator(cfg, val_frames, bank) if rank == 0 else None
+        train_frames, val_frames = training_frames(cfg.data)
+        bank = hole_bank(cfg.data) if cfg.task == "completion" else []
+        if cfg.task == "completion":
+            pairs = CompletionPairs(train_frames, HoleGenerator(bank), (cfg.crop, cfg.crop), cfg.seed)
+        else:
+            pairs = SRPairs(train_frames, cfg.scale, (cfg.crop, cfg.crop), seed=cfg.seed)
+        validator = _Validator(cfg, val_frames, bank) if rank == 0 else None
 
     stop = {"now": False}
     old = signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True)) if rank == 0 else None
@@ -283,7 +334,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         _write_log(log_path, {"kind": "val", "step": 0, "elapsed_s": 0.0, **last_val})
         best = last_val[validator.key]
         save_weights(model, run / "best.safetensors", cfg, 0, last_val)
-    t_window, n_window = time.time(), 0
+    t_window, n_window, data_s = time.time(), 0, 0.0
     t_prev = time.time()
     step = start
     model.train()
@@ -292,8 +343,14 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         for g in opt.param_groups:
             g["lr"] = lr
         ids = list(range(step * cfg.batch, (step + 1) * cfg.batch))[rank::world]
+        t_data = time.perf_counter()
         b = {k: v.to(device) for k, v in collate([pairs.sample(i) for i in ids]).items()}
-        if cfg.task == "completion":
+        data_s += time.perf_counter() - t_data
+        if guided:
+            diff = (ddp(b["x"], b["mu"]) - b["target"]) / DEPTH_SCALE_M
+            err = diff.abs() if cfg.loss_norm == "l1" else diff**2
+            loss = (err * b["valid"]).sum() / b["valid"].sum().clamp_min(1.0)
+        elif cfg.task == "completion":
             pred = ddp(b["depth"], b["mask"], b["base"])
             loss = completion_loss(pred, b["target"], b["mask"], cfg.w_valid, cfg.w_invalid, cfg.loss_norm)
         else:
@@ -314,9 +371,11 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
                 bar.set_postfix(loss=f"{loss.item():.5f}", samples_s=f"{sps:.1f}", refresh=False)
                 bar.update(1)
             if step % cfg.log_every == 0:
+                window = max(now - t_window, 1e-9)
                 _write_log(log_path, {"kind": "train", "step": step, "loss": loss.item(), "lr": lr,
-                                      "samples_per_s": sps, "elapsed_s": elapsed})
-                t_window, n_window = now, 0
+                                      "samples_per_s": sps, "elapsed_s": elapsed,
+                                      "data_fraction": data_s / window, "grad_norms": grad_norms(model)})
+                t_window, n_window, data_s = now, 0, 0.0
             if step % cfg.val_every == 0 or step == cfg.steps:
                 last_val = validator(model, device)
                 _write_log(log_path, {"kind": "val", "step": step, "elapsed_s": elapsed, **last_val})
