@@ -246,15 +246,20 @@ def test_mesh_with_open3d(frame_files, tmp_path):
 
 
 def test_bench_prints_a_table_and_strict_json(random_weights):
-    rc, out, err = run("bench", "--size", "64x48", "--runs", "1", "--profile", random_weights)
+    rc, out, err = run("bench", "--size", "64x48", "--runs", "1", "--weights", random_weights)
     assert rc == 0, err
     assert "| module | median ms | fps | GFLOP | GFLOP/s | floor ms | x floor | peak MB |" in out and "matmul peak" in out
-    rc, out, err = run("bench", "--size", "64x48", "--runs", "1", "--profile", random_weights, "--json")
+    rc, out, err = run("bench", "--size", "64x48", "--runs", "1", "--weights", random_weights, "--json", "--worst-case")
     assert rc == 0, err
     assert "NaN" not in out and "Infinity" not in out  # strict JSON
     res = json.loads(out)
     rows = {r["module"]: r for r in res["rows"]}
-    assert set(rows) == {"complete", "refine", "upsample x4", "complete + refine"}
+    assert set(rows) == {"complete", "refine", "upsample x4", "complete + refine", "repair x4 (64x48 -> 256x192)"}
+    worst = {r["module"]: r for r in res["worst_case"]}
+    assert set(worst) == {"complete", "refine", "complete + refine", "upsample x4"}
+    for r in worst.values():
+        assert {"typical", "noise + random colour", "90% holes", "one valid pixel"} <= set(r)
+        assert r["worst_over_typical"] >= 1.0
     assert all(r["median_ms"] > 0 for r in rows.values()) and rows["refine"]["gflop"] is None
     assert rows["complete"]["gflop"] > 0 and res["peak_gflop_per_s"] > 0 and res["size"] == "64x48"
     assert all(r["peak_extra_mb"] >= 0 for r in rows.values())

@@ -11,13 +11,11 @@ from rgbd_repair.models import CompletionNet, Refiner, SuperResolutionNet, count
 from rgbd_repair.sampling import upsample_torch
 
 
-def test_parameter_counts_beside_the_spec_tables(capsys):
+def test_parameter_counts_beside_the_spec_tables():
     c = CompletionNet()
     counts = {"completion": count_parameters(c), "sr_x2": count_parameters(SuperResolutionNet(2)),
               "sr_x4": count_parameters(SuperResolutionNet(4)), "sr_x8": count_parameters(SuperResolutionNet(8)),
               "refiner": count_parameters(Refiner())}
-    with capsys.disabled():
-        print("\nparameters:", counts)
     # SPEC 2: encoder 1-16-32-64-128-128 (k 7,5,3,3,3), decoder 128,64,64,16, head 1 (+ batch norm)
     convs = [(2, 16, 7), (16, 32, 5), (32, 64, 3), (64, 128, 3), (128, 128, 3),
              (256, 128, 3), (192, 64, 3), (96, 64, 3), (80, 16, 3), (18, 1, 3)]  # head: + the initial fill

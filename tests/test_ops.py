@@ -216,11 +216,13 @@ def test_operator_modules_at_odd_sizes(hw):
     assert JointBilateralFilter()(torch.rand(2, 1, *hw) + 1, torch.rand(2, 3, *hw)).shape == (2, 1, *hw)
 
 
-def _jbu_reference(rgb_hr, depth_lr, s, radius=2, ss=0.5, sr=50.0):
+def _jbu_reference(rgb_hr, depth_lr, s, grid="corner", radius=2, ss=0.5, sr=50.0):
     """Joint bilateral upsampling written pixel by pixel from its formula."""
     h, w = depth_lr.shape
     out = np.zeros((h * s, w * s))
     rgb = rgb_hr.astype(np.float64)
+    off = s // 2 if grid == "center" else 0
+    lr = (lambda Y: (Y + 0.5) / s - 0.5) if grid == "center" else (lambda Y: Y / s)
     for Y in range(h * s):
         for X in range(w * s):
             num = den = 0.0
@@ -229,22 +231,28 @@ def _jbu_reference(rgb_hr, depth_lr, s, radius=2, ss=0.5, sr=50.0):
                     qy, qx = min(max(Y // s + dy, 0), h - 1), min(max(X // s + dx, 0), w - 1)
                     if depth_lr[qy, qx] <= 0:
                         continue
-                    c = rgb[min(qy * s, h * s - 1), min(qx * s, w * s - 1)] - rgb[Y, X]
-                    wgt = np.exp(-((qy - Y / s) ** 2 + (qx - X / s) ** 2) / (2 * ss**2) - (c @ c) / (2 * sr**2))
+                    c = rgb[min(qy * s + off, h * s - 1), min(qx * s + off, w * s - 1)] - rgb[Y, X]
+                    wgt = np.exp(-((qy - lr(Y)) ** 2 + (qx - lr(X)) ** 2) / (2 * ss**2) - (c @ c) / (2 * sr**2))
                     num += wgt * depth_lr[qy, qx]
                     den += wgt
-            out[Y, X] = num / den if den > 1e-12 else depth_lr[min((Y + s // 2) // s, h - 1), min((X + s // 2) // s, w - 1)]
+            if den > 1e-12:
+                out[Y, X] = num / den
+            elif grid == "center":
+                out[Y, X] = depth_lr[Y // s, X // s]
+            else:
+                out[Y, X] = depth_lr[min((Y + s // 2) // s, h - 1), min((X + s // 2) // s, w - 1)]
     return out
 
 
+@pytest.mark.parametrize("grid", ["corner", "center"])
 @pytest.mark.parametrize("scale,hw", [(2, (5, 7)), (4, (3, 4)), (2, (1, 1))])
-def test_joint_bilateral_upsample_matches_formula(scale, hw):
+def test_joint_bilateral_upsample_matches_formula(scale, hw, grid):
     from rgbd_repair.baselines import joint_bilateral_upsample
 
     rng = np.random.default_rng(scale)
     d = rng.uniform(0.5, 4.0, hw).astype(np.float32)
     d[rng.random(hw) < 0.2] = 0
     rgb = rng.integers(0, 256, (hw[0] * scale, hw[1] * scale, 3)).astype(np.uint8)
-    out = joint_bilateral_upsample(rgb, d, scale)
+    out = joint_bilateral_upsample(rgb, d, scale, grid)
     assert out.shape == (hw[0] * scale, hw[1] * scale)
-    np.testing.assert_allclose(out, _jbu_reference(rgb, d, scale), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(out, _jbu_reference(rgb, d, scale, grid), rtol=1e-5, atol=1e-5)

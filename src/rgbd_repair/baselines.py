@@ -1,8 +1,8 @@
 """Classical baselines with the same interface as ours.
 
 Completion: ``fn(rgb uint8 HxWx3, depth float32 metres with 0 = missing) -> depth`` (every
-pixel filled). Super-resolution: ``fn(rgb_hr, depth_lr, scale) -> depth_hr`` on the sampling
-grid of :mod:`rgbd_repair.sampling`.
+pixel filled). Super-resolution: ``fn(rgb_hr, depth_lr, scale, grid="corner") -> depth_hr`` on a pixel grid
+of :mod:`rgbd_repair.sampling`.
 
 Completion: nearest valid pixel; OpenCV inpainting (Telea, Navier-Stokes) on 16-bit
 millimetres (OpenCV's float path misbehaves on depth); an IP-Basic-style morphological fill
@@ -194,20 +194,22 @@ COMPLETION_BASELINES = {
 
 
 def _interp(mode: str):
-    def fn(rgb_hr: np.ndarray, depth_lr: np.ndarray, scale: int) -> np.ndarray:
-        return np.maximum(upsample(depth_lr, scale, mode), 0).astype(np.float32)
+    def fn(rgb_hr: np.ndarray, depth_lr: np.ndarray, scale: int, grid: str = "corner") -> np.ndarray:
+        return np.maximum(upsample(depth_lr, scale, mode, grid), 0).astype(np.float32)
 
     fn.__doc__ = f"{mode} interpolation at the true sample positions"
     return fn
 
 
-def joint_bilateral_upsample(rgb_hr: np.ndarray, depth_lr: np.ndarray, scale: int, radius: int = 2,
-                             sigma_space: float = 0.5, sigma_range: float = 50.0) -> np.ndarray:
+def joint_bilateral_upsample(rgb_hr: np.ndarray, depth_lr: np.ndarray, scale: int, grid: str = "corner",
+                             radius: int = 2, sigma_space: float = 0.5, sigma_range: float = 50.0) -> np.ndarray:
     """Joint bilateral upsampling (Kopf et al. 2007): each output pixel ``Y`` averages the
     low-resolution samples ``q = floor(Y / s) + d`` for ``d`` in ``-radius+1 .. radius`` (per
-    axis, clamped to the frame), weighted by ``exp(-|q - Y/s|^2 / (2 sigma_space^2))`` (distance
-    in low-resolution pixels) and by ``exp(-||I(Y) - I(q*s)||^2 / (2 sigma_range^2))``, the
-    high-resolution colour difference between the pixel and the sample's position. Missing
+    axis, clamped to the frame), weighted by ``exp(-|q - y|^2 / (2 sigma_space^2))`` with ``y``
+    the pixel's low-resolution coordinate on ``grid`` (``Y/s`` on the corner grid,
+    ``(Y+.5)/s - .5`` on the center grid) and by ``exp(-||I(Y) - I(p_q)||^2 / (2 sigma_range^2))``,
+    the high-resolution colour difference between the pixel and the sample's position ``p_q``
+    (``q*s``; on the center grid the block's middle pixel ``q*s + s//2``). Missing
     samples get weight 0; a pixel without any falls back to its nearest sample. The defaults were
     tuned on NYU-v2 train frames at x4 (sigma_space 0.5, sigma_range 50: 4.84 cm against
     bilinear's 5.85 cm; sigma_space 1 and 2 were worse than bilinear).
@@ -227,12 +229,14 @@ def joint_bilateral_upsample(rgb_hr: np.ndarray, depth_lr: np.ndarray, scale: in
         return F.pad(up, (lo * scale, hi * scale, lo * scale, hi * scale), mode="replicate")
 
     dq_all = floor_up(dl)
-    cq_all = floor_up(rgb[:, :, ::scale, ::scale].contiguous()) * (1.0 / (math.sqrt(2.0) * sigma_range))
+    off = scale // 2 if grid == "center" else 0
+    cq_all = floor_up(rgb[:, :, off::scale, off::scale].contiguous()) * (1.0 / (math.sqrt(2.0) * sigma_range))
     g = rgb * (1.0 / (math.sqrt(2.0) * sigma_range))
 
-    def space(n: int, m: int, d: int) -> torch.Tensor:  # exp(-|q - Y/s|^2 / 2 sigma^2), q clamped
-        pos = torch.arange(n * scale, dtype=torch.float32) / scale
-        q = (torch.floor(pos) + d).clamp(0, m - 1)
+    def space(n: int, m: int, d: int) -> torch.Tensor:  # exp(-|q - y|^2 / 2 sigma^2), q clamped
+        Y = torch.arange(n * scale, dtype=torch.float32)
+        pos = (Y + 0.5) / scale - 0.5 if grid == "center" else Y / scale
+        q = (torch.floor(Y / scale) + d).clamp(0, m - 1)
         return torch.exp(-((q - pos) ** 2) / (2 * sigma_space**2))
 
     num = torch.zeros(1, 1, H, W)
@@ -249,7 +253,7 @@ def joint_bilateral_upsample(rgb_hr: np.ndarray, depth_lr: np.ndarray, scale: in
             num.addcmul_(wgt, dq)
             den.add_(wgt)
     ok = den > 1e-12
-    out = torch.where(ok, num / den.clamp_min(1e-12), upsample_torch(dl, scale, "nearest"))
+    out = torch.where(ok, num / den.clamp_min(1e-12), upsample_torch(dl, scale, "nearest", grid))
     return out[0, 0].numpy().astype(np.float32)
 
 
@@ -257,13 +261,13 @@ def _box(a: np.ndarray, r: int) -> np.ndarray:
     return cv2.boxFilter(a, -1, (2 * r + 1, 2 * r + 1), normalize=True, borderType=cv2.BORDER_REFLECT)
 
 
-def guided_filter_upsample(rgb_hr: np.ndarray, depth_lr: np.ndarray, scale: int, radius: int | None = None,
-                           eps: float = 1e-3) -> np.ndarray:
+def guided_filter_upsample(rgb_hr: np.ndarray, depth_lr: np.ndarray, scale: int, grid: str = "corner",
+                           radius: int | None = None, eps: float = 1e-3) -> np.ndarray:
     """Guided-filter upsampling (He et al. 2010): bilinear up-sampling filtered by the guided
     filter with the high-resolution gray image as guide (radius ``scale`` by default; tuned on
     NYU-v2 train frames, where every setting tried stayed worse than bilinear on depth)."""
     r = scale if radius is None else radius
-    p = upsample(depth_lr, scale, "bilinear").astype(np.float64)
+    p = upsample(depth_lr, scale, "bilinear", grid).astype(np.float64)
     H, W = p.shape
     I = cv2.cvtColor(rgb_hr[:H, :W], cv2.COLOR_RGB2GRAY).astype(np.float64) / 255.0
     mI, mp = _box(I, r), _box(p, r)

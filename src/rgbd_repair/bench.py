@@ -16,7 +16,8 @@ import time
 import numpy as np
 import torch
 
-__all__ = ["measure_peak_gflops", "count_gflop", "time_call", "rss_mb", "run_bench", "add_bench_parser"]
+__all__ = ["measure_peak_gflops", "count_gflop", "time_call", "rss_mb", "worst_case_frames", "run_bench",
+           "run_bench_command"]
 
 
 def measure_peak_gflops(n: int = 2048, repeats: int = 5) -> float:
@@ -91,9 +92,27 @@ class _PeakRss:
         self.extra_mb = self.peak - self.start
 
 
+def worst_case_frames(w: int, h: int, seed: int = 0) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Frames that stress content-dependent latency, beside the rendered demo frame: uniform
+    noise depth (0.3-8 m) with random colour, the demo frame with 90% of its pixels missing,
+    and a frame with a single valid pixel."""
+    from .synthetic import demo_frame
+
+    rng = np.random.default_rng(seed)
+    demo = demo_frame(w, h)
+    noise = rng.uniform(0.3, 8.0, (h, w)).astype(np.float32)
+    noise[rng.random((h, w)) < 0.3] = 0
+    colour = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    holes = np.where(rng.random((h, w)) < 0.9, 0, demo.depth_true).astype(np.float32)
+    single = np.zeros((h, w), np.float32)
+    single[h // 2, w // 2] = 2.0
+    return {"typical": (demo.rgb, demo.depth_raw), "noise + random colour": (colour, noise),
+            "90% holes": (demo.rgb, holes), "one valid pixel": (demo.rgb, single)}
+
+
 def run_bench(weights: str = "default", size: tuple[int, int] = (640, 480), backend: str = "torch",
-              runs: int = 15) -> dict:
-    from .models import to_rgbd
+              runs: int = 15, worst_case: bool = False) -> dict:
+    from .models import GuidedSR, guided_inputs, to_rgbd
     from .repairer import Repairer
     from .synthetic import demo_frame
 
@@ -110,15 +129,23 @@ def run_bench(weights: str = "default", size: tuple[int, int] = (640, 480), back
     mods = [("complete", rep.modules["completion"], (dc, mc, dc), lambda: rep.complete(frame.rgb, frame.depth_raw)),
             ("refine", rep.modules["refiner"], (d, rgb), lambda: rep.refine(frame.rgb, frame.depth_raw))]
     for s in rep.scales:
-        lr_rgb, lr_d = frame.rgb[::s, ::s], frame.depth_raw[::s, ::s]
-        x = to_rgbd(torch.from_numpy(lr_rgb.astype(np.float32)).permute(2, 0, 1)[None],
-                    torch.from_numpy(lr_d)[None, None])
-        mods.append((f"upsample x{s}", rep.modules[f"sr_x{s}"], (x,),  # base: bilinear inside
-                     lambda lr_d=lr_d, s=s: rep.upsample(frame.rgb, np.where(lr_d > 0, lr_d, 1.0).astype(np.float32), s)))
+        lr_d = np.ascontiguousarray(frame.depth_true[s // 2 :: s, s // 2 :: s][: h // s, : w // s])
+        module = rep.modules[f"sr_x{s}"]
+        if isinstance(module, GuidedSR):
+            inputs = guided_inputs(rgb[..., : (h // s) * s, : (w // s) * s], torch.from_numpy(lr_d)[None, None], s)
+        else:
+            lr_rgb = frame.rgb[::s, ::s][: h // s, : w // s]
+            inputs = (to_rgbd(torch.from_numpy(lr_rgb.astype(np.float32)).permute(2, 0, 1)[None],
+                              torch.from_numpy(lr_d)[None, None]),)  # base: bilinear inside
+        mods.append((f"upsample x{s}", module, inputs, lambda lr_d=lr_d, s=s: rep.upsample(frame.rgb, lr_d, s)))
     mods.append(("complete + refine", None, None, lambda: rep.repair(frame.rgb, frame.depth_raw)))
+    if 4 in rep.scales:  # the largest output a user asks for: 4x the frame, in tiles
+        mods.append((f"repair x4 ({w}x{h} -> {4 * w}x{4 * h})", None, None,
+                     lambda: rep.repair(frame.rgb, frame.depth_raw, scale=4)))
     for name, module, inputs, call in mods:
         gflop = count_gflop(module, *inputs) if module is not None else float("nan")
-        ms = time_call(call, runs=runs)
+        ms = time_call(call, warmup=1 if name.startswith("repair x4") else 3,
+                       runs=max(3, runs // 5) if name.startswith("repair x4") else runs)
         with _PeakRss() as mem:  # apart from the timed calls: the sampling thread takes the GIL
             call()
         floor_ms = 1e3 * gflop / peak if np.isfinite(gflop) else float("nan")
@@ -126,10 +153,28 @@ def run_bench(weights: str = "default", size: tuple[int, int] = (640, 480), back
                      "gflop_per_s": gflop / (ms / 1e3) if np.isfinite(gflop) else float("nan"),
                      "floor_ms": floor_ms, "ratio_to_floor": ms / floor_ms if np.isfinite(floor_ms) else float("nan"),
                      "peak_extra_mb": mem.extra_mb})
+    worst = []
+    if worst_case:
+        frames = worst_case_frames(w, h)
+        calls = {"complete": lambda c, dd: rep.complete(c, dd), "refine": lambda c, dd: rep.refine(c, dd),
+                 "complete + refine": lambda c, dd: rep.repair(c, dd)}
+        def low_res(dd: np.ndarray, s: int) -> np.ndarray:  # the frame's every s-th pixel, at least one valid
+            lr = np.ascontiguousarray(dd[s // 2 :: s, s // 2 :: s][: h // s, : w // s])
+            if not (lr > 0).any():
+                lr[lr.shape[0] // 2, lr.shape[1] // 2] = 2.0
+            return lr
+
+        for s in rep.scales:
+            calls[f"upsample x{s}"] = lambda c, dd, s=s: rep.upsample(c, low_res(dd, s), s)
+        for name, fn in calls.items():
+            times = {}
+            for kind, (c, dd) in frames.items():
+                times[kind] = time_call(lambda c=c, dd=dd: fn(c, dd), warmup=2, runs=max(3, runs // 3))
+            worst.append({"module": name, **times, "worst_over_typical": max(times.values()) / times["typical"]})
     return {"size": f"{w}x{h}", "backend": backend, "weights": rep.name, "threads": torch.get_num_threads(),
             "completion_scale": cs, "refiner_window": rep.modules["refiner"].config["window"],
             "peak_gflop_per_s": peak, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-            "rows": rows}
+            "rows": rows, "worst_case": worst}
 
 
 def format_table(res: dict) -> str:
@@ -142,30 +187,29 @@ def format_table(res: dict) -> str:
         f = lambda v, p=1: "-" if not np.isfinite(v) else f"{v:.{p}f}"  # noqa: E731
         lines.append(f"| {r['module']} | {f(r['median_ms'])} | {f(r['fps'])} | {f(r['gflop'], 2)} | "
                      f"{f(r['gflop_per_s'])} | {f(r['floor_ms'])} | {f(r['ratio_to_floor'], 2)} | {f(r['peak_extra_mb'], 0)} |")
+    if res.get("worst_case"):
+        kinds = [k for k in res["worst_case"][0] if k not in ("module", "worst_over_typical")]
+        lines += ["", "worst-case inputs (median ms):", "",
+                  "| module | " + " | ".join(kinds) + " | worst / typical |", "|---|" + "---|" * (len(kinds) + 1)]
+        for r in res["worst_case"]:
+            lines.append(f"| {r['module']} | " + " | ".join(f"{r[k]:.1f}" for k in kinds)
+                         + f" | {r['worst_over_typical']:.2f} |")
     return "\n".join(lines)
 
 
-def add_bench_parser(add) -> None:
-    sp = add("bench", "time each module against the machine's measured arithmetic floor")
-    sp.add_argument("--size", default="640x480", help="output frame size WxH (default 640x480)")
-    sp.add_argument("--profile", default="default", help="weight set name or path (default: default)")
-    sp.add_argument("--backend", default="torch", choices=["torch", "onnxruntime"])
-    sp.add_argument("--runs", type=int, default=15)
-    sp.add_argument("--json", action="store_true", help="print JSON instead of the table")
-    sp.set_defaults(func=_cmd_bench)
-
-
-def _cmd_bench(args) -> int:
+def run_bench_command(args) -> int:
+    """``rgbd-repair bench``: the table (or JSON) of :func:`run_bench`."""
     from .errors import RgbdError
 
     try:
         w, h = (int(v) for v in args.size.lower().split("x"))
     except ValueError:
         raise RgbdError(f"--size {args.size!r}: give WxH, e.g. 640x480") from None
-    res = run_bench(args.profile, (w, h), args.backend, args.runs)
+    res = run_bench(args.weights, (w, h), args.backend, args.runs, args.worst_case)
     if args.json:  # strict JSON: a missing FLOP floor is null, not NaN
-        res["rows"] = [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in r.items()}
-                       for r in res["rows"]]
+        for key in ("rows", "worst_case"):
+            res[key] = [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in r.items()}
+                        for r in res[key]]
         print(json.dumps(res, indent=1, allow_nan=False))
     else:
         print(format_table(res))

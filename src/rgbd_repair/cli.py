@@ -23,17 +23,24 @@ EXIT_FAILED = 1
 _EPILOG = {
     "repair": """examples:
   rgbd-repair repair --rgb color.png --depth depth.png --out repaired.png
-  rgbd-repair repair --rgb color.png --depth depth.png --depth-format tum --scale 4 --out big.png
-  rgbd-repair repair --rgb-dir rgb/ --depth-dir depth/ --out-dir repaired/""",
+  rgbd-repair repair --rgb color.png --depth depth.png --camera tum --scale 4 --out big.png
+  rgbd-repair repair --rgb color.png --depth depth.png --camera kinect_v2 --drop-outliers --out repaired.png
+  rgbd-repair repair --rgb-dir rgb/ --depth-dir depth/ --out-dir repaired/ --weights realtime""",
     "complete": """examples:
   rgbd-repair complete --rgb color.png --depth depth.png --out filled.png --save-mask filled_mask.png
   rgbd-repair complete --rgb c.jpg --depth d.png --depth-format realsense_l515 --out f.png --save-preview p.png""",
     "refine": """examples:
-  rgbd-repair refine --rgb color.png --depth depth.png --out refined.png""",
+  rgbd-repair refine --rgb color.png --depth depth.png --out refined.png
+  rgbd-repair refine --rgb color.png --depth depth.png --weights realtime --out refined.png   # its 5x5 refiner""",
     "upsample": """examples:
-  rgbd-repair upsample --rgb color_640x480.png --depth depth_160x120.png --scale 4 --out depth_640x480.png""",
+  rgbd-repair upsample --rgb color_640x480.png --depth depth_160x120.png --scale 4 --out depth_640x480.png
+  rgbd-repair upsample --rgb c.png --depth every4th.png --scale 4 --lr-grid corner --out d.png
+
+--lr-grid center (default): low-resolution pixel i covers output pixels s*i .. s*i+s-1, as a real
+low-resolution sensor registered to a colour camera or any image resize gives. --lr-grid corner:
+pixel i is output pixel s*i (every s-th pixel), and measured pixels are kept there exactly.""",
     "pointcloud": """examples:
-  rgbd-repair pointcloud --rgb color.png --depth repaired.png --preset kinect_v1 --out cloud.ply
+  rgbd-repair pointcloud --rgb color.png --depth repaired.png --camera kinect_v1 --out cloud.ply
   rgbd-repair pointcloud --rgb c.png --depth d.png --intrinsics cam.json --out cloud.ply --mesh mesh.ply
   rgbd-repair pointcloud --rgb c.png --depth d.png --fx 525 --fy 525 --cx 319.5 --cy 239.5 --out cloud.ply""",
     "demo": """examples:
@@ -48,6 +55,22 @@ _EPILOG = {
   torchrun --nproc_per_node 2 -m rgbd_repair.cli train completion --data ../shared/data --out runs/ddp""",
     "formats": """examples:
   rgbd-repair formats""",
+    "evaluate": """examples:
+  rgbd-repair evaluate --task completion --data ../shared/data --out eval/completion              # every test source
+  rgbd-repair evaluate --task completion --data ../shared/data --source tum_fr1_xyz --limit 10 --out eval/c
+  rgbd-repair evaluate --task sr --data ../shared/data --scale 4 --out eval/sr                     # our protocol
+  rgbd-repair evaluate --task sr --data ../shared/data --scale 4 --protocol literature --out eval/sr_lit
+  rgbd-repair evaluate --task sr --data ../shared/data --weights none --methods bicubic,joint_bilateral --out eval/b
+
+completion methods: ours_complete, ours_complete_refine (need --weights), nearest, push_pull, opencv_telea,
+  opencv_ns, ip_basic, colorization, realsense_left, realsense_farthest, realsense_nearest
+super-resolution methods: ours (needs --weights), nearest, bilinear, bicubic, joint_bilateral, guided_filter
+sources: every source of the split in index.csv that fits the task (super-resolution: the dense ones)
+  unless --source is given""",
+    "bench": """examples:
+  rgbd-repair bench                                   # default weights, 640x480
+  rgbd-repair bench --weights realtime --backend onnxruntime
+  rgbd-repair bench --worst-case --json               # noise, random colour, 90% holes, one valid pixel""",
 }
 
 
@@ -57,7 +80,20 @@ _EPILOG = {
 def _repairer(args):
     from .repairer import Repairer
 
-    return Repairer.from_pretrained(args.weights, backend=args.backend)
+    return Repairer.from_pretrained(args.weights, backend=args.backend,
+                                    outliers="drop" if getattr(args, "drop_outliers", False) else "keep",
+                                    progress=not getattr(args, "quiet", True) and not getattr(args, "rgb_dir", None))
+
+
+def _depth_format(args) -> str:
+    """--depth-format if given, else the --camera preset's, else 16-bit millimetres."""
+    if getattr(args, "depth_format", None):
+        return args.depth_format
+    if getattr(args, "camera", None):
+        from .cameras import get_camera
+
+        return get_camera(args.camera).depth_format
+    return "uint16_mm"
 
 
 def _same_file(a: Path, b: Path) -> bool:
@@ -104,7 +140,7 @@ def _process_frame(args, rep, rgb_path: Path, depth_path: Path, out: Path, mask_
                    preview_out: Path | None) -> dict:
     from .io import check_pair, get_format, read_depth, read_rgb, write_depth, write_rgb
 
-    fmt = get_format(args.depth_format)
+    fmt = get_format(_depth_format(args))
     out_fmt = get_format(args.out_format) if args.out_format else fmt
     _refuse_overwrite([p for p in (out, mask_out, preview_out) if p], [rgb_path, depth_path])
     rgb = read_rgb(rgb_path)
@@ -112,18 +148,24 @@ def _process_frame(args, rep, rgb_path: Path, depth_path: Path, out: Path, mask_
     cmd = args.command
     keep = args.keep_measured
     s = args.scale or 1
-    if cmd != "upsample" and not (cmd == "repair" and s > 1 and rgb.shape[:2] == (depth.shape[0] * s, depth.shape[1] * s)):
+    if cmd != "upsample" and not (cmd == "repair" and s > 1 and rgb.shape[:2] != depth.shape):
         check_pair(rgb, depth, rgb_path, depth_path)
     try:
         if cmd == "upsample":
-            res = rep.upsample(rgb, depth, args.scale, keep_measured=keep)
+            res = rep.upsample(rgb, depth, args.scale, keep_measured=keep, grid=args.lr_grid)
         elif cmd == "repair":
-            res = rep.repair(rgb, depth, scale=args.scale, keep_measured=keep)
+            res = rep.repair(rgb, depth, scale=args.scale, keep_measured=keep, grid=args.lr_grid)
         else:
             res = getattr(rep, cmd)(rgb, depth, keep_measured=keep)
     except RgbdError as e:  # the Repairer works on arrays: name the file
         raise RgbdError(f"{depth_path}: {e}") from None
-    writes = [(out, lambda p: write_depth(p, res.depth, out_fmt))]
+    # estimates the output format cannot hold are clipped into its range; measured values never
+    estimated = None if res.measured is None else ~res.measured
+    if estimated is None:
+        import numpy as np
+
+        estimated = np.ones(res.depth.shape, bool)
+    writes = [(out, lambda p: write_depth(p, res.depth, out_fmt, estimated))]
     if mask_out:
         writes.append((mask_out, lambda p: _mask_png(p, res.filled)))
     if preview_out:
@@ -163,13 +205,15 @@ def _pairs_from_dirs(args) -> list[tuple[str, Path, Path]]:
     common = sorted(set(rgbs) & set(depths))
     if not common:
         raise RgbdError(f"{rgb_dir} and {depth_dir}: no files with the same name stem; pair them or pass --associations")
+    args.unpaired = [f"{rgbs[s]} (no depth file {s}.*)" for s in sorted(set(rgbs) - set(depths))] + \
+                    [f"{depths[s]} (no colour file {s}.*)" for s in sorted(set(depths) - set(rgbs))]
     return [(s, rgbs[s], depths[s]) for s in common]
 
 
 def _out_suffix(args) -> str:
     from .io import get_format
 
-    fmt = get_format(args.out_format or args.depth_format)
+    fmt = get_format(args.out_format or _depth_format(args))
     return ".npy" if fmt.kind == "float" else ".png"
 
 
@@ -189,12 +233,7 @@ def cmd_frames(args) -> int:
         p = Path(getattr(args, name))
         if not p.is_file():
             raise RgbdError(f"{p}: no such file; check --{name}")
-    if args.command == "refine":
-        from .repairer import Repairer
-
-        rep = Repairer(backend=args.backend)
-    else:
-        rep = _repairer(args)
+    rep = _repairer(args)
     info = _process_frame(args, rep, Path(args.rgb), Path(args.depth), Path(args.out),
                           Path(args.save_mask) if args.save_mask else None,
                           Path(args.save_preview) if args.save_preview else None)
@@ -215,9 +254,7 @@ def _init_worker(args, threads: int) -> None:
 
 
 def _folder_repairer(args):
-    from .repairer import Repairer
-
-    return Repairer(backend=args.backend) if args.command == "refine" else _repairer(args)
+    return _repairer(args)
 
 
 def _folder_job(stem: str, rgb_path: Path, depth_path: Path) -> tuple[str, str | None]:
@@ -277,6 +314,11 @@ def _run_folder(args) -> int:
     n_ok = len(pairs) - len(failures)
     dt = time.time() - t0
     print(f"{n_ok} of {len(pairs)} frames written to {out_dir} ({n_ok / max(dt, 1e-9):.2f} frames/s)")
+    unpaired = getattr(args, "unpaired", [])
+    if unpaired:
+        print(f"{len(unpaired)} files without a partner were not processed:", file=sys.stderr)
+        for line in unpaired:
+            print(f"  {line}", file=sys.stderr)
     if failures:
         print(f"{len(failures)} failed:", file=sys.stderr)
         for stem, msg in failures:
@@ -289,28 +331,35 @@ def cmd_pointcloud(args) -> int:
     from .geometry import INTRINSICS_PRESETS, Intrinsics, load_intrinsics, poisson_mesh, to_point_cloud, write_ply
     from .io import check_pair, read_depth, read_rgb
 
+    from .cameras import get_camera
+
+    if args.weights is not None:
+        raise RgbdError("pointcloud runs no network, so --weights does not apply; repair the frame first "
+                        "(rgbd-repair repair --weights NAME ...), then back-project the result")
     out = Path(args.out)
     _refuse_overwrite([out] + ([Path(args.mesh)] if args.mesh else []), [Path(args.rgb), Path(args.depth)])
-    depth = read_depth(args.depth, args.depth_format)
+    cam = get_camera(args.camera) if args.camera else None
+    depth = read_depth(args.depth, _depth_format(args))
     rgb = read_rgb(args.rgb)
     if args.intrinsics:
         intr = load_intrinsics(args.intrinsics)
-    elif args.preset:
-        if args.preset not in INTRINSICS_PRESETS:
-            raise RgbdError(f"unknown intrinsics preset {args.preset!r}; one of {', '.join(INTRINSICS_PRESETS)}")
-        intr = INTRINSICS_PRESETS[args.preset]
     elif None not in (args.fx, args.fy, args.cx, args.cy):
         intr = Intrinsics(args.fx, args.fy, args.cx, args.cy)
+    elif cam is not None:
+        if cam.name not in INTRINSICS_PRESETS:
+            raise RgbdError(f"camera {cam.name} has no nominal intrinsics ({cam.note}); give --intrinsics cam.json "
+                            "or --fx --fy --cx --cy")
+        intr = INTRINSICS_PRESETS[cam.name]
     else:
-        raise RgbdError("give the camera: --intrinsics cam.json, --preset NAME, or all of --fx --fy --cx --cy")
+        raise RgbdError("give the camera: --camera NAME, --intrinsics cam.json, or all of --fx --fy --cx --cy")
     if args.scale and args.scale != 1:
-        intr = intr.scaled(args.scale)
+        intr = intr.scaled(args.scale, args.lr_grid)
     elif intr.width and intr.width != depth.shape[1]:
         s = depth.shape[1] / intr.width
         if abs(s * intr.height - depth.shape[0]) > 0.5 or s not in (0.5, 2.0, 4.0, 8.0, 0.25):
             raise RgbdError(f"{args.depth}: is {depth.shape[1]}x{depth.shape[0]} but the intrinsics are for "
                             f"{intr.width}x{intr.height}; pass --scale for an up-sampled frame")
-        intr = intr.scaled(s)
+        intr = intr.scaled(s, args.lr_grid)
     if rgb.shape[:2] != depth.shape:
         check_pair(rgb, depth, args.rgb, args.depth)
     pts, cols = to_point_cloud(depth, rgb, intr)
@@ -339,7 +388,10 @@ def cmd_demo(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     frame = demo_frame()
     rep = Repairer.from_pretrained(args.weights, backend=args.backend)
-    res = rep.repair(frame.rgb, frame.depth_raw)
+    t = time.perf_counter()
+    rep.repair(frame.rgb, frame.depth_raw)  # the first call pays one-time costs (allocator, kernels, graphs)
+    first_ms = 1e3 * (time.perf_counter() - t)
+    res = rep.repair(frame.rgb, frame.depth_raw)  # warm: what every later frame costs
     hidden = frame.depth_raw == 0
     err = depth_errors(res.depth, frame.depth_true, hidden)
     files = {
@@ -366,8 +418,8 @@ def cmd_demo(args) -> int:
         line = f"; x4 from 160x120: RMSE {e4['rmse'] * 100:.1f} cm over all pixels"
     _write_all(writes)
     print(f"rgbd-repair demo ({rep.name}): a rendered 640x480 room, {int(hidden.sum())} of {hidden.size} depth pixels missing")
-    print(f"filled every hole in {sum(res.timings_ms.values()):.0f} ms; hidden-pixel RMSE {err['rmse'] * 100:.1f} cm "
-          f"against the rendered truth{line}")
+    print(f"filled every hole in {sum(res.timings_ms.values()):.0f} ms a frame (warm; the first call took "
+          f"{first_ms:.0f} ms); hidden-pixel RMSE {err['rmse'] * 100:.1f} cm against the rendered truth{line}")
     for k, p in files.items():
         print(f"  {k:30s} {p}")
     return 0
@@ -410,16 +462,28 @@ def cmd_train(args) -> int:
 
 
 def cmd_formats(args) -> int:
-    from .io import PRESETS, format_names
+    from .cameras import CAMERAS, FORMAT_NAMES
 
-    print("depth formats:")
-    for n in format_names():
-        if n not in PRESETS:
-            print(f"  {n}")
-    print("camera presets:")
-    for k, v in PRESETS.items():
-        print(f"  {k:16s} -> {v}")
+    print("depth formats (--depth-format):")
+    for n in FORMAT_NAMES:
+        print(f"  {n}")
+    print("cameras (--camera NAME sets the depth format and, where listed, the intrinsics):")
+    for c in CAMERAS.values():
+        intr = "fx {:g} fy {:g} cx {:g} cy {:g} at {}x{}".format(*c.intrinsics) if c.intrinsics else "no nominal intrinsics"
+        print(f"  {c.name:15s} {c.depth_format:25s} {intr:45s} {c.note}")
     return 0
+
+
+def cmd_evaluate(args) -> int:
+    from .evaluation import run_evaluate
+
+    return run_evaluate(args)
+
+
+def cmd_bench(args) -> int:
+    from .bench import run_bench_command
+
+    return run_bench_command(args)
 
 
 # ----------------------------------------------------------------------------- parser
@@ -444,6 +508,17 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--weights", default="default", help="shipped weight set name or a .safetensors path/folder (default: default)")
         sp.add_argument("--backend", default="torch", choices=["torch", "onnxruntime"], help="inference engine (default: torch)")
 
+    def grid_opt(sp):
+        sp.add_argument("--lr-grid", default="center", choices=["center", "corner"],
+                        help="where a low-resolution pixel sits: center (default; real low-resolution sensors, "
+                             "resized images) or corner (every s-th pixel)")
+
+    def camera_opts(sp):
+        sp.add_argument("--camera", help="camera preset: sets the depth format (and intrinsics for pointcloud); "
+                                         "see 'rgbd-repair formats'")
+        sp.add_argument("--depth-format", help="input depth format (default: the --camera's, else uint16_mm; "
+                                               "see 'rgbd-repair formats')")
+
     for name, help_ in (("repair", "complete, refine and optionally super-resolve (--scale) a frame"),
                         ("complete", "fill the depth holes (measured pixels kept)"),
                         ("refine", "colour-guided joint bilateral refinement of depth"),
@@ -456,13 +531,18 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--depth-dir", help="folder mode: depth images")
         sp.add_argument("--out-dir", help="folder mode: output folder")
         sp.add_argument("--associations", help="folder mode: TUM-style association file (ts rgb ts depth)")
-        sp.add_argument("--depth-format", default="uint16_mm", help="input depth format or camera preset (default: uint16_mm; see 'rgbd-repair formats')")
+        camera_opts(sp)
         sp.add_argument("--out-format", help="output depth format (default: the input's)")
         if name in ("repair", "upsample"):
             sp.add_argument("--scale", type=int, default=None if name == "upsample" else 1, choices=[1, 2, 4, 8],
                             help="super-resolution factor" + (" (required)" if name == "upsample" else " (default 1: none)"))
+            grid_opt(sp)
         else:
-            sp.set_defaults(scale=1)
+            sp.set_defaults(scale=1, lr_grid="center")
+        if name != "refine":
+            sp.add_argument("--drop-outliers", action="store_true",
+                            help="treat isolated readings far from every neighbour (sensor specks) as holes before "
+                                 "filling (default: every measured pixel is kept)")
         sp.add_argument("--keep-measured", action=argparse.BooleanOptionalAction, default=True,
                         help="keep every measured pixel exactly (default) or return the raw network output")
         sp.add_argument("--save-mask", help="also write the filled pixels as a PNG mask (folder mode: any value turns it on)")
@@ -470,21 +550,21 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--quiet", action="store_true", help="no progress bar")
         sp.add_argument("--workers", type=int, default=1,
                         help="folder mode: frames processed in this many processes at once (default 1)")
-        if name != "refine":
-            model_opts(sp)
-        else:
-            sp.add_argument("--backend", default="torch", choices=["torch", "onnxruntime"], help="inference engine")
+        model_opts(sp)  # refine: the weight set's refiner settings (realtime: 5x5 window)
         sp.set_defaults(func=cmd_frames)
 
     sp = add("pointcloud", "back-project a frame to a coloured binary PLY point cloud (and a Poisson mesh)")
-    sp.add_argument("--rgb", required=True)
-    sp.add_argument("--depth", required=True)
-    sp.add_argument("--depth-format", default="uint16_mm")
+    sp.add_argument("--rgb", required=True, help="colour image registered to the depth (same size)")
+    sp.add_argument("--depth", required=True, help="depth image (e.g. the output of repair)")
+    sp.add_argument("--camera", "--preset", dest="camera",
+                    help="camera preset: depth format and nominal intrinsics (see 'rgbd-repair formats')")
+    sp.add_argument("--depth-format", help="depth format (default: the --camera's, else uint16_mm)")
     sp.add_argument("--intrinsics", help="JSON: Open3D's (width, height, intrinsic_matrix) or fx, fy, cx, cy")
-    sp.add_argument("--preset", help="nominal intrinsics of a camera (kinect_v1, tum, nyu, sun3d, redwood, realsense_d435, ...)")
     for k in ("fx", "fy", "cx", "cy"):
-        sp.add_argument(f"--{k}", type=float)
+        sp.add_argument(f"--{k}", type=float, help=f"intrinsics {k} in pixels (all four together)")
     sp.add_argument("--scale", type=float, default=None, help="the depth is this many times the intrinsics' resolution (after super-resolution)")
+    grid_opt(sp)
+    sp.add_argument("--weights", default=None, help=argparse.SUPPRESS)
     sp.add_argument("--out", required=True, help="output .ply")
     sp.add_argument("--mesh", help="also write a Poisson surface mesh (.ply); needs the 'mesh' extra (Open3D)")
     sp.set_defaults(func=cmd_pointcloud)
@@ -514,10 +594,36 @@ def build_parser() -> argparse.ArgumentParser:
     sp = add("formats", "list the depth formats and camera presets")
     sp.set_defaults(func=cmd_formats)
 
-    from .evaluation import add_evaluate_parser  # noqa: PLC0415
-    add_evaluate_parser(add)
-    from .bench import add_bench_parser  # noqa: PLC0415
-    add_bench_parser(add)
+    sp = add("evaluate", "score ours and the classical baselines on the shared frames (same frames, same holes)")
+    sp.add_argument("--task", required=True, choices=["completion", "sr"])
+    sp.add_argument("--data", required=True, help="folder with index.csv (e.g. ../shared/data)")
+    sp.add_argument("--split", default="test")
+    sp.add_argument("--source", action="append", help="restrict to a source (repeatable; default: every source that fits)")
+    sp.add_argument("--scale", type=int, default=4, choices=[2, 4, 8])
+    sp.add_argument("--protocol", default="ours", choices=["ours", "literature"],
+                    help="super-resolution: ours (every s-th pixel, --downsample) or the literature's (bicubic "
+                         "resize on the center grid, RMSE per frame, Middlebury on its disparity scale)")
+    sp.add_argument("--downsample", default="nearest", choices=["nearest", "bilinear", "bicubic"],
+                    help="super-resolution, protocol ours: how the low resolution is made (default nearest)")
+    sp.add_argument("--limit", type=int, help="at most this many frames per source (spread over the sequence)")
+    sp.add_argument("--methods", help="comma-separated subset of methods (listed below)")
+    sp.add_argument("--weights", default="default", help="our weights (name or path); 'none' to run baselines only")
+    sp.add_argument("--backend", default="torch", choices=["torch", "onnxruntime"])
+    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--out", required=True, help="output folder")
+    sp.add_argument("--quiet", action="store_true")
+    sp.set_defaults(func=cmd_evaluate)
+
+    sp = add("bench", "time each module against the machine's measured arithmetic floor")
+    sp.add_argument("--size", default="640x480", help="output frame size WxH (default 640x480)")
+    sp.add_argument("--weights", "--profile", dest="weights", default="default",
+                    help="weight set name or path (default: default)")
+    sp.add_argument("--backend", default="torch", choices=["torch", "onnxruntime"])
+    sp.add_argument("--runs", type=int, default=15)
+    sp.add_argument("--worst-case", action="store_true",
+                    help="also time noisy depth, random colour, 90%% holes and a single valid pixel")
+    sp.add_argument("--json", action="store_true", help="print JSON instead of the table")
+    sp.set_defaults(func=cmd_bench)
     return p
 
 

@@ -26,12 +26,12 @@ import numpy as np
 from .baselines import COMPLETION_BASELINES, SR_BASELINES, nearest_fill
 from .errors import RgbdError
 from .holes import evaluation_holes
-from .io import Frame, read_depth, read_index, read_rgb, write_bytes_atomic, write_rgb
+from .io import MIDDLEBURY_FOCAL_BASELINE_MM, Frame, read_depth, read_index, read_rgb, write_bytes_atomic, write_rgb
 from .metrics import (depth_errors, middlebury_disparity_rmse, normalised_mae, psnr, region_errors,
                       rmse_cm_cropped, summarise)
 from .sampling import DOWNSAMPLERS, downsample
 
-__all__ = ["evaluate_completion", "evaluate_sr", "add_evaluate_parser", "COMPLETION_SOURCES", "SR_SOURCES"]
+__all__ = ["evaluate_completion", "evaluate_sr", "task_sources", "run_evaluate", "COMPLETION_SOURCES", "SR_SOURCES"]
 
 COMPLETION_SOURCES = ("nyuv2", "tum_fr1_xyz", "sun3d", "redwood")
 SR_SOURCES = ("nyuv2", "middlebury")
@@ -60,13 +60,6 @@ def _ours_completion(weights: str, backend: str):
         "ours_complete": lambda rgb, d: rep.complete(rgb, d).depth,
         "ours_complete_refine": lambda rgb, d: rep.repair(rgb, d).depth,
     }
-
-
-def _ours_sr(weights: str, backend: str):
-    from .repairer import Repairer
-
-    rep = Repairer.from_pretrained(weights, backend=backend)
-    return {"ours": lambda rgb, d, s: rep.upsample(rgb, d, s).depth}
 
 
 def _write_md(path: Path, title: str, table: dict, metrics: list[tuple[str, str]], notes: list[str]) -> str:
@@ -241,86 +234,160 @@ def _finish(out: Path, task: str, table: dict, per_frame: list[dict], errors: di
     _histogram(out / "error_histogram.png", {m: np.concatenate(v) if v else np.zeros(0) for m, v in errors.items()}, xlabel)
 
 
+def _ours_sr(weights: str, backend: str, grid: str):
+    from .repairer import Repairer
+
+    rep = Repairer.from_pretrained(weights, backend=backend)
+    return {"ours": lambda rgb, d, s: rep.upsample(rgb, d, s, grid=grid).depth}
+
+
+# Published x4 / x8 results under the literature protocol (DCTNet, CVPR 2022, trained on NYU-v2,
+# run by its authors' code and weights), for the table beside ours: source -> scale -> value
+# (Middlebury in disparity levels, RGB-D-D in cm), and the bicubic numbers of the same runs.
+PUBLISHED_DCTNET = {"middlebury": {4: 1.10, 8: 2.05}, "rgbdd": {4: 1.08, 8: 1.77}}
+PUBLISHED_BICUBIC = {"middlebury": {4: 2.28, 8: 3.98}, "rgbdd": {4: 1.92, 8: 3.20}}
+
+
+def _disparity(f: Frame) -> tuple[np.ndarray, int]:
+    from .io import read_depth_raw
+
+    return read_depth_raw(f.depth_path).astype(np.float32), int(f.depth_format.rsplit("dmin", 1)[1])
+
+
 def evaluate_sr(data, split: str = "test", sources=SR_SOURCES, scale: int = 4, downsampler: str = "nearest",
                 limit: int | None = None, out: str | Path = "eval_sr", weights: str | None = "default",
-                backend: str = "torch", methods: list[str] | None = None, progress: bool = True) -> dict:
-    """Super-resolution scores per method and source; writes the files in ``out``."""
+                backend: str = "torch", methods: list[str] | None = None, progress: bool = True,
+                protocol: str = "ours") -> dict:
+    """Super-resolution scores per method and source; writes the files in ``out``.
+
+    ``protocol="ours"``: the low resolution is ``downsampler`` on the corner grid (every
+    ``scale``-th pixel for nearest); RMSE in cm over valid pixels after a 6-pixel crop
+    (Middlebury also on its disparity scale). ``protocol="literature"`` (DKN, FDSR, DCTNet):
+    bicubic down-sampling on the center grid (PIL's ``resize``) of the reference cropped to a
+    multiple of ``scale``; RMSE per frame, then the mean; NYU-v2 and RGB-D-D in cm (6-pixel crop on
+    NYU-v2 only), Middlebury on its 0..255 disparity scale: the disparity image itself is
+    down-sampled, the baselines up-sample disparity, ours up-samples the depth it encodes and is
+    converted back; both images clipped to 0..255."""
     from tqdm import tqdm
+
+    from .io import get_format
 
     if downsampler not in DOWNSAMPLERS:
         raise RgbdError(f"unknown --downsample {downsampler!r}; use one of {DOWNSAMPLERS}")
+    if protocol not in ("ours", "literature"):
+        raise RgbdError(f"unknown protocol {protocol!r}; use ours or literature")
+    lit = protocol == "literature"
+    grid, method = ("center", "bicubic") if lit else ("corner", downsampler)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     frames = _frames(data, split, sources, limit)
-    fns = dict(_ours_sr(weights, backend)) if weights else {}
+    fns = dict(_ours_sr(weights, backend, grid)) if weights else {}
     fns.update(SR_BASELINES)
     if methods:
+        unknown = set(methods) - set(fns)
+        if unknown:
+            raise RgbdError(f"unknown methods {sorted(unknown)}; known: {sorted(fns)}")
         fns = {k: v for k, v in fns.items() if k in methods}
     per_frame, errors = [], {m: [] for m in fns}
     bysrc: dict = {}
-    for i, f in enumerate(tqdm(frames, desc=f"evaluate sr x{scale}", unit="frame", disable=not progress)):
+    for i, f in enumerate(tqdm(frames, desc=f"evaluate sr x{scale} ({protocol})", unit="frame", disable=not progress)):
         rgb, gt = read_rgb(f.rgb_path), read_depth(f.depth_path, f.depth_format)
         h, w = (gt.shape[0] // scale) * scale, (gt.shape[1] // scale) * scale
         rgb, gt = rgb[:h, :w], gt[:h, :w]
-        lr = downsample(gt, scale, downsampler, depth=True)
+        midd = f.depth_format.startswith("middlebury")
+        if lit and midd:  # the literature's Middlebury: disparity levels in, disparity levels out
+            disp, dmin = _disparity(f)
+            disp = disp[:h, :w]
+            fmt = get_format(f.depth_format)
+            lr_disp = downsample(disp, scale, method, depth=True, grid=grid)
+            lr = np.where(lr_disp > 0, MIDDLEBURY_FOCAL_BASELINE_MM / 1000.0 / (lr_disp + dmin + 1e-9), 0).astype(np.float32)
+            ref, scored = disp, disp > 0
+        else:
+            lr = downsample(gt, scale, method, depth=True, grid=grid)
+            ref, scored = gt, gt > 0
+        b = 6 if (not lit or f.source == "nyuv2") else 0
+        crop = np.zeros_like(scored)
+        crop[b : h - b, b : w - b] = True
         outputs = {}
         for m, fn in fns.items():
-            inp = lr if m == "ours" else (nearest_fill(None, lr) if (lr == 0).any() else lr)
+            if lit and midd and m != "ours":
+                inp = nearest_fill(None, lr_disp) if (lr_disp == 0).any() else lr_disp
+            else:
+                inp = lr if m == "ours" else (nearest_fill(None, lr) if (lr == 0).any() else lr)
             t = time.perf_counter()
-            pred = fn(rgb, inp, scale)
+            pred = fn(rgb, inp, scale) if m == "ours" else fn(rgb, inp, scale, grid)
             ms = 1e3 * (time.perf_counter() - t)
+            if lit and midd:
+                if m == "ours":  # depth back to disparity levels
+                    pred = np.where(pred > 0, MIDDLEBURY_FOCAL_BASELINE_MM / 1000.0 / np.maximum(pred, 1e-6) - dmin, 0)
+                pred = np.clip(pred, 0, 255)
             outputs[m] = pred
-            b = 6
-            crop = np.zeros_like(gt, dtype=bool)
-            crop[b:-b, b:-b] = True
-            e = depth_errors(pred, gt, crop)
-            row = {"source": f.source, "frame": f.frame, "method": m, "ms": ms, "rmse_cm": rmse_cm_cropped(pred, gt),
-                   "mae_cm": 100 * e["mae"], "rel": e["rel"], "delta1": e["delta1"],
-                   "psnr_db": psnr(pred, gt, crop)}
-            if f.depth_format.startswith("middlebury"):
-                row["disp_rmse"] = middlebury_disparity_rmse(pred, gt, int(f.depth_format.rsplit("dmin", 1)[1]))
+            sel = crop & scored
+            rmse = float(np.sqrt(np.mean((pred[sel].astype(np.float64) - ref[sel]) ** 2)))
+            row = {"source": f.source, "frame": f.frame, "method": m, "ms": ms}
+            if lit:
+                row["rmse"] = rmse if midd else 100.0 * rmse
+            else:
+                e = depth_errors(pred, gt, crop)
+                row.update({"rmse_cm": rmse_cm_cropped(pred, gt), "mae_cm": 100 * e["mae"], "rel": e["rel"],
+                            "delta1": e["delta1"], "psnr_db": psnr(pred, gt, crop)})
+                if midd:
+                    row["disp_rmse"] = middlebury_disparity_rmse(pred, gt, int(f.depth_format.rsplit("dmin", 1)[1]))
             per_frame.append(row)
             bysrc.setdefault(f.source, {}).setdefault(m, []).append(row)
-            errors[m].append(100 * np.abs(pred[crop & (gt > 0)] - gt[crop & (gt > 0)]))
+            scale_err = 1.0 if (lit and midd) else 100.0
+            errors[m].append(scale_err * np.abs(pred[sel] - ref[sel]))
         if i < PANEL_FRAMES:
-            _panel(out / f"panel_{f.source}_{f.frame}.png", rgb, lr, gt, outputs, gt > 0)
+            _panel(out / f"panel_{f.source}_{f.frame}.png", rgb, lr, gt, {k: (v if not (lit and midd) else
+                   np.where(v > 0, MIDDLEBURY_FOCAL_BASELINE_MM / 1000.0 / (v + dmin), 0)) for k, v in outputs.items()}, gt > 0)
     table = _aggregate(bysrc)
-    _finish(out, f"super-resolution x{scale} ({downsampler} down-sampling)", table, per_frame, errors,
-            "absolute error (cm)",
-            [("rmse_cm", "RMSE (cm)"), ("rmse_cm_max", "worst RMSE"), ("mae_cm", "MAE (cm)"), ("rel", "REL"),
-             ("delta1", "δ<1.25"), ("psnr_db", "PSNR (dB, peak 10 m)"), ("disp_rmse", "Middlebury disp. RMSE")],
-            [f"Frames: split {split}, {len(frames)} frames. Low resolution: {downsampler} down-sampling by {scale} "
-             "onto the every-{scale}th-pixel grid; 6-pixel border crop; valid reference pixels only."])
+    if lit:
+        metrics = [("rmse", "RMSE (cm; Middlebury: disparity levels)"), ("rmse_max", "worst frame")]
+        notes = [f"Frames: split {split}, {len(frames)} frames. Literature protocol: bicubic down-sampling by {scale} on "
+                 "the center grid (PIL) of the reference cropped to a multiple of the scale; RMSE per frame, then the mean; "
+                 "6-pixel crop on NYU-v2 only; Middlebury on the 0..255 disparity scale (clipped), valid pixels only.",
+                 "Published (DCTNet, CVPR 2022, the authors' code and weights, their frames): "
+                 + "; ".join(f"{src} x{scale}: DCTNet {v[scale]:.2f}, bicubic {PUBLISHED_BICUBIC[src][scale]:.2f}"
+                             for src, v in PUBLISHED_DCTNET.items() if scale in v)]
+    else:
+        metrics = [("rmse_cm", "RMSE (cm)"), ("rmse_cm_max", "worst RMSE"), ("mae_cm", "MAE (cm)"), ("rel", "REL"),
+                   ("delta1", "δ<1.25"), ("psnr_db", "PSNR (dB, peak 10 m)"), ("disp_rmse", "Middlebury disp. RMSE")]
+        notes = [f"Frames: split {split}, {len(frames)} frames. Low resolution: {downsampler} down-sampling by {scale} "
+                 f"onto the every-{scale}th-pixel (corner) grid; 6-pixel border crop; valid reference pixels only."]
+    _finish(out, f"super-resolution x{scale} ({protocol} protocol, {method} down-sampling)", table, per_frame, errors,
+            "absolute error (cm; Middlebury literature: levels)", metrics, notes)
     return table
 
 
-def add_evaluate_parser(add) -> None:
-    sp = add("evaluate", "score ours and the classical baselines on the shared frames (same frames, same holes)")
-    sp.add_argument("--task", required=True, choices=["completion", "sr"])
-    sp.add_argument("--data", required=True, help="folder with index.csv (e.g. ../shared/data)")
-    sp.add_argument("--split", default="test")
-    sp.add_argument("--source", action="append", help="restrict to a source (repeatable)")
-    sp.add_argument("--scale", type=int, default=4, choices=[2, 4, 8])
-    sp.add_argument("--downsample", default="nearest", choices=list(DOWNSAMPLERS))
-    sp.add_argument("--limit", type=int, help="at most this many frames per source (spread over the sequence)")
-    sp.add_argument("--methods", help="comma-separated subset of methods")
-    sp.add_argument("--weights", default="default", help="our weights (name or path); 'none' to run baselines only")
-    sp.add_argument("--backend", default="torch", choices=["torch", "onnxruntime"])
-    sp.add_argument("--seed", type=int, default=0)
-    sp.add_argument("--out", required=True, help="output folder")
-    sp.add_argument("--quiet", action="store_true")
-    sp.set_defaults(func=_cmd_evaluate)
+def task_sources(data, split: str, task: str) -> tuple[str, ...]:
+    """Every source of ``split`` in the index that fits ``task``: completion takes all (frames
+    without holes borrow a sensor's hole map); super-resolution the dense ones (index
+    ``holes = no``) and Middlebury (missing only at occlusions)."""
+    frames = read_index(data, split=split)
+    if task == "completion":
+        keep = [f.source for f in frames]
+    else:
+        keep = [f.source for f in frames if not f.holes or f.depth_format.startswith("middlebury")]
+    return tuple(dict.fromkeys(keep))
 
 
-def _cmd_evaluate(args) -> int:
+def run_evaluate(args) -> int:
+    """``rgbd-repair evaluate``."""
     weights = None if args.weights == "none" else args.weights
     methods = args.methods.split(",") if args.methods else None
+    sources = tuple(args.source) if args.source else task_sources(args.data, args.split, args.task)
+    if not sources:
+        raise RgbdError(f"{args.data}: no source of split {args.split!r} fits task {args.task}")
+    known = {f.source for f in read_index(args.data, split=args.split)}
+    unknown = [s for s in sources if s not in known]
+    if unknown:
+        raise RgbdError(f"unknown source {unknown[0]!r} in split {args.split!r}; known: {', '.join(sorted(known))}")
     if args.task == "completion":
-        evaluate_completion(args.data, args.split, tuple(args.source or COMPLETION_SOURCES), args.limit, args.out,
+        evaluate_completion(args.data, args.split, sources, args.limit, args.out,
                             weights, args.backend, methods, args.seed, not args.quiet)
     else:
-        evaluate_sr(args.data, args.split, tuple(args.source or SR_SOURCES), args.scale, args.downsample, args.limit,
-                    args.out, weights, args.backend, methods, not args.quiet)
+        evaluate_sr(args.data, args.split, sources, args.scale, args.downsample, args.limit,
+                    args.out, weights, args.backend, methods, not args.quiet, args.protocol)
     print((Path(args.out) / "results.md").read_text())
     print(f"wrote {args.out}/results.json, results.md, per_frame.csv, error_histogram.png and panels")
     return 0

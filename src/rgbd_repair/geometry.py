@@ -4,9 +4,11 @@ Back-projection is the pinhole model the camera SDKs and Open3D use: a pixel ``(
 depth ``z`` (metres along the optical axis, not along the ray) maps to
 ``X = (u - cx) z / fx, Y = (v - cy) z / fy, Z = z``.
 
-Intrinsics after super-resolution by ``s``: low-resolution pixel ``i`` sits at output pixel
-``i * s`` (the sampling convention of :mod:`rgbd_repair.sampling`), so ``fx, fy, cx, cy`` all
-multiply by ``s`` exactly (:meth:`Intrinsics.scaled`).
+Intrinsics after super-resolution by ``s`` depend on the pixel grid
+(:mod:`rgbd_repair.sampling`): on the ``corner`` grid low-resolution pixel ``i`` sits at
+output pixel ``i * s``, so ``fx, fy, cx, cy`` all multiply by ``s``; on the ``center`` grid it
+sits at ``s * i + (s - 1) / 2``, so ``cx' = s * cx + (s - 1) / 2`` (the same for ``cy``)
+(:meth:`Intrinsics.scaled`).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .cameras import CAMERAS
 from .errors import RgbdError
 from .io import write_bytes_atomic
 
@@ -37,9 +40,11 @@ class Intrinsics:
     def K(self) -> np.ndarray:
         return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1]], dtype=np.float64)
 
-    def scaled(self, s: float) -> "Intrinsics":
-        """Intrinsics of the same camera at ``s`` times the resolution (see the module doc)."""
-        return replace(self, fx=self.fx * s, fy=self.fy * s, cx=self.cx * s, cy=self.cy * s,
+    def scaled(self, s: float, grid: str = "corner") -> "Intrinsics":
+        """Intrinsics of the same camera at ``s`` times the resolution on pixel grid ``grid``
+        (see the module doc)."""
+        off = (s - 1) / 2.0 if grid == "center" else 0.0
+        return replace(self, fx=self.fx * s, fy=self.fy * s, cx=self.cx * s + off, cy=self.cy * s + off,
                        width=None if self.width is None else int(round(self.width * s)),
                        height=None if self.height is None else int(round(self.height * s)))
 
@@ -51,19 +56,9 @@ class Intrinsics:
         return cls(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), width, height)
 
 
-# Nominal 640x480 intrinsics; a calibrated unit differs by a few pixels.
-INTRINSICS_PRESETS: dict[str, Intrinsics] = {
-    "kinect_v1": Intrinsics(525.0, 525.0, 319.5, 239.5, 640, 480),
-    "primesense": Intrinsics(525.0, 525.0, 319.5, 239.5, 640, 480),
-    "redwood": Intrinsics(525.0, 525.0, 319.5, 239.5, 640, 480),
-    "xtion": Intrinsics(570.342, 570.342, 320.0, 240.0, 640, 480),
-    "sun3d": Intrinsics(570.342, 570.342, 320.0, 240.0, 640, 480),
-    "tum": Intrinsics(517.3, 516.5, 318.6, 255.3, 640, 480),
-    "tum_fr1": Intrinsics(517.3, 516.5, 318.6, 255.3, 640, 480),
-    "nyu": Intrinsics(518.8579, 519.4696, 325.5824, 253.7362, 640, 480),
-    "7scenes": Intrinsics(585.0, 585.0, 320.0, 240.0, 640, 480),
-    "realsense_d435": Intrinsics(615.0, 615.0, 320.0, 240.0, 640, 480),
-}
+# Nominal intrinsics of the camera presets that have them (rgbd_repair.cameras).
+INTRINSICS_PRESETS: dict[str, Intrinsics] = {name: Intrinsics(*cam.intrinsics) for name, cam in CAMERAS.items()
+                                             if cam.intrinsics is not None}
 
 
 def load_intrinsics(path: str | os.PathLike) -> Intrinsics:

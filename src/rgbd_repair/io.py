@@ -44,6 +44,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .cameras import CAMERAS, FORMAT_NAMES
 from .errors import RgbdError
 
 __all__ = [
@@ -167,21 +168,8 @@ class DepthFormat:
         return 0.0
 
 
-PRESETS: dict[str, str] = {
-    "kinect_v1": "uint16_mm",
-    "kinect_v2": "uint16_scale10000_m65535",
-    "azure_kinect": "uint16_mm",
-    "realsense_d400": "uint16_mm",
-    "realsense_l515": "uint16_scale4000",
-    "xtion": "uint16_mm",
-    "primesense": "uint16_mm",
-    "redwood": "uint16_mm",
-    "7scenes": "uint16_mm",
-    "sun3d": "uint16_mm",
-    "tum": "uint16_tum_5000",
-    "nyu": "uint8_nyu_10m",
-    "sunrgbd": "sunrgbd_png",
-}
+# Camera presets -> depth format names (rgbd_repair.cameras holds the table).
+PRESETS: dict[str, str] = {name: cam.depth_format for name, cam in CAMERAS.items()}
 
 _FIXED: dict[str, DepthFormat] = {
     "uint16_mm": DepthFormat("uint16_mm", "scale", 16, 1000.0, missing_65535=True),
@@ -197,7 +185,7 @@ _MIDDLEBURY_RE = re.compile(r"^middlebury_disp8_dmin(\d+)$")
 
 def format_names() -> list[str]:
     """Every accepted name pattern and preset, for help texts and error messages."""
-    return [*_FIXED, "uint16_scale<N>[_m65535]", "middlebury_disp8_dmin<N>", *PRESETS]
+    return [*FORMAT_NAMES, *PRESETS]
 
 
 def get_format(name: str | DepthFormat) -> DepthFormat:

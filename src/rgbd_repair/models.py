@@ -335,8 +335,7 @@ class GuidedSR(nn.Module):
     def forward(self, x: Tensor, mu: Tensor) -> Tensor:
         h, w = x.shape[-2:]
         ph, pw = (-h) % self.multiple, (-w) % self.multiple
-        if ph or pw:
-            x = F.pad(x, (0, pw, 0, ph), mode="replicate")
+        x = F.pad(x, (0, pw, 0, ph), mode="replicate")  # unconditional: an exported graph keeps it
         act = lambda t: F.leaky_relu(t, _SLOPE)  # noqa: E731
         f0 = act(self.in1(act(self.in0(x))))
         f1 = act(self.conv1(act(self.down1(f0))))

@@ -1,5 +1,5 @@
 """Preview images: colour-mapped depth with a colour bar in metres, raw beside repaired, the
-filled pixels outlined, and for super-resolution the low-resolution input beside the output."""
+filled pixels tinted, and for super-resolution the low-resolution input beside the output."""
 
 from __future__ import annotations
 
@@ -54,16 +54,17 @@ def _fit_height(img: np.ndarray, h: int) -> np.ndarray:
     return cv2.resize(img, (w, h), interpolation=cv2.INTER_NEAREST)
 
 
-def outline(img: np.ndarray, mask: np.ndarray, color=(255, 255, 255)) -> np.ndarray:
+def tint(img: np.ndarray, mask: np.ndarray, amount: float = 0.45) -> np.ndarray:
+    """Blend the masked pixels towards white by ``amount``: the depth colour stays readable
+    and a sparse mask (a grid of tiny holes) reads as a lighter texture, not as a web of lines."""
     out = img.copy()
-    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
-    cv2.drawContours(out, contours, -1, color, 1)
+    out[mask] = np.rint(img[mask] * (1 - amount) + 255 * amount).astype(np.uint8)
     return out
 
 
 def depth_panel(rgb: np.ndarray | None, raw: np.ndarray, repaired: np.ndarray, filled: np.ndarray | None = None,
                 raw_title: str = "raw depth", out_title: str = "repaired") -> np.ndarray:
-    """RGB | raw depth | repaired depth (filled pixels outlined) | colour bar, at the output's height.
+    """RGB | raw depth | repaired depth (filled pixels tinted) | colour bar, at the output's height.
     A smaller ``raw`` (super-resolution input) is shown enlarged by pixel repetition."""
     vmin, vmax = depth_range(raw, repaired)
     h = repaired.shape[0]
@@ -73,8 +74,8 @@ def depth_panel(rgb: np.ndarray | None, raw: np.ndarray, repaired: np.ndarray, f
     tiles.append(_titled(_fit_height(colorize(raw, vmin, vmax), h), raw_title))
     rep = colorize(repaired, vmin, vmax)
     if filled is not None and filled.any():
-        rep = outline(rep, filled)
-        out_title += " (filled outlined)"
+        rep = tint(rep, filled)
+        out_title += " (filled: lighter)"
     tiles.append(_titled(rep, out_title))
     tiles.append(_titled(colorbar(h, vmin, vmax), ""))
     return np.concatenate(tiles, axis=1)

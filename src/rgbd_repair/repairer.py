@@ -34,6 +34,7 @@ MAX_PIXELS = 8_000_000
 # each side, discarded), so that its memory does not grow with the frame.
 SR_TILE = 512
 SR_OVERLAP = 48
+MIN_OVERLAP_LR = 16  # low-resolution pixels of context at least (the paper network sees 13 a side)
 
 
 @dataclass
@@ -322,8 +323,11 @@ class Repairer:
         mu = np.full((1, 1, 1, 1), max(float(d_in.mean()), 1e-3), np.float32)
         depth = np.zeros((h * s, w * s), np.float32)
         colour = np.zeros((h * s, w * s, 3), np.float32) if colour_from_net else None
-        t_lr = max(SR_TILE // s, 8)
-        o_lr = max(16, -(-SR_OVERLAP // s) + 2)
+        # tile origins on a multiple of 4 output pixels, so that the strided layers of GuidedSR
+        # see every tile on the same phase as the whole frame (the outputs are then identical)
+        align = max(1, 4 // s)
+        t_lr = -(-max(SR_TILE // s, 2) // align) * align
+        o_lr = -(-max(MIN_OVERLAP_LR, -(-SR_OVERLAP // s) + 2) // align) * align
         tiles = [(y, min(y + t_lr, h), x, min(x + t_lr, w)) for y in range(0, h, t_lr) for x in range(0, w, t_lr)]
         if self.progress and len(tiles) > 4:  # a long frame: say how far it is
             from tqdm import tqdm

@@ -1,0 +1,144 @@
+"""Super-resolution on real low-resolution input (issue 13): pixel grids, any frame size, tiles,
+the size limit on what is allocated, denormals, and the guided network."""
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from rgbd_repair.errors import RgbdError
+from rgbd_repair.models import GuidedSR, guided_inputs
+from rgbd_repair.sampling import downsample, regrid, upsample, upsample_torch
+
+
+@pytest.mark.parametrize("scale", [2, 3, 4, 8])
+@pytest.mark.parametrize("method,pil", [("bicubic", Image.BICUBIC), ("bilinear", Image.BILINEAR),
+                                        ("nearest", Image.NEAREST)])
+def test_center_grid_is_pils_resize(scale, method, pil):
+    rng = np.random.default_rng(scale)
+    a = rng.uniform(0.5, 5.0, (40, 56)).astype(np.float32)
+    h, w = 40 // scale, 56 // scale
+    b = a[: h * scale, : w * scale]
+    ref = np.asarray(Image.fromarray(b).resize((w, h), pil))
+    np.testing.assert_allclose(downsample(b, scale, method, grid="center"), ref, atol=1e-5)
+    if method != "nearest":
+        up = np.asarray(Image.fromarray(ref).resize((w * scale, h * scale), pil))
+        np.testing.assert_allclose(upsample(ref, scale, method, grid="center"), up, atol=1e-5)
+
+
+@pytest.mark.parametrize("grid", ["center", "corner"])
+@pytest.mark.parametrize("mode", ["nearest", "bilinear", "bicubic"])
+def test_upsample_torch_equals_numpy(grid, mode):
+    x = np.random.default_rng(0).random((7, 9)).astype(np.float32)
+    t = upsample_torch(torch.from_numpy(x)[None, None], 4, mode, grid)[0, 0].numpy()
+    np.testing.assert_allclose(t, upsample(x, 4, mode, grid), atol=1e-5)
+
+
+def test_corner_grid_samples_every_sth_pixel_and_linear_ramps_are_exact():
+    a = np.add.outer(np.arange(48.0), 2 * np.arange(64.0)).astype(np.float32)
+    assert np.array_equal(downsample(a, 4, "nearest", grid="corner"), a[::4, ::4])
+    for grid in ("corner", "center"):
+        lr = downsample(a, 4, "bilinear", grid=grid)
+        up = upsample(lr, 4, "bilinear", grid)
+        np.testing.assert_allclose(up[6:-6, 6:-6], a[6:-6, 6:-6], atol=1e-3)  # a ramp is reproduced inside
+    centre = downsample(a, 4, "bilinear", grid="center")
+    corner = regrid(centre, 4, "center", "corner")
+    np.testing.assert_allclose(corner[3:-3, 3:-3], a[::4, ::4][3:9, 3:13], atol=1e-3)  # away from the border
+
+
+def test_depth_holes_never_leak():
+    d = np.full((16, 16), 2.0, np.float32)
+    d[:8] = 0
+    for grid in ("center", "corner"):
+        lr = downsample(d, 4, "bicubic", depth=True, grid=grid)
+        assert (lr[lr > 0] == pytest.approx(2.0)) and (lr == 0).any()
+
+
+def test_guided_sr_starts_at_bicubic_and_exports():
+    from rgbd_repair.export import export_onnx
+    import onnxruntime as ort
+
+    net = GuidedSR(widths=(4, 8, 8), mid_blocks=1).eval()
+    rgb = torch.rand(1, 3, 36, 52) * 255
+    lr = torch.rand(1, 1, 9, 13) * 3 + 0.5
+    x, mu = guided_inputs(rgb, lr, 4, "center")
+    assert x.shape == (1, 6, 36, 52) and mu.shape == (1, 1, 1, 1)
+    with torch.no_grad():
+        np.testing.assert_allclose(net(x, mu).numpy(), upsample_torch(lr, 4, "bicubic", "center").numpy(), rtol=1e-5,
+                                   atol=1e-5)
+        for p in net.parameters():
+            p.normal_(0, 0.1)
+    sess = ort.InferenceSession(export_onnx("sr_guided", net), providers=["CPUExecutionProvider"])
+    for h, w in ((5, 7), (11, 13)):  # sizes the export never saw, not multiples of 4
+        x, mu = guided_inputs(torch.rand(1, 3, 2 * h, 2 * w) * 255, torch.rand(1, 1, h, w) + 1, 2, "corner")
+        out = sess.run(None, {"x": x.numpy(), "mu": mu.numpy()})[0]
+        with torch.no_grad():
+            assert np.abs(out - net(x, mu).numpy()).max() < 1e-4
+
+
+@pytest.fixture()
+def guided_weights(tmp_path):
+    from rgbd_repair.training import TrainConfig, save_weights
+
+    torch.manual_seed(0)
+    net = GuidedSR(widths=(4, 8, 8), mid_blocks=1)
+    with torch.no_grad():
+        net.out.weight.normal_(0, 0.05)
+    save_weights(net, tmp_path / "sr.safetensors", TrainConfig(task="sr", arch="sr_guided", model=net.config), 0, {})
+    return tmp_path / "sr.safetensors"
+
+
+def test_tiles_give_the_same_output_as_one_pass(guided_weights, small_frame, monkeypatch):
+    import rgbd_repair.repairer as rr
+    from rgbd_repair import Repairer
+
+    rep = Repairer.from_pretrained(guided_weights)
+    assert rep.scales == [2, 4, 8]
+    lr = downsample(small_frame.depth_true, 4, "bicubic", depth=True, grid="center")
+    whole = rep.upsample(small_frame.rgb, lr, 4).depth
+    monkeypatch.setattr(rr, "SR_TILE", 16)
+    monkeypatch.setattr(rr, "SR_OVERLAP", 8)
+    monkeypatch.setattr(rr, "MIN_OVERLAP_LR", 3)
+    tiled = rep.upsample(small_frame.rgb, lr, 4).depth
+    assert tiled.shape == whole.shape == (72, 96)
+    np.testing.assert_allclose(tiled, whole, atol=1e-5)
+
+
+@pytest.mark.parametrize("grid", ["center", "corner"])
+def test_any_frame_size_gives_exactly_s_times_the_depth(guided_weights, random_weights, grid):
+    from rgbd_repair import Repairer
+
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 256, (139, 173, 3), dtype=np.uint8)  # a 695x555-like frame at x4: not a multiple
+    for lr_shape in ((34, 43), (35, 44)):  # the depth's size rounded down and up
+        lr = rng.uniform(1, 3, lr_shape).astype(np.float32)
+        for weights in (guided_weights, random_weights):  # the guided network and the paper network
+            out = Repairer.from_pretrained(weights).upsample(rgb, lr, 4, grid=grid)
+            assert out.depth.shape == (4 * lr_shape[0], 4 * lr_shape[1]) and out.rgb.shape[:2] == out.depth.shape
+            assert np.isfinite(out.depth).all() and (out.depth > 0).all()
+    with pytest.raises(RgbdError, match="up to 3 pixels"):
+        Repairer.from_pretrained(guided_weights).upsample(rgb, np.ones((30, 43), np.float32), 4)
+
+
+def test_the_size_limit_counts_the_output(guided_weights):
+    from rgbd_repair import Repairer
+
+    rep = Repairer.from_pretrained(guided_weights)
+    with pytest.raises(RgbdError, match=r"x4: 4000x3000 output\), over the 8 MP limit"):
+        rep.upsample(np.zeros((3000, 4000, 3), np.uint8), np.ones((750, 1000), np.float32), 4)
+
+
+def test_denormals_are_flushed_once_a_repairer_exists(random_weights):
+    from rgbd_repair import Repairer
+
+    Repairer.from_pretrained(random_weights)
+    assert (torch.tensor([1e-39]) * 1.0).item() == 0.0
+
+
+def test_center_grid_intrinsics():
+    from rgbd_repair.geometry import Intrinsics
+
+    k = Intrinsics(500.0, 500.0, 319.5, 239.5, 640, 480)
+    c = k.scaled(4, "center")
+    assert c.cx == pytest.approx(4 * 319.5 + 1.5) and c.fx == 2000 and c.width == 2560
+    assert k.scaled(4).cx == pytest.approx(4 * 319.5)
