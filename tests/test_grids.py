@@ -142,3 +142,15 @@ def test_center_grid_intrinsics():
     c = k.scaled(4, "center")
     assert c.cx == pytest.approx(4 * 319.5 + 1.5) and c.fx == 2000 and c.width == 2560
     assert k.scaled(4).cx == pytest.approx(4 * 319.5)
+
+
+def test_onnxruntime_backend_matches_torch_for_guided_sr(guided_weights, small_frame, tmp_path):
+    from rgbd_repair import Repairer
+    from rgbd_repair.cli import main
+
+    lr = downsample(small_frame.depth_true, 4, "bicubic", depth=True, grid="center")
+    a = Repairer.from_pretrained(guided_weights).upsample(small_frame.rgb, lr, 4).depth
+    b = Repairer.from_pretrained(guided_weights, backend="onnxruntime").upsample(small_frame.rgb, lr, 4).depth
+    assert np.abs(a - b).max() < 1e-4
+    assert main(["export", "--model", "sr", "--scale", "4", "--weights", str(guided_weights),
+                 "--out", str(tmp_path / "sr.onnx")]) == 0

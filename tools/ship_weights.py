@@ -7,7 +7,8 @@
 
 Each file's safetensors metadata already holds its architecture and arguments; the registry adds
 sha256, size, the training summary and measured metrics (see rgbd_repair.weights). A file that
-already lies in the package's weights folder (another set's) is referenced, not copied.
+already lies in the package's weights folder (another set's) is referenced, not copied, and a
+file given for several modules (GuidedSR serves sr_x2, sr_x4 and sr_x8) is copied once.
 ``--refiner`` and ``--settings`` are the Refiner's and the Repairer's arguments for this set.
 """
 
@@ -35,14 +36,19 @@ def main() -> None:
     WEIGHTS_DIR.mkdir(exist_ok=True)
     reg = json.loads(_REGISTRY.read_text()) if _REGISTRY.exists() else {}
     files = {}
+    copied: dict[Path, Path] = {}
     for spec in a.file:
         module, src = spec.split("=", 1)
         meta = read_metadata(src)
         if Path(src).resolve().parent == WEIGHTS_DIR.resolve():
             dest = Path(src).resolve()
+        elif Path(src).resolve() in copied:  # one file serving several modules (GuidedSR: every scale)
+            dest = copied[Path(src).resolve()]
         else:
-            dest = WEIGHTS_DIR / f"{a.name}_{module}.safetensors"
+            name = meta["arch"] if meta["arch"] == "sr_guided" else module
+            dest = WEIGHTS_DIR / f"{a.name}_{name}.safetensors"
             shutil.copyfile(src, dest)
+            copied[Path(src).resolve()] = dest
         files[module] = {"filename": dest.name, "arch": meta["arch"], "arch_args": meta["arch_args"],
                          "sha256": sha256_of(dest), "size_bytes": dest.stat().st_size, "metrics": meta["metrics"]}
     reg[a.name] = {"version": a.version, "description": a.description, "files": files,

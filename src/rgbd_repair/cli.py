@@ -427,6 +427,7 @@ def cmd_demo(args) -> int:
 
 def cmd_export(args) -> int:
     from .export import Cascade, export_onnx
+    from .models import GuidedSR
 
     out = Path(args.out)
     if out.suffix.lower() != ".onnx":
@@ -439,11 +440,16 @@ def cmd_export(args) -> int:
             model, kind = rep.modules["completion"], "completion"
         elif args.model == "sr":
             rep._runner(f"sr_x{args.scale}")  # raises a clear error if that scale is not shipped
-            model, kind = rep.modules[f"sr_x{args.scale}"], "sr"
+            model = rep.modules[f"sr_x{args.scale}"]
+            kind = "sr_guided" if isinstance(model, GuidedSR) else "sr"
         else:
             sr = rep.modules.get(f"sr_x{args.scale}") if args.scale and args.scale > 1 else None
             if args.scale and args.scale > 1 and sr is None:
                 rep._runner(f"sr_x{args.scale}")
+            if isinstance(sr, GuidedSR):
+                raise RgbdError(f"weights {args.weights} super-resolve with GuidedSR, whose inputs are built on the "
+                                "pixel grid outside the graph; export the cascade with --scale 1 and the "
+                                "super-resolution network with --model sr")
             model, kind = Cascade(rep.modules["completion"], rep.modules["refiner"], sr), "cascade"
         if model is None:
             raise RgbdError(f"weights {args.weights} have no completion network")
