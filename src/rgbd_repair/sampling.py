@@ -95,11 +95,15 @@ def resample_matrix(n_in: int, n_out: int, factor: float, method: str, grid: str
 
 
 def _apply(a: np.ndarray, ry: np.ndarray, rx: np.ndarray) -> np.ndarray:
-    """``ry @ a @ rx.T`` over the first two axes of an HxW or HxWxC array (float64)."""
-    a = a.astype(np.float64)
-    if a.ndim == 2:
-        return ry @ a @ rx.T
-    return np.einsum("ih,hwc,jw->ijc", ry, a, rx, optimize=True)
+    """``ry @ a @ rx.T`` over the first two axes of an HxW or HxWxC array (float64). Computed
+    with PyTorch, not NumPy: NumPy's BLAS keeps its own threads spinning after a product, and
+    they took the cores from the network that runs next (the realtime completion ran at 47
+    instead of 22 ms a frame)."""
+    t = torch.from_numpy(np.ascontiguousarray(a, dtype=np.float64))
+    my, mx = torch.from_numpy(ry), torch.from_numpy(rx)
+    if t.ndim == 2:
+        return (my @ t @ mx.T).numpy()
+    return torch.einsum("ih,hwc,jw->ijc", my, t, mx).numpy()
 
 
 def downsample(a: np.ndarray, scale: int, method: str = "nearest", depth: bool = False,
@@ -185,5 +189,5 @@ def regrid(lr: np.ndarray, scale: int, src: str, dst: str) -> np.ndarray:
         d = np.arange(n)[None, :] - pos[:, None]
         m = np.where(np.abs(d) < 2, _kernel(d, "bicubic"), 0.0)
         return m / m.sum(1, keepdims=True)
-    out = mat(h) @ lr.astype(np.float64) @ mat(w).T
+    out = _apply(lr, mat(h), mat(w))
     return np.clip(out, lr.min(), lr.max()).astype(lr.dtype)
