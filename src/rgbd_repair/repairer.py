@@ -32,7 +32,7 @@ __all__ = ["RepairResult", "Repairer"]
 MAX_PIXELS = 8_000_000
 # Super-resolution output is computed in tiles of this many pixels a side (plus SR_OVERLAP on
 # each side, discarded), so that its memory does not grow with the frame.
-SR_TILE = 512
+SR_TILE = 768
 SR_OVERLAP = 48
 MIN_OVERLAP_LR = 16  # low-resolution pixels of context at least (the paper network sees 13 a side)
 
