@@ -73,6 +73,14 @@ class _OrtRunner:
         return self.session.run(None, {n: np.ascontiguousarray(a, dtype=np.float32) for n, a in zip(self.names, arrays)})[0]
 
 
+def _check_size(depth: np.ndarray, what: str, scale: int) -> None:
+    """The size limit applies to what is allocated: the output of x``scale``."""
+    if depth.size * scale * scale > MAX_PIXELS:
+        out = f" (x{scale}: {depth.shape[1] * scale}x{depth.shape[0] * scale} output)" if scale > 1 else ""
+        raise RgbdError(f"{what} is {depth.shape[1]}x{depth.shape[0]}{out}, over the {MAX_PIXELS // 10**6} MP limit; "
+                        "downscale the frame, use a smaller --scale, or process it in crops")
+
+
 def _check_frame(rgb: np.ndarray | None, depth: np.ndarray, what: str = "depth", scale: int = 1) -> None:
     if not isinstance(depth, np.ndarray) or depth.ndim != 2:
         raise RgbdError(f"{what} must be a 2-D float32 array (H, W) in metres, got {getattr(depth, 'shape', type(depth))}")
@@ -82,10 +90,7 @@ def _check_frame(rgb: np.ndarray | None, depth: np.ndarray, what: str = "depth",
         raise RgbdError(f"{what} holds NaN, infinite or negative values; mark missing pixels with 0")
     if not (depth > 0).any():
         raise RgbdError(f"{what} has no valid pixel (all 0 = missing); nothing to repair from")
-    if depth.size * scale * scale > MAX_PIXELS:
-        out = f" (x{scale}: {depth.shape[1] * scale}x{depth.shape[0] * scale} output)" if scale > 1 else ""
-        raise RgbdError(f"{what} is {depth.shape[1]}x{depth.shape[0]}{out}, over the {MAX_PIXELS // 10**6} MP limit; "
-                        "downscale the frame, use a smaller --scale, or process it in crops")
+    _check_size(depth, what, scale)
     if rgb is not None:
         if not isinstance(rgb, np.ndarray) or rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
             raise RgbdError(f"rgb must be uint8 HxWx3, got {getattr(rgb, 'dtype', type(rgb))} {getattr(rgb, 'shape', '')}")
@@ -285,11 +290,11 @@ class Repairer:
         ``(i*scale, j*scale)``; on the center grid a low-resolution pixel is the average of a
         block, not one output pixel, so nothing is put back."""
         check_grid(grid)
-        h, w = depth_lr.shape if isinstance(depth_lr, np.ndarray) and depth_lr.ndim == 2 else (0, 0)
+        _check_frame(rgb_hr, depth_lr, "depth_lr")
+        h, w = depth_lr.shape
         if scale is None:
             scale = max(1, int(round(rgb_hr.shape[0] / max(h, 1))))
-        _check_frame(None, depth_lr, "depth_lr", scale)
-        _check_frame(rgb_hr, depth_lr, "depth_lr")
+        _check_size(depth_lr, "depth_lr", scale)
         rgb_hr = fit_colour(rgb_hr, h, w, scale)
         t = time.perf_counter()
         measured = depth_lr > 0
@@ -370,8 +375,7 @@ class Repairer:
         already about ``scale`` times larger (:func:`fit_colour`; it is then the guide and the
         output colour)."""
         check_grid(grid)
-        _check_frame(None, depth, "depth", scale)
-        _check_frame(rgb, depth)
+        _check_frame(rgb, depth, "depth", scale)
         h, w = depth.shape
         rgb_hr = None
         if scale > 1 and rgb.shape[:2] != (h, w):

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-__all__ = ["DOWNSAMPLERS", "GRIDS", "check_grid", "lr_size", "resample_matrix", "downsample", "upsample",
+__all__ = ["DOWNSAMPLERS", "GRIDS", "check_grid", "lr_size", "downsample", "upsample",
            "upsample_torch", "regrid"]
 
 DOWNSAMPLERS = ("nearest", "bilinear", "bicubic")
@@ -85,13 +85,6 @@ def _matrix(n_in: int, n_out: int, factor: float, method: str, grid: str) -> np.
         m[np.flatnonzero(bad), np.clip(np.rint(pos[bad]), 0, n_in - 1).astype(int)] = 1.0
         s = m.sum(1, keepdims=True)
     return m / s
-
-
-def resample_matrix(n_in: int, n_out: int, factor: float, method: str, grid: str) -> np.ndarray:
-    """``(n_out, n_in)`` matrix taking a signal of ``n_in`` samples to ``n_out``; output sample
-    ``i`` sits at input coordinate ``i * factor`` (corner) or ``(i + .5) * factor - .5`` (center)."""
-    check_grid(grid)
-    return _matrix(int(n_in), int(n_out), float(factor), method, grid).copy()
 
 
 def _apply(a: np.ndarray, ry: np.ndarray, rx: np.ndarray) -> np.ndarray:
