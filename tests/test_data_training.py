@@ -89,7 +89,8 @@ def _cfg(data, out, **kw):
     return load_config(None, **base)
 
 
-@pytest.mark.parametrize("task,arch", [("completion", ""), ("sr", ""), ("sr", "sr_fast")])
+@pytest.mark.parametrize("task,arch", [("completion", ""), ("completion", "completion_guided"), ("sr", ""),
+                                       ("sr", "sr_fast")])
 def test_resume_continues_exactly(tiny_dataset, tmp_path, task, arch):
     full = train(_cfg(tiny_dataset, tmp_path / "a", task=task, arch=arch), progress=False)
     train(_cfg(tiny_dataset, tmp_path / "b", task=task, arch=arch, steps=2), progress=False)

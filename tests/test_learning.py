@@ -75,3 +75,16 @@ def test_guided_sr_overfits_one_batch():
     torch.manual_seed(0)
     net = GuidedSR()
     assert _fall(net, lambda: (net(x, mu) - ref).abs().mean(), 300) > 10
+
+
+def test_guided_completion_overfits_one_batch():
+    from rgbd_repair.models import GuidedCompletion
+
+    f, rgb, ref = _frame(64, 48)
+    mask = torch.from_numpy(f.depth_raw > 0).float()[None, None]
+    base = torch.from_numpy(initial_fill(f.depth_raw.copy(), "nearest"))[None, None]
+    hidden = mask == 0
+    torch.manual_seed(0)
+    net = GuidedCompletion()
+    # the training loss: absolute error in metres on the hidden pixels
+    assert _fall(net, lambda: (net(ref * mask, mask, rgb, base) - ref)[hidden].abs().mean(), 300) > 10

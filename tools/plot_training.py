@@ -3,8 +3,8 @@
     python tools/plot_training.py runs/sr_guided/log.jsonl docs/figures/training_sr_guided.png
 
 Top: the training loss (a running median over 20 logged steps) and the learning rate. Bottom:
-every validation metric that ends in ``_rmse_cm`` (or ``hidden_rmse``), with its bicubic /
-start value dashed where the log has it.
+every validation metric that ends in ``_rmse_cm`` / ``_rmse_m`` (or ``hidden_rmse``), with its
+bicubic / Telea value dashed where the log has it.
 """
 
 from __future__ import annotations
@@ -44,10 +44,10 @@ def main() -> None:
     ax0b.set_ylabel("learning rate", color="C3")
     ax0.legend(loc="upper right", fontsize=7)
     vs = [r["step"] for r in val]
-    keys = [k for k in (val[0] if val else {}) if k.endswith("_rmse_cm") or k == "hidden_rmse"]
+    keys = [k for k in (val[0] if val else {}) if k.endswith(("_rmse_cm", "_rmse_m")) or k == "hidden_rmse"]
     for i, key in enumerate(keys):
         ax1.plot(vs, [r[key] for r in val], marker="o", color=f"C{i}", label=key)
-        ref = key.replace("_rmse_cm", "_bicubic_cm")
+        ref = key.replace("_rmse_cm", "_bicubic_cm").replace("_rmse_m", "_telea_m")
         if ref != key and ref in val[0]:
             ax1.axhline(val[0][ref], color=f"C{i}", linestyle="--", linewidth=0.8, label=ref)
     ax1.set_xlabel("step")

@@ -45,7 +45,7 @@ def main() -> None:
         elif Path(src).resolve() in copied:  # one file serving several modules (GuidedSR: every scale)
             dest = copied[Path(src).resolve()]
         else:
-            name = meta["arch"] if meta["arch"] == "sr_guided" else module
+            name = meta["arch"] if meta["arch"] in ("sr_guided", "completion_guided") else module
             dest = WEIGHTS_DIR / f"{a.name}_{name}.safetensors"
             shutil.copyfile(src, dest)
             copied[Path(src).resolve()] = dest

@@ -57,8 +57,14 @@ def inpaint_telea(rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
     return _inpaint(depth, cv2.INPAINT_TELEA)
 
 
-def initial_fill(depth: np.ndarray) -> np.ndarray:
-    """The fill that the completion network corrects (``CompletionNet(residual=True)``): Telea."""
+def initial_fill(depth: np.ndarray, method: str = "telea") -> np.ndarray:
+    """The fill that a completion network corrects: OpenCV Telea for ``CompletionNet(residual=True)``
+    (the ``paper`` set), the nearest valid pixel (``method="nearest"``) for ``GuidedCompletion``,
+    whose cost does not grow with the holes."""
+    if method == "nearest":
+        return nearest_fill(None, depth)
+    if method != "telea":
+        raise ValueError(f"unknown initial fill {method!r}; use telea or nearest")
     return _inpaint(depth, cv2.INPAINT_TELEA)
 
 

@@ -427,7 +427,7 @@ def cmd_demo(args) -> int:
 
 def cmd_export(args) -> int:
     from .export import Cascade, export_onnx
-    from .models import GuidedSR
+    from .models import GuidedCompletion, GuidedSR
 
     out = Path(args.out)
     if out.suffix.lower() != ".onnx":
@@ -437,7 +437,8 @@ def cmd_export(args) -> int:
         model, kind = rep.modules["refiner"], "refiner"
     else:
         if args.model == "completion":
-            model, kind = rep.modules["completion"], "completion"
+            model = rep.modules["completion"]
+            kind = "completion_guided" if isinstance(model, GuidedCompletion) else "completion"
         elif args.model == "sr":
             rep._runner(f"sr_x{args.scale}")  # raises a clear error if that scale is not shipped
             model = rep.modules[f"sr_x{args.scale}"]

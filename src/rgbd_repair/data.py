@@ -16,15 +16,16 @@ import torch
 
 from .baselines import initial_fill, sr_base
 from .errors import RgbdError
-from .holes import HoleGenerator
+from .holes import HoleGenerator, fit_mask, grow_hole_map
 from .io import Frame, read_depth, read_index, read_rgb
 from .sampling import DOWNSAMPLERS, downsample
 
-__all__ = ["VAL_FRAMES", "training_frames", "hole_bank", "CompletionPairs", "SRPairs", "collate"]
+__all__ = ["VAL_FRAMES", "training_frames", "hole_bank", "CompletionPairs", "SRPairs", "collate", "FrameStore",
+           "guided_sr_frames", "GuidedSRPairs", "completion_frames", "completion_donors", "completion_holes", "GuidedCompletionPairs"]
 
 VAL_FRAMES = 40
 REFERENCE_SOURCE = "nyuv2"        # dense (hole-filled) references
-HOLE_SOURCES = ("7scenes_redkitchen",)  # real hole patterns, train split only
+HOLE_SOURCES = ("7scenes_redkitchen", "realsense_d435")  # real hole patterns (Kinect v1, D435), train split only
 
 
 def training_frames(data_dir: str | Path, source: str = REFERENCE_SOURCE) -> tuple[list[Frame], list[Frame]]:
@@ -170,6 +171,14 @@ def guided_sr_frames(data_dir: str | Path) -> tuple[dict[str, list[Frame]], list
     return train, val
 
 
+def draw_frame(rng: np.random.Generator, stores: dict[str, "FrameStore"], weights: dict[str, float]):
+    """``(store, index)``: a source drawn by ``weights`` (1 for a source not named), then one of its frames."""
+    names = list(stores)
+    p = np.array([weights.get(s, 1.0) for s in names], np.float64)
+    store = stores[names[int(rng.choice(len(names), p=p / p.sum()))]]
+    return store, int(rng.integers(len(store)))
+
+
 class FrameStore:
     """Decoded frames held in memory (uint8 colour, float32 metres) so that a training step
     reads no file: the training cache. About 2 MB a 640x480 frame."""
@@ -225,10 +234,7 @@ class GuidedSRPairs:
 
     def sample(self, n: int) -> dict[str, torch.Tensor]:
         rng = np.random.default_rng([self.seed, n])
-        names = list(self.stores)
-        p = np.array([GUIDED_SR_SOURCES.get(s, 1.0) for s in names], np.float64)
-        store = self.stores[names[int(rng.choice(len(names), p=p / p.sum()))]]
-        k = int(rng.integers(len(store)))
+        store, k = draw_frame(rng, self.stores, GUIDED_SR_SOURCES)
         rgb, ref = store.rgb[k], store.depth[k]
         s = int(rng.choice(self.scales, p=np.asarray(self.scale_weights) / sum(self.scale_weights)))
         grid = "center" if rng.random() < 0.5 else "corner"
@@ -249,3 +255,113 @@ class GuidedSRPairs:
         sl = slice(pad, pad + self.crop)
         target = torch.from_numpy(ref_c[sl, sl])[None]
         return {"x": xin[:, sl, sl].contiguous(), "mu": mu, "target": target, "valid": (target > 0).float()}
+
+
+# ----------------------------------------------------------------------------- guided completion
+
+# training sources and how often a sample draws from each: dense references (NYU-v2's filled
+# Kinect v1 frames, RGB-D-D's ToF) get synthetic holes; the sensor frames with their own holes
+# (7-Scenes Kinect v1, RealSense D435) get the evaluation protocol's grown holes, scored only
+# where the sensor measured
+COMPLETION_TRAIN = {"nyuv2": 0.35, "rgbdd": 0.2, "7scenes_redkitchen": 0.2, "realsense_d435": 0.25}
+# held-out validation frames: (how many, from the end or the start of the train split)
+COMPLETION_VAL = {"nyuv2": (VAL_FRAMES, "last"), "rgbdd": (25, "last"), "7scenes_redkitchen": (40, "first"),
+                  "realsense_d435": (16, "last")}
+OWN_HOLES_MIN = 0.005  # a frame with at least this fraction missing is scored on its own holes
+
+
+def completion_frames(data_dir: str | Path) -> tuple[dict[str, list[Frame]], list[Frame]]:
+    """``(train frames by source, validation frames)`` for :class:`GuidedCompletionPairs`
+    (``COMPLETION_TRAIN``; ``COMPLETION_VAL`` holds out 121 frames of 4 sources, at most a
+    quarter of a source). Sources absent from the index are left out; only train splits are read."""
+    train: dict[str, list[Frame]] = {}
+    val: list[Frame] = []
+    for s, (n, where) in COMPLETION_VAL.items():
+        fs = read_index(data_dir, source=s, split="train")
+        if len(fs) < 4:
+            continue
+        _require_train(fs)
+        n = min(n, len(fs) // 4)
+        train[s], held = (fs[:-n], fs[-n:]) if where == "last" else (fs[n:], fs[:n])
+        val += held
+    if not train:
+        raise RgbdError(f"{data_dir}: no train frames of {sorted(COMPLETION_VAL)} in index.csv")
+    return train, val
+
+
+def completion_donors(stores: dict[str, "FrameStore"], lo: float = 0.01, hi: float = 0.5) -> list[np.ndarray]:
+    """The real hole maps (depth == 0) of the stored sensor frames missing between ``lo`` and
+    ``hi`` of their pixels: the hole bank of guided completion's training and validation."""
+    return [d <= 0 for st in stores.values() for d in st.depth if lo <= (d <= 0).mean() <= hi]
+
+
+def completion_holes(ref: np.ndarray, rng: np.random.Generator, donors: list[np.ndarray], factor: int = 8) -> np.ndarray:
+    """The pixels to hide in a frame, by the evaluation protocol (:func:`rgbd_repair.holes.
+    evaluation_holes` with ``factor``): its own hole map grown, or, for a frame without holes,
+    a donor's (resized to the frame)."""
+    own = ref <= 0
+    if own.mean() < OWN_HOLES_MIN:
+        own = fit_mask(donors[int(rng.integers(len(donors)))], ref.shape)
+    return grow_hole_map(own, rng, factor=factor, dilations=int(rng.integers(1, 3)), max_shift_cells=3) & (ref > 0)
+
+
+@dataclass
+class GuidedCompletionPairs:
+    """Training pairs for :class:`rgbd_repair.models.GuidedCompletion`, drawn from
+    :class:`FrameStore` s.
+
+    Each sample draws a source (``COMPLETION_TRAIN`` weights), a frame and a sampling step (1,
+    or 2 with probability ``p_half``: every 2nd pixel, as the Repairer's ``completion_scale``
+    runs it), then hides pixels: on frames with their own holes, those grown by the evaluation
+    protocol (and half the time the synthetic holes of ``holes`` too); on dense references,
+    ``holes`` (real hole maps grown, shadow bands, dark surfaces, far range, blobs); then a crop
+    of ``crop`` pixels and its horizontal flip. ``sample(n)``: ``depth`` (1,c,c) metres (0 =
+    missing), ``mask``, ``rgb`` (3,c,c) 0..255, ``base`` (1,c,c) the nearest-valid-pixel fill of
+    the crop (metres), ``target`` (1,c,c) metres and
+    ``scored`` (1,c,c): hidden pixels with a measured reference."""
+
+    stores: dict[str, FrameStore]
+    holes: HoleGenerator
+    donors: list[np.ndarray]
+    crop: int = 192
+    p_half: float = 0.25
+    seed: int = 0
+
+    def sample(self, n: int) -> dict[str, torch.Tensor]:
+        rng = np.random.default_rng([self.seed, n])
+        store, k = draw_frame(rng, self.stores, COMPLETION_TRAIN)
+        rgb, ref = store.rgb[k], store.depth[k]
+        s = 2 if rng.random() < self.p_half else 1
+        if min(ref.shape) // s < self.crop:  # every sample of a batch has the same size
+            s = 1
+        if s > 1:
+            oy, ox = (int(v) for v in rng.integers(0, s, 2))
+            rgb, ref = rgb[oy::s, ox::s], ref[oy::s, ox::s]
+        if (ref <= 0).mean() >= OWN_HOLES_MIN:
+            hidden = completion_holes(ref, rng, self.donors, 8 // s)
+            if rng.random() < 0.5:
+                hidden |= self.holes(ref, rgb, rng)
+        else:
+            hidden = self.holes(ref, rgb, rng)
+        hidden &= ref > 0
+        h, w = ref.shape
+        c = self.crop
+        if min(h, w) < c:
+            raise RgbdError(f"{store.frames[k].key}: a {w}x{h} frame is smaller than the {c}-pixel training crop")
+        for _ in range(8):  # a crop with something measured and something to score
+            y, x = int(rng.integers(0, h - c + 1)), int(rng.integers(0, w - c + 1))
+            known = (ref[y : y + c, x : x + c] > 0) & ~hidden[y : y + c, x : x + c]
+            if known.mean() > 0.05 and hidden[y : y + c, x : x + c].mean() > 0.01:
+                break
+        win = (slice(y, y + c), slice(x, x + c))
+        raw = np.where(hidden | (ref <= 0), 0, ref)[win].astype(np.float32)
+        if not (raw > 0).any():  # keep one measured pixel so the pair is well posed
+            raw[c // 2, c // 2] = max(float(ref[win].max()), 1.0)
+        arrays = [raw, ref[win], hidden[win], rgb[win]]
+        if rng.random() < 0.5:
+            arrays = [a[:, ::-1] for a in arrays]
+        raw, target, scored, rgb = (np.ascontiguousarray(a) for a in arrays)
+        base = initial_fill(raw, "nearest")
+        return {"depth": torch.from_numpy(raw)[None], "mask": torch.from_numpy((raw > 0).astype(np.float32))[None],
+                "rgb": torch.from_numpy(rgb.astype(np.float32)).permute(2, 0, 1), "base": torch.from_numpy(base)[None],
+                "target": torch.from_numpy(target)[None], "scored": torch.from_numpy(scored.astype(np.float32))[None]}

@@ -4,13 +4,16 @@ Graphs (inputs -> outputs, batch 1 or more, any H and W):
 
 * ``completion``: ``depth`` (B,1,H,W) metres, ``mask`` (B,1,H,W), ``base`` (B,1,H,W) the
   initial fill (``baselines.initial_fill``) -> ``depth``
+* ``completion_guided``: ``depth`` (B,1,H,W) metres, ``mask`` (B,1,H,W), ``rgb`` (B,3,H,W)
+  0..255, ``base`` (B,1,H,W) the nearest fill (``baselines.initial_fill(d, "nearest")``) -> ``depth``
 * ``refiner``: ``depth`` (B,1,H,W) metres, ``rgb`` (B,3,H,W) 0..255 -> ``depth``
 * ``sr``: ``rgbd`` (B,4,h,w) normalised, ``base`` (B,4,s*h,s*w) the estimate it corrects
   (``baselines.sr_base``) -> ``rgbd`` (B,4,s*h,s*w)
 * ``sr_guided``: ``x`` (B,6,H,W), ``mu`` (B,1,1,1) from ``models.guided_inputs`` -> ``depth``
   (B,1,H,W) metres
-* ``cascade``: ``depth``, ``rgb``, ``base`` -> ``depth`` (completed, measured pixels kept, refined) and,
-  with a super-resolution net, ``rgbd`` at s times the size.
+* ``cascade``: ``depth``, ``rgb``, ``base`` (the completion network's initial fill) -> ``depth``
+  (completed, measured pixels kept, refined) and, with a super-resolution net, ``rgbd`` at s
+  times the size.
 
 The TorchScript-based exporter is used: it traces these models in about 2 s and the region- and
 depth-adaptive convolutions become plain Conv, Mul, Div and Slice nodes that any runtime runs.
@@ -26,7 +29,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from .models import to_rgbd
+from .models import GuidedCompletion, to_rgbd
 
 __all__ = ["Cascade", "export_onnx", "ort_session", "OPSET"]
 
@@ -42,7 +45,10 @@ class Cascade(nn.Module):
 
     def forward(self, depth: Tensor, rgb: Tensor, base: Tensor):
         mask = (depth > 0).to(depth.dtype)
-        filled = self.completion(depth, mask, base)
+        if isinstance(self.completion, GuidedCompletion):
+            filled = self.completion(depth, mask, rgb, base)
+        else:
+            filled = self.completion(depth, mask, base)
         filled = torch.where(mask > 0, depth, filled.clamp_min(1e-3))
         refined = self.refiner(filled, rgb)
         refined = torch.where(mask > 0, depth, refined)
@@ -58,6 +64,8 @@ def _example(kind: str, model: nn.Module) -> tuple[tuple[Tensor, ...], list[str]
     rgb = torch.rand(1, 3, h, w) * 255
     if kind == "completion":
         return (d * m, m, d), ["depth", "mask", "base"], ["depth_out"]
+    if kind == "completion_guided":
+        return (d * m, m, rgb, d), ["depth", "mask", "rgb", "base"], ["depth_out"]
     if kind == "refiner":
         return (d, rgb), ["depth", "rgb"], ["depth_out"]
     if kind == "sr_guided":

@@ -16,13 +16,13 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["grow_hole_map", "shadow_band_holes", "dark_glossy_holes", "far_range_holes", "blob_holes",
+__all__ = ["fit_mask", "grow_hole_map", "shadow_band_holes", "dark_glossy_holes", "far_range_holes", "blob_holes",
            "HoleGenerator", "evaluation_holes"]
 
 _K3 = np.ones((3, 3), np.uint8)
 
 
-def _fit(mask: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+def fit_mask(mask: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """Resize (nearest) a mask to ``shape`` if it differs."""
     if mask.shape == shape:
         return mask
@@ -115,7 +115,7 @@ class HoleGenerator:
             real = self.bank[int(rng.integers(len(self.bank)))]
             if rng.random() < 0.5:
                 real = real[:, ::-1]
-            out.append(_fit(grow_hole_map(real, rng), shape))
+            out.append(fit_mask(grow_hole_map(real, rng), shape))
         if rng.random() < 0.5:
             out.append(shadow_band_holes(depth, rng))
         if rng.random() < 0.3:

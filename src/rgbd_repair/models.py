@@ -24,7 +24,7 @@ from .ops import (DEFAULT_DEPTH_THRESHOLD, DepthAdaptiveConv2d, JointBilateralFi
 from .sampling import upsample_torch
 
 __all__ = ["DEPTH_SCALE_M", "push_pull_fill", "CompletionNet", "Refiner", "SuperResolutionNet", "FastGuidedSR",
-           "GuidedSR", "guided_inputs", "to_rgbd", "from_rgbd",
+           "GuidedSR", "GuidedCompletion", "guided_inputs", "to_rgbd", "from_rgbd",
            "build_model", "count_parameters"]
 
 DEPTH_SCALE_M = 10.0
@@ -348,7 +348,69 @@ class GuidedSR(nn.Module):
         return mu * (1.0 + 0.1 * y)
 
 
-_ARCHS = {"completion": CompletionNet, "sr": SuperResolutionNet, "sr_fast": FastGuidedSR, "sr_guided": GuidedSR,
+class GuidedCompletion(nn.Module):
+    """Colour-guided depth completion (not in the paper; docs/METHOD.md): the ``default`` v3
+    completion network.
+
+    ``forward(depth, mask, rgb, base) -> depth``: (B,1,H,W) metres with 0 in the holes, the
+    validity mask (1 = measured), the colour (B,3,H,W) on 0..255 and ``base`` (B,1,H,W) metres,
+    the nearest-valid-pixel fill (:func:`rgbd_repair.baselines.initial_fill`); any H and W
+    (padded to a multiple of 16 inside, cropped back). The network corrects ``base`` and also
+    sees the parameter-free :func:`push_pull_fill` (computed inside the graph). Both fills cost
+    the same whatever the holes (about 25 and 5 ms at 640x480), where OpenCV Telea's cost grows
+    from 107 to 452 ms between 17% and 91% missing. Depth enters in relative units
+    ``(d - mu) / (0.1 mu)`` with ``mu`` the mean measured depth of each image, so that a
+    correction means the same on a table top and down a corridor; the output is ``base`` plus a
+    learned correction in those units, returned in metres (the Repairer puts the measured pixels
+    back). A UNet with plain 3x3 convolutions: one layer at full resolution on colour, mask, the
+    two fills and the masked depth, strided stages to 1/16 (``widths``), ``mid_blocks`` residual
+    convolutions there (a receptive field of about 250 pixels, for large holes), and
+    pixel-shuffle up-sampling added to the encoder's features. The last layer starts at zero,
+    so the untrained network returns ``base``. About 7.2 GFLOP at 640x480.
+    """
+
+    def __init__(self, widths=(16, 32, 48, 64, 96), mid_blocks: int = 2) -> None:
+        super().__init__()
+        self.config = dict(widths=list(widths), mid_blocks=mid_blocks)
+        self.multiple = 2 ** (len(widths) - 1)
+        self.inp = nn.Conv2d(7, widths[0], 3, padding=1)
+        self.down = nn.ModuleList(nn.Conv2d(a, b, 3, stride=2, padding=1) for a, b in zip(widths[:-1], widths[1:]))
+        self.enc = nn.ModuleList(nn.Conv2d(c, c, 3, padding=1) for c in widths[2:-1])  # levels 1/4 .. 1/8
+        self.mid = nn.ModuleList(nn.Conv2d(widths[-1], widths[-1], 3, padding=1) for _ in range(mid_blocks))
+        self.up = nn.ModuleList(nn.Conv2d(b, 4 * a, 1) for a, b in zip(widths[:-1], widths[1:]))
+        self.dec = nn.ModuleList(nn.Conv2d(c, c, 3, padding=1) for c in widths[1:-1])  # levels 1/2 .. 1/8
+        self.out = nn.Conv2d(widths[0], 1, 3, padding=1)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+
+    def forward(self, depth: Tensor, mask: Tensor, rgb: Tensor, base: Tensor) -> Tensor:
+        h, w = depth.shape[-2:]
+        mask = mask.to(depth.dtype)
+        smooth = push_pull_fill(depth * mask, mask)
+        mu = ((depth * mask).sum((2, 3), keepdim=True) / mask.sum((2, 3), keepdim=True).clamp_min(1.0)).clamp_min(1e-2)
+        unit = 0.1 * mu
+        b = (base - mu) / unit
+        x = torch.cat([rgb / 255.0, mask, b, (smooth - mu) / unit, mask * (depth - mu) / unit], 1)
+        ph, pw = (-h) % self.multiple, (-w) % self.multiple
+        x = F.pad(x, (0, pw, 0, ph), mode="replicate")  # unconditional: an exported graph keeps it
+        act = lambda t: F.leaky_relu(t, _SLOPE)  # noqa: E731
+        feats = [act(self.inp(x))]
+        for i, down in enumerate(self.down):
+            f = act(down(feats[-1]))
+            if 1 <= i < 1 + len(self.enc):
+                f = act(self.enc[i - 1](f))
+            feats.append(f)
+        g = feats[-1]
+        for conv in self.mid:
+            g = g + act(conv(g))
+        for i in reversed(range(len(self.up))):
+            g = F.pixel_shuffle(self.up[i](g), 2) + feats[i]
+            g = act(self.dec[i - 1](g)) if i >= 1 else act(g)
+        y = b + self.out(g)[:, :, :h, :w]
+        return mu * (1.0 + 0.1 * y)
+
+
+_ARCHS = {"completion": CompletionNet, "completion_guided": GuidedCompletion, "sr": SuperResolutionNet, "sr_fast": FastGuidedSR, "sr_guided": GuidedSR,
           "refiner": Refiner}
 
 

@@ -21,7 +21,7 @@ from torch import nn
 from .baselines import initial_fill, sr_base
 from .errors import RgbdError
 from .export import ort_session
-from .models import GuidedSR, Refiner, from_rgbd, guided_inputs, to_rgbd
+from .models import GuidedCompletion, GuidedSR, Refiner, from_rgbd, guided_inputs, to_rgbd
 from .sampling import check_grid, downsample, regrid, upsample
 
 __all__ = ["RepairResult", "Repairer"]
@@ -198,7 +198,7 @@ class Repairer:
             for f in files:
                 meta = read_metadata(f)
                 m = load_module(f, device=device)
-                if meta["arch"] == "completion":
+                if meta["arch"] in ("completion", "completion_guided"):
                     mods["completion"] = m
                 elif meta["arch"] == "sr_guided":  # one network for every scale
                     mods.update({f"sr_x{s}": m for s in (2, 4, 8)})
@@ -226,7 +226,10 @@ class Repairer:
                 what = "completion" if key == "completion" else f"super-resolution x{key[4:]}"
                 have = ", ".join(f"x{s}" for s in self.scales) or "none"
                 raise RgbdError(f"weights {self.name} have no {what} network (super-resolution scales: {have})")
-            kind = ("sr_guided" if isinstance(module, GuidedSR) else "sr") if key.startswith("sr_x") else key
+            if key.startswith("sr_x"):
+                kind = "sr_guided" if isinstance(module, GuidedSR) else "sr"
+            else:
+                kind = "completion_guided" if isinstance(module, GuidedCompletion) else key
             # The refiner has no weights and runs in PyTorch under both backends: exported, its
             # in-place accumulations into shifted slices become slice-update nodes that
             # onnxruntime ran 20 times slower (250 ms against 12 ms, 640x480, window 5).
@@ -235,7 +238,8 @@ class Repairer:
         return self._runners[key]
 
     # ------------------------------------------------------------------ stages
-    def _complete(self, depth: np.ndarray, keep_measured: bool) -> tuple[np.ndarray, np.ndarray]:
+    def _complete(self, depth: np.ndarray, keep_measured: bool, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Completion on every ``completion_scale``-th pixel; ``rgb`` at the depth's size."""
         if self.outliers == "drop":
             depth = np.where(drop_outliers(depth), 0, depth).astype(np.float32)
         mask = depth > 0
@@ -246,7 +250,11 @@ class Repairer:
             s = 1  # the coarse grid holds no measured pixel: complete at full resolution
         grid = depth[::s, ::s]
         gm = grid > 0
-        pred = self._runner("completion")(_nchw(grid * gm), _nchw(gm), _nchw(initial_fill(grid)))[0, 0]
+        runner = self._runner("completion")
+        if isinstance(self.modules["completion"], GuidedCompletion):
+            pred = runner(_nchw(grid * gm), _nchw(gm), _nchw(rgb[::s, ::s]), _nchw(initial_fill(grid, "nearest")))[0, 0]
+        else:
+            pred = runner(_nchw(grid * gm), _nchw(gm), _nchw(initial_fill(grid)))[0, 0]
         if s > 1:
             pred = upsample(np.where(gm, grid, pred), s, "bilinear")[: depth.shape[0], : depth.shape[1]]
         # a filled pixel is never closer than 0.9 x the 1st percentile of the measured depth: a
@@ -261,11 +269,12 @@ class Repairer:
         return np.where(keep, depth, out) if keep is not None else out
 
     def complete(self, rgb: np.ndarray, depth: np.ndarray, keep_measured: bool = True) -> RepairResult:
-        """Fill the holes (depth == 0). ``rgb`` is passed through (the network uses depth only)."""
+        """Fill the holes (depth == 0). ``rgb`` (the same size) guides a colour-guided completion
+        network (:class:`rgbd_repair.models.GuidedCompletion`) and is passed through."""
         _check_frame(rgb, depth)
         self._same_size(rgb, depth)
         t = time.perf_counter()
-        out, filled = self._complete(depth, keep_measured)
+        out, filled = self._complete(depth, keep_measured, rgb)
         return RepairResult(out, rgb.copy(), filled, 1, {"complete": 1e3 * (time.perf_counter() - t)},
                             ~filled if keep_measured else None)
 
@@ -297,12 +306,12 @@ class Repairer:
         _check_size(depth_lr, "depth_lr", scale)
         rgb_hr = fit_colour(rgb_hr, h, w, scale)
         t = time.perf_counter()
+        rgb_lr = downsample(rgb_hr, scale, "nearest", grid=grid)
         measured = depth_lr > 0
         filled_lr = np.zeros_like(measured)
         if not measured.all():
-            depth_lr, filled_lr = self._complete(depth_lr, True)
+            depth_lr, filled_lr = self._complete(depth_lr, True, rgb_lr)
         t1 = time.perf_counter()
-        rgb_lr = downsample(rgb_hr, scale, "nearest", grid=grid)
         depth, rgb_out, kept = self._sr(rgb_lr, depth_lr, scale, rgb_hr, measured if keep_measured else None, grid)
         return RepairResult(depth, rgb_out, _filled_hr(filled_lr, scale, grid), scale,
                             {"complete": 1e3 * (t1 - t), "upsample": 1e3 * (time.perf_counter() - t1)}, kept)
@@ -384,7 +393,7 @@ class Repairer:
         self._same_size(rgb, depth)
         times = {}
         t = time.perf_counter()
-        completed, filled = self._complete(depth, keep_measured)
+        completed, filled = self._complete(depth, keep_measured, rgb)
         times["complete"] = 1e3 * (time.perf_counter() - t)
         t = time.perf_counter()
         refined = self._refine(rgb, completed, ~filled if keep_measured else None)

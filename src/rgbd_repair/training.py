@@ -34,7 +34,8 @@ from safetensors.torch import save_file
 from torch.nn.parallel import DistributedDataParallel
 
 from .baselines import initial_fill, sr_base
-from .data import (CompletionPairs, FrameStore, GuidedSRPairs, SRPairs, collate, guided_sr_example, guided_sr_frames,
+from .data import (CompletionPairs, FrameStore, GuidedCompletionPairs, GuidedSRPairs, SRPairs, collate,
+                   completion_donors, completion_frames, completion_holes, guided_sr_example, guided_sr_frames,
                    hole_bank, training_frames)
 from .errors import RgbdError
 from .holes import HoleGenerator
@@ -43,9 +44,9 @@ from .metrics import depth_errors, rmse_cm_cropped
 from .models import DEPTH_SCALE_M, build_model, from_rgbd, to_rgbd
 from .sampling import downsample, upsample
 
-__all__ = ["TrainConfig", "load_config", "train"]
+__all__ = ["TrainConfig", "load_config", "train", "CompletionValidator"]
 
-TASK_ARCHS = {"completion": ("completion",), "sr": ("sr", "sr_fast", "sr_guided")}  # the first is the task's default
+TASK_ARCHS = {"completion": ("completion", "completion_guided"), "sr": ("sr", "sr_fast", "sr_guided")}  # the first is the task's default
 
 
 @dataclass
@@ -144,6 +145,17 @@ def _atomic_torch_save(obj, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def _ratio_table(per: dict[str, list[tuple[float, float]]], unit: str, ref: str) -> dict[str, float]:
+    """Per source the mean of ours and of the reference method (``(ours, ref)`` pairs per frame),
+    and ``ratio_to_<ref>``: the mean over sources of their ratio, the selection key."""
+    res = {}
+    for source, v in per.items():
+        res[f"{source}_rmse_{unit}"] = float(np.mean([a for a, _ in v]))
+        res[f"{source}_{ref}_{unit}"] = float(np.mean([b for _, b in v]))
+    res[f"ratio_to_{ref}"] = float(np.mean([res[f"{s}_rmse_{unit}"] / res[f"{s}_{ref}_{unit}"] for s in per]))
+    return res
+
+
 class _GuidedValidator:
     """Validation of :class:`rgbd_repair.models.GuidedSR` on the held-out frames of
     :func:`rgbd_repair.data.guided_sr_frames` (NYU-v2, RGB-D-D, 7-Scenes): x4, even frames on the
@@ -173,12 +185,47 @@ class _GuidedValidator:
             pred = model(x.to(device), mu.to(device))[0, 0].clamp_min(0).cpu().numpy()
             per.setdefault(source, []).append((rmse_cm_cropped(pred, ref), bic))
         model.train()
-        res = {}
-        for source, v in per.items():
-            res[f"{source}_rmse_cm"] = float(np.mean([a for a, _ in v]))
-            res[f"{source}_bicubic_cm"] = float(np.mean([b for _, b in v]))
-        res["ratio_to_bicubic"] = float(np.mean([res[f"{s}_rmse_cm"] / res[f"{s}_bicubic_cm"] for s in per]))
+        return _ratio_table(per, "cm", "bicubic")
+
+
+class CompletionValidator:
+    """Validation of :class:`rgbd_repair.models.GuidedCompletion` on the held-out frames of
+    :func:`rgbd_repair.data.completion_frames` (121 frames, 4 sources), whole frames, with
+    fixed holes (seed 1) by the evaluation protocol (:func:`rgbd_repair.data.completion_holes`;
+    frames without holes borrow a training sensor frame's hole map). Per source the mean
+    per-frame RMSE on the hidden pixels, and OpenCV Telea's (the best fast classical fill); the
+    selection key is the mean over sources of our RMSE divided by Telea's."""
+
+    key = "ratio_to_telea"
+
+    def __init__(self, frames, donors, seed: int = 1) -> None:
+        self.items = []
+        for i, f in enumerate(frames):
+            rgb, ref = f.load()
+            hidden = completion_holes(ref, np.random.default_rng([seed, i]), donors)
+            raw = np.where(hidden, 0, ref).astype(np.float32)
+            telea = float(np.sqrt(np.mean((initial_fill(raw)[hidden] - ref[hidden]) ** 2)))
+            t = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
+            self.items.append((f.source, t(raw)[None, None], t(raw > 0)[None, None], t(rgb).permute(2, 0, 1)[None],
+                               t(initial_fill(raw, "nearest"))[None, None], ref, hidden, telea))
+
+    @torch.no_grad()
+    def __call__(self, model, device) -> dict[str, float]:
+        model.eval()
+        res = self.score(lambda d, m, rgb, b: model(d.to(device), m.to(device), rgb.to(device), b.to(device))[0, 0]
+                         .cpu().numpy())
+        model.train()
         return res
+
+    def score(self, fn) -> dict[str, float]:
+        """The table for any completion ``fn(depth, mask, rgb, base) -> depth`` ((1,C,H,W) tensors
+        in, ``base`` the nearest fill; an (H, W) array out), e.g. a :class:`rgbd_repair.Repairer`
+        at another completion scale."""
+        per: dict[str, list[tuple[float, float]]] = {}
+        for source, d, m, rgb, base, ref, hidden, telea in self.items:
+            pred = fn(d, m, rgb, base)
+            per.setdefault(source, []).append((float(np.sqrt(np.mean((pred[hidden] - ref[hidden]) ** 2))), telea))
+        return _ratio_table(per, "m", "telea")
 
 
 def grad_norms(model: torch.nn.Module) -> dict[str, float]:
@@ -301,7 +348,13 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
     ddp = DistributedDataParallel(model) if world > 1 else model
 
     guided = cfg.arch == "sr_guided"
-    if guided:
+    if cfg.arch == "completion_guided":
+        by_source, val_frames = completion_frames(cfg.data)
+        stores = {s: FrameStore(fs, progress and rank == 0) for s, fs in by_source.items()}
+        donors = completion_donors(stores)
+        pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, cfg.crop, seed=cfg.seed)
+        validator = CompletionValidator(val_frames, donors) if rank == 0 else None
+    elif guided:
         by_source, val_frames = guided_sr_frames(cfg.data)
         stores = {s: FrameStore(fs, progress and rank == 0) for s, fs in by_source.items()}
         pairs = GuidedSRPairs(stores, cfg.crop, seed=cfg.seed)
@@ -346,8 +399,14 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         t_data = time.perf_counter()
         b = {k: v.to(device) for k, v in collate([pairs.sample(i) for i in ids]).items()}
         data_s += time.perf_counter() - t_data
-        if guided:
-            diff = (ddp(b["x"], b["mu"]) - b["target"]) / DEPTH_SCALE_M
+        if cfg.arch == "completion_guided":
+            # squared error (the SPEC's) on the hidden, measured pixels, in metres: divided by
+            # 10 m as for the paper network, the gradients reaching the 1/16 stage at the start
+            # (~1e-9) are below Adam's epsilon and those layers barely move
+            diff = ddp(b["depth"], b["mask"], b["rgb"], b["base"]) - b["target"]
+            err = diff.abs() if cfg.loss_norm == "l1" else diff**2
+            loss = (err * b["scored"]).sum() / b["scored"].sum().clamp_min(1.0)
+        elif guided:
             err = diff.abs() if cfg.loss_norm == "l1" else diff**2
             loss = (err * b["valid"]).sum() / b["valid"].sum().clamp_min(1.0)
         elif cfg.task == "completion":

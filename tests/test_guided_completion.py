@@ -1,0 +1,153 @@
+"""GuidedCompletion (the colour-guided completion network): its fill, sizes, units, gradients,
+export, the Repairer around it, and its training pairs."""
+
+import numpy as np
+import onnxruntime as ort
+import pytest
+import torch
+
+from rgbd_repair import Repairer
+from rgbd_repair.baselines import initial_fill
+from rgbd_repair.data import FrameStore, GuidedCompletionPairs, completion_frames, completion_holes
+from rgbd_repair.export import Cascade, export_onnx
+from rgbd_repair.holes import HoleGenerator
+from rgbd_repair.models import GuidedCompletion, Refiner, push_pull_fill
+from rgbd_repair.training import TrainConfig, save_weights
+
+from .conftest import shared_data_or_skip
+
+
+def _inputs(h, w, seed=0, holes=0.3):
+    """depth (0 in holes), mask, colour and the nearest fill, as the Repairer passes them."""
+    g = torch.Generator().manual_seed(seed)
+    d = torch.rand(1, 1, h, w, generator=g) * 3 + 0.5
+    m = (torch.rand(1, 1, h, w, generator=g) > holes).float()
+    m.view(-1)[0] = 1.0
+    base = torch.from_numpy(initial_fill((d * m)[0, 0].numpy(), "nearest"))[None, None]
+    return d * m, m, torch.rand(1, 3, h, w, generator=g) * 255, base
+
+
+def _random(seed=0, **kw):
+    torch.manual_seed(seed)
+    net = GuidedCompletion(**kw).eval()
+    with torch.no_grad():
+        net.out.weight.normal_(0, 0.05)
+    return net
+
+
+@pytest.mark.parametrize("hw", [(1, 1), (3, 5), (37, 53), (48, 64)])
+def test_untrained_network_returns_its_base_at_any_size(hw):
+    d, m, rgb, base = _inputs(*hw)
+    with torch.no_grad():
+        out = GuidedCompletion()(d, m, rgb, base)
+    assert out.shape == d.shape
+    np.testing.assert_allclose(out.numpy(), base.numpy(), rtol=1e-5, atol=1e-5)
+    assert torch.equal(base[m > 0], d[m > 0])
+
+
+def test_push_pull_input_fills_every_pixel_and_keeps_measured_ones():
+    d, m, _, _ = _inputs(37, 53, holes=0.9)
+    pp = push_pull_fill(d, m)
+    assert (pp > 0).all() and torch.allclose(pp[m > 0], d[m > 0])
+
+
+def test_depth_units_scale_the_output_exactly():
+    """Relative units inside: the same scene twice as far gives exactly twice the depth."""
+    net = _random(widths=(4, 8, 8, 8, 8), mid_blocks=1)
+    d, m, rgb, base = _inputs(37, 53)
+    with torch.no_grad():
+        a, b = net(d, m, rgb, base), net(2.0 * d, m, rgb, 2.0 * base)
+    np.testing.assert_allclose(b.numpy(), 2.0 * a.numpy(), rtol=1e-4, atol=1e-5)
+
+
+def test_gradients_match_finite_differences():
+    net = _random(widths=(2, 2, 2, 2, 2), mid_blocks=1).double()
+    d, m, rgb, base = (t.double() for t in _inputs(16, 16))
+    d.requires_grad_(True)
+    base.requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda x, b: net(x * m, m, rgb, b), (d, base), eps=1e-6, atol=1e-4)
+
+
+def test_onnx_matches_torch_at_untraced_sizes():
+    net = _random(widths=(4, 8, 8, 8, 8), mid_blocks=1)
+    sess = ort.InferenceSession(export_onnx("completion_guided", net), providers=["CPUExecutionProvider"])
+    casc = Cascade(net, Refiner())
+    csess = ort.InferenceSession(export_onnx("cascade", casc), providers=["CPUExecutionProvider"])
+    assert [i.name for i in csess.get_inputs()] == ["depth", "rgb", "base"]
+    for h, w in ((37, 53), (80, 120)):
+        d, m, rgb, base = _inputs(h, w, seed=h)
+        out = sess.run(None, {"depth": d.numpy(), "mask": m.numpy(), "rgb": rgb.numpy(), "base": base.numpy()})[0]
+        cout = csess.run(None, {"depth": d.numpy(), "rgb": rgb.numpy(), "base": base.numpy()})[0]
+        with torch.no_grad():
+            assert np.abs(out - net(d, m, rgb, base).numpy()).max() < 1e-4
+            assert np.abs(cout - casc(d, rgb, base).numpy()).max() < 1e-4
+
+
+@pytest.fixture()
+def guided_completion_weights(tmp_path):
+    net = _random(widths=(4, 8, 8, 8, 8), mid_blocks=1)
+    save_weights(net, tmp_path / "completion.safetensors",
+                 TrainConfig(task="completion", arch="completion_guided", model=net.config), 0, {})
+    return tmp_path
+
+
+@pytest.mark.parametrize("completion_scale", [1, 2])
+@pytest.mark.parametrize("hw", [(1, 1), (3, 5), (37, 53), (72, 96)])
+def test_repairer_keeps_measured_pixels_and_backends_agree(guided_completion_weights, small_frame, hw,
+                                                           completion_scale):
+    rgb, depth = small_frame.rgb[: hw[0], : hw[1]].copy(), small_frame.depth_raw[: hw[0], : hw[1]].copy()
+    depth.flat[0] = 1.5
+    outs = []
+    for backend in ("torch", "onnxruntime"):
+        rep = Repairer.from_pretrained(guided_completion_weights, backend=backend, completion_scale=completion_scale)
+        out = rep.complete(rgb, depth)
+        m = depth > 0
+        assert out.depth.shape == depth.shape and np.isfinite(out.depth).all() and (out.depth > 0).all()
+        assert np.array_equal(out.depth[m], depth[m]) and np.array_equal(out.filled, ~m)
+        outs.append(out.depth)
+    assert np.abs(outs[0] - outs[1]).max() < 1e-4
+
+
+def test_colour_changes_the_fill(guided_completion_weights, small_frame):
+    rep = Repairer.from_pretrained(guided_completion_weights)
+    a = rep.complete(small_frame.rgb, small_frame.depth_raw).depth
+    b = rep.complete(np.ascontiguousarray(small_frame.rgb[::-1]), small_frame.depth_raw).depth
+    holes = small_frame.depth_raw == 0
+    assert np.abs(a - b)[holes].max() > 1e-4 and np.array_equal(a[~holes], b[~holes])
+
+
+def test_training_pairs_are_deterministic_and_score_only_measured_hidden_pixels(tiny_dataset):
+    train, val = completion_frames(tiny_dataset)
+    assert set(train) == {"nyuv2", "7scenes_redkitchen"}
+    assert not {f.key for fs in train.values() for f in fs} & {f.key for f in val}
+    stores = {s: FrameStore(fs) for s, fs in train.items()}
+    donors = [d <= 0 for st in stores.values() for d in st.depth if (d <= 0).any()]
+    pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, crop=48, seed=2)
+    for n in range(12):
+        a, b = pairs.sample(n), pairs.sample(n)
+        assert all(torch.equal(a[k], b[k]) for k in a)
+        assert a["depth"].shape == a["target"].shape == (1, 48, 48) and a["rgb"].shape == (3, 48, 48)
+        assert torch.equal(a["mask"], (a["depth"] > 0).float())
+        assert torch.equal(a["depth"][a["mask"] > 0], a["target"][a["mask"] > 0])  # measured = reference
+        assert torch.equal(a["base"], torch.from_numpy(initial_fill(a["depth"][0].numpy(), "nearest"))[None])
+        scored = a["scored"] > 0
+        assert (a["target"][scored] > 0).all() and (a["mask"][scored] == 0).all()
+
+
+def test_completion_holes_hide_only_measured_pixels():
+    ref = np.full((64, 80), 2.0, np.float32)
+    ref[10:20, 10:30] = 0
+    hidden = completion_holes(ref, np.random.default_rng(0), [])
+    assert hidden.any() and not (hidden & (ref == 0)).any()
+    dense = np.full((64, 80), 2.0, np.float32)
+    donor = np.zeros((32, 40), bool)
+    donor[5:15, 5:15] = True
+    assert completion_holes(dense, np.random.default_rng(0), [donor]).any()
+
+
+def test_validation_frames_of_the_shared_data():
+    data = shared_data_or_skip()
+    train, val = completion_frames(data)
+    assert len(val) >= 100 and len({f.source for f in val}) >= 3
+    assert all(f.split == "train" for fs in train.values() for f in fs + val)
+    assert not {f.key for fs in train.values() for f in fs} & {f.key for f in val}

@@ -1,0 +1,60 @@
+"""Score completion weights on guided completion's validation frames (held-out train-split
+frames of NYU-v2, RGB-D-D, 7-Scenes and the RealSense D435, fixed holes: see
+``rgbd_repair.training.CompletionValidator``) through the Repairer, at one or more completion
+scales, beside OpenCV Telea and the nearest valid pixel. This is where weights and settings
+are chosen; the test splits are only for the final tables.
+
+    python tools/validate_completion.py --weights runs/completion_guided/best.safetensors \
+        --completion-scale 1 2 4 [--data ../shared/data] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from rgbd_repair import Repairer
+from rgbd_repair.baselines import nearest_fill
+from rgbd_repair.data import FrameStore, completion_donors, completion_frames
+from rgbd_repair.training import CompletionValidator
+
+
+def _np(t):
+    a = t[0].numpy()
+    return a[0] if a.shape[0] == 1 else np.ascontiguousarray(a.transpose(1, 2, 0).round().astype(np.uint8))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--weights", required=True, help="a weight set name, .safetensors file or folder")
+    ap.add_argument("--data", default="../shared/data")
+    ap.add_argument("--completion-scale", type=int, nargs="+", default=[1])
+    ap.add_argument("--json", help="also write the results here")
+    a = ap.parse_args()
+    train, val = completion_frames(a.data)
+    own = {s: FrameStore(fs) for s, fs in train.items() if s in ("7scenes_redkitchen", "realsense_d435")}
+    validator = CompletionValidator(val, completion_donors(own))
+    results = {"nearest": validator.score(lambda d, m, rgb: nearest_fill(None, _np(d)))}
+    for s in a.completion_scale:
+        rep = Repairer.from_pretrained(a.weights, completion_scale=s)
+        t = time.perf_counter()
+        results[f"ours_scale{s}"] = validator.score(lambda d, m, rgb: rep.complete(_np(rgb), _np(d)).depth)
+        results[f"ours_scale{s}"]["s_per_frame"] = (time.perf_counter() - t) / len(val)
+    sources = sorted({k[: -len("_rmse_m")] for k in results["nearest"] if k.endswith("_rmse_m")})
+    print(f"{len(val)} validation frames; hidden-pixel RMSE (m), mean over frames\n")
+    print("| method | " + " | ".join(sources) + " | mean ratio to Telea |")
+    print("|---|" + "---|" * (len(sources) + 1))
+    telea = results["nearest"]
+    print("| opencv_telea | " + " | ".join(f"{telea[f'{s}_telea_m']:.4f}" for s in sources) + " | 1.000 |")
+    for name, r in results.items():
+        print(f"| {name} | " + " | ".join(f"{r[f'{s}_rmse_m']:.4f}" for s in sources) + f" | {r['ratio_to_telea']:.3f} |")
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(results, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()
