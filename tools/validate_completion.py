@@ -37,11 +37,11 @@ def main() -> None:
     train, val = completion_frames(a.data)
     own = {s: FrameStore(fs) for s, fs in train.items() if s in ("7scenes_redkitchen", "realsense_d435")}
     validator = CompletionValidator(val, completion_donors(own))
-    results = {"nearest": validator.score(lambda d, m, rgb: nearest_fill(None, _np(d)))}
+    results = {"nearest": validator.score(lambda d, m, rgb, b: nearest_fill(None, _np(d)))}
     for s in a.completion_scale:
         rep = Repairer.from_pretrained(a.weights, completion_scale=s)
         t = time.perf_counter()
-        results[f"ours_scale{s}"] = validator.score(lambda d, m, rgb: rep.complete(_np(rgb), _np(d)).depth)
+        results[f"ours_scale{s}"] = validator.score(lambda d, m, rgb, b: rep.complete(_np(rgb), _np(d)).depth)
         results[f"ours_scale{s}"]["s_per_frame"] = (time.perf_counter() - t) / len(val)
     sources = sorted({k[: -len("_rmse_m")] for k in results["nearest"] if k.endswith("_rmse_m")})
     print(f"{len(val)} validation frames; hidden-pixel RMSE (m), mean over frames\n")
