@@ -112,7 +112,7 @@ def worst_case_frames(w: int, h: int, seed: int = 0) -> dict[str, tuple[np.ndarr
 
 def run_bench(weights: str = "default", size: tuple[int, int] = (640, 480), backend: str = "torch",
               runs: int = 15, worst_case: bool = False) -> dict:
-    from .models import GuidedCompletion, GuidedSR, guided_inputs, to_rgbd
+    from .models import GuidedSR, guided_inputs, to_rgbd
     from .repairer import Repairer
     from .synthetic import demo_frame
 
@@ -126,8 +126,8 @@ def run_bench(weights: str = "default", size: tuple[int, int] = (640, 480), back
     cs = rep.completion_scale  # the network's arithmetic is counted on the grid it runs on
     dc = d[..., ::cs, ::cs].contiguous()
     mc = (dc > 0).float()
-    guided_completion = isinstance(rep.modules["completion"], GuidedCompletion)
-    cin = (dc, mc, rgb[..., ::cs, ::cs].contiguous(), dc) if guided_completion else (dc, mc, dc)
+    colour = (rgb[..., ::cs, ::cs].contiguous(),) if rep.modules["completion"].takes_rgb else ()
+    cin = (dc, mc, *colour, dc)
     mods = [("complete", rep.modules["completion"], cin, lambda: rep.complete(frame.rgb, frame.depth_raw)),
             ("refine", rep.modules["refiner"], (d, rgb), lambda: rep.refine(frame.rgb, frame.depth_raw))]
     for s in rep.scales:

@@ -427,7 +427,7 @@ def cmd_demo(args) -> int:
 
 def cmd_export(args) -> int:
     from .export import Cascade, export_onnx
-    from .models import GuidedCompletion, GuidedSR
+    from .models import GuidedSR
 
     out = Path(args.out)
     if out.suffix.lower() != ".onnx":
@@ -438,7 +438,7 @@ def cmd_export(args) -> int:
     else:
         if args.model == "completion":
             model = rep.modules["completion"]
-            kind = "completion_guided" if isinstance(model, GuidedCompletion) else "completion"
+            kind = getattr(model, "graph_kind", "completion")
         elif args.model == "sr":
             rep._runner(f"sr_x{args.scale}")  # raises a clear error if that scale is not shipped
             model = rep.modules[f"sr_x{args.scale}"]

@@ -29,7 +29,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from .models import GuidedCompletion, to_rgbd
+from .models import to_rgbd
 
 __all__ = ["Cascade", "export_onnx", "ort_session", "OPSET"]
 
@@ -45,10 +45,8 @@ class Cascade(nn.Module):
 
     def forward(self, depth: Tensor, rgb: Tensor, base: Tensor):
         mask = (depth > 0).to(depth.dtype)
-        if isinstance(self.completion, GuidedCompletion):
-            filled = self.completion(depth, mask, rgb, base)
-        else:
-            filled = self.completion(depth, mask, base)
+        colour = (rgb,) if self.completion.takes_rgb else ()
+        filled = self.completion(depth, mask, *colour, base)
         filled = torch.where(mask > 0, depth, filled.clamp_min(1e-3))
         refined = self.refiner(filled, rgb)
         refined = torch.where(mask > 0, depth, refined)

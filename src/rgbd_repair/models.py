@@ -102,6 +102,8 @@ class CompletionNet(nn.Module):
     Measurements behind this: docs/METHOD.md.
     """
 
+    graph_kind, fill, takes_rgb = "completion", "telea", False  # the ONNX graph, its base, its inputs
+
     def __init__(self, encoder_channels=(16, 32, 64, 128, 128), encoder_kernels=(7, 5, 3, 3, 3),
                  decoder_channels=(128, 64, 64, 16), residual: bool = True) -> None:
         super().__init__()
@@ -368,6 +370,8 @@ class GuidedCompletion(nn.Module):
     pixel-shuffle up-sampling added to the encoder's features. The last layer starts at zero,
     so the untrained network returns ``base``. About 7.2 GFLOP at 640x480.
     """
+
+    graph_kind, fill, takes_rgb = "completion_guided", "nearest", True
 
     def __init__(self, widths=(16, 32, 48, 64, 96), mid_blocks: int = 2) -> None:
         super().__init__()

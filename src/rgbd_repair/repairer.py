@@ -21,7 +21,7 @@ from torch import nn
 from .baselines import initial_fill, sr_base
 from .errors import RgbdError
 from .export import ort_session
-from .models import GuidedCompletion, GuidedSR, Refiner, from_rgbd, guided_inputs, to_rgbd
+from .models import GuidedSR, Refiner, from_rgbd, guided_inputs, to_rgbd
 from .sampling import check_grid, downsample, regrid, upsample
 
 __all__ = ["RepairResult", "Repairer"]
@@ -229,7 +229,7 @@ class Repairer:
             if key.startswith("sr_x"):
                 kind = "sr_guided" if isinstance(module, GuidedSR) else "sr"
             else:
-                kind = "completion_guided" if isinstance(module, GuidedCompletion) else key
+                kind = getattr(module, "graph_kind", key)
             # The refiner has no weights and runs in PyTorch under both backends: exported, its
             # in-place accumulations into shifted slices become slice-update nodes that
             # onnxruntime ran 20 times slower (250 ms against 12 ms, 640x480, window 5).
@@ -250,11 +250,10 @@ class Repairer:
             s = 1  # the coarse grid holds no measured pixel: complete at full resolution
         grid = depth[::s, ::s]
         gm = grid > 0
-        runner = self._runner("completion")
-        if isinstance(self.modules["completion"], GuidedCompletion):
-            pred = runner(_nchw(grid * gm), _nchw(gm), _nchw(rgb[::s, ::s]), _nchw(initial_fill(grid, "nearest")))[0, 0]
-        else:
-            pred = runner(_nchw(grid * gm), _nchw(gm), _nchw(initial_fill(grid)))[0, 0]
+        runner = self._runner("completion")  # a clear error if the weights have no completion network
+        net = self.modules["completion"]  # its inputs: the colour or not, and which initial fill
+        colour = (_nchw(rgb[::s, ::s]),) if net.takes_rgb else ()
+        pred = runner(_nchw(grid * gm), _nchw(gm), *colour, _nchw(initial_fill(grid, net.fill)))[0, 0]
         if s > 1:
             pred = upsample(np.where(gm, grid, pred), s, "bilinear")[: depth.shape[0], : depth.shape[1]]
         # a filled pixel is never closer than 0.9 x the 1st percentile of the measured depth: a
