@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 import torch.multiprocessing as mp
+from safetensors.torch import load_file
 
 from rgbd_repair.data import CompletionPairs, SRPairs, hole_bank, training_frames
 from rgbd_repair.errors import RgbdError
@@ -89,15 +90,22 @@ def _cfg(data, out, **kw):
     return load_config(None, **base)
 
 
-@pytest.mark.parametrize("task,arch", [("completion", ""), ("completion", "completion_guided"), ("sr", ""),
-                                       ("sr", "sr_fast")])
-def test_resume_continues_exactly(tiny_dataset, tmp_path, task, arch):
-    full = train(_cfg(tiny_dataset, tmp_path / "a", task=task, arch=arch), progress=False)
-    train(_cfg(tiny_dataset, tmp_path / "b", task=task, arch=arch, steps=2), progress=False)
-    train(_cfg(tiny_dataset, tmp_path / "b", task=task, arch=arch), resume=True, progress=False)
-    a = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=False)["model"]
-    b = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=False)["model"]
-    assert all(torch.equal(a[k], b[k]) for k in a)
+@pytest.mark.parametrize("task,arch,extra", [("completion", "", {}), ("completion", "", {"ema": 0.5}),
+                                             ("completion", "completion_guided", {"ema": 0.5, "grids": {"1": 0.5, "4": 0.5}}),
+                                             ("sr", "", {}), ("sr", "sr_fast", {})])
+def test_resume_continues_exactly(tiny_dataset, tmp_path, task, arch, extra):
+    full = train(_cfg(tiny_dataset, tmp_path / "a", task=task, arch=arch, **extra), progress=False)
+    train(_cfg(tiny_dataset, tmp_path / "b", task=task, arch=arch, steps=2, **extra), progress=False)
+    train(_cfg(tiny_dataset, tmp_path / "b", task=task, arch=arch, **extra), resume=True, progress=False)
+    ca = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=False)
+    cb = torch.load(tmp_path / "b" / "checkpoint.pt", weights_only=False)
+    for key in ("model", "ema") if extra.get("ema") else ("model",):
+        a, b = ca[key], cb[key]
+        assert all(torch.equal(a[k], b[k]) for k in a)
+    if extra.get("ema"):  # the saved weights are the average, not the last step's
+        saved = load_file(str(tmp_path / "b" / "final.safetensors"))
+        assert all(torch.equal(v, cb["ema"]["module." + k]) for k, v in saved.items())
+        assert any(not torch.equal(v, cb["model"][k]) for k, v in saved.items())
     rows = [json.loads(x) for x in (tmp_path / "b" / "log.jsonl").read_text().splitlines()]
     assert [r["step"] for r in rows if r["kind"] == "train"] == [1, 2, 3, 4]
     assert (tmp_path / "b" / "best.safetensors").exists() and (tmp_path / "b" / "config.json").exists()

@@ -122,11 +122,18 @@ def test_training_pairs_are_deterministic_and_score_only_measured_hidden_pixels(
     assert not {f.key for fs in train.values() for f in fs} & {f.key for f in val}
     stores = {s: FrameStore(fs) for s, fs in train.items()}
     donors = [d <= 0 for st in stores.values() for d in st.depth if (d <= 0).any()]
-    pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, crop=48, seed=2)
+    pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, crop=48, grids={1: 0.5, 2: 0.25, 4: 0.25},
+                                  seed=2)
+    # 72-pixel frames: every 2nd pixel holds a 32-pixel crop, every 4th a 16-pixel one
+    assert [pairs.crop_at(s) for s in (1, 2, 4)] == [48, 32, 16]
+    grids = [pairs.grid(step) for step in range(40)]
+    assert grids == [pairs.grid(step) for step in range(40)] and set(grids) == {1, 2, 4}
     for n in range(12):
-        a, b = pairs.sample(n), pairs.sample(n)
+        s = (1, 2, 4)[n % 3]
+        a, b = pairs.sample(n, s), pairs.sample(n, s)
         assert all(torch.equal(a[k], b[k]) for k in a)
-        assert a["depth"].shape == a["target"].shape == (1, 48, 48) and a["rgb"].shape == (3, 48, 48)
+        c = pairs.crop_at(s)
+        assert a["depth"].shape == a["target"].shape == (1, c, c) and a["rgb"].shape == (3, c, c)
         assert torch.equal(a["mask"], (a["depth"] > 0).float())
         assert torch.equal(a["depth"][a["mask"] > 0], a["target"][a["mask"] > 0])  # measured = reference
         assert torch.equal(a["base"], torch.from_numpy(initial_fill(a["depth"][0].numpy(), "nearest"))[None])

@@ -8,7 +8,7 @@ train frames are held out for validation.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -310,12 +310,13 @@ class GuidedCompletionPairs:
     """Training pairs for :class:`rgbd_repair.models.GuidedCompletion`, drawn from
     :class:`FrameStore` s.
 
-    Each sample draws a source (``COMPLETION_TRAIN`` weights), a frame and a sampling step (1,
-    or 2 with probability ``p_half``: every 2nd pixel, as the Repairer's ``completion_scale``
-    runs it), then hides pixels: on frames with their own holes, those grown by the evaluation
+    Each training step draws a sampling step ``s`` (:meth:`grid`, with the probabilities of
+    ``grids``: every ``s``-th pixel, as the Repairer's ``completion_scale`` runs it) and a crop
+    (:meth:`crop_at`: ``crop``, smaller where a frame's every ``s``-th pixels are fewer); each
+    sample draws a source (``COMPLETION_TRAIN`` weights) and a frame, then hides pixels: on frames with their own holes, those grown by the evaluation
     protocol (and half the time the synthetic holes of ``holes`` too); on dense references,
     ``holes`` (real hole maps grown, shadow bands, dark surfaces, far range, blobs); then a crop
-    of ``crop`` pixels and its horizontal flip. ``sample(n)``: ``depth`` (1,c,c) metres (0 =
+    and its horizontal flip. ``sample(n, s)``: ``depth`` (1,c,c) metres (0 =
     missing), ``mask``, ``rgb`` (3,c,c) 0..255, ``base`` (1,c,c) the nearest-valid-pixel fill of
     the crop (metres), ``target`` (1,c,c) metres and
     ``scored`` (1,c,c): hidden pixels with a measured reference."""
@@ -324,16 +325,33 @@ class GuidedCompletionPairs:
     holes: HoleGenerator
     donors: list[np.ndarray]
     crop: int = 192
-    p_half: float = 0.25
+    grids: dict[int, float] = field(default_factory=lambda: {1: 0.75, 2: 0.25})
     seed: int = 0
 
-    def sample(self, n: int) -> dict[str, torch.Tensor]:
-        rng = np.random.default_rng([self.seed, n])
+    def __post_init__(self) -> None:
+        self.min_side = min(min(d.shape) for st in self.stores.values() for d in st.depth)
+        if self.min_side < self.crop:
+            raise RgbdError(f"a training frame of {self.min_side} pixels is smaller than the {self.crop}-pixel crop")
+        self.grids = {int(s): float(p) for s, p in self.grids.items() if float(p) > 0 and self.crop_at(int(s)) > 0}
+        if not self.grids:
+            raise RgbdError("no sampling step in grids fits the training frames; use {1: 1.0}")
+
+    def crop_at(self, s: int) -> int:
+        """The crop on every ``s``-th pixel: ``crop``, or the largest multiple of 16 that the
+        smallest frame's grid holds (0: none)."""
+        return min(self.crop, self.min_side // s // 16 * 16) if s > 1 else self.crop
+
+    def grid(self, step: int) -> int:
+        """The sampling step of training step ``step`` (a pure function of the seed and step)."""
+        steps = sorted(self.grids)
+        p = np.array([self.grids[s] for s in steps])
+        return int(np.random.default_rng([self.seed, step, 1]).choice(steps, p=p / p.sum()))
+
+    def sample(self, n: int, s: int = 1) -> dict[str, torch.Tensor]:
+        rng = np.random.default_rng([self.seed, n, s])
         store, k = draw_frame(rng, self.stores, COMPLETION_TRAIN)
         rgb, ref = store.rgb[k], store.depth[k]
-        s = 2 if rng.random() < self.p_half else 1
-        if min(ref.shape) // s < self.crop:  # every sample of a batch has the same size
-            s = 1
+        c = self.crop_at(s)
         if s > 1:
             oy, ox = (int(v) for v in rng.integers(0, s, 2))
             rgb, ref = rgb[oy::s, ox::s], ref[oy::s, ox::s]
@@ -345,9 +363,6 @@ class GuidedCompletionPairs:
             hidden = self.holes(ref, rgb, rng)
         hidden &= ref > 0
         h, w = ref.shape
-        c = self.crop
-        if min(h, w) < c:
-            raise RgbdError(f"{store.frames[k].key}: a {w}x{h} frame is smaller than the {c}-pixel training crop")
         for _ in range(8):  # a crop with something measured and something to score
             y, x = int(rng.integers(0, h - c + 1)), int(rng.integers(0, w - c + 1))
             known = (ref[y : y + c, x : x + c] > 0) & ~hidden[y : y + c, x : x + c]

@@ -32,6 +32,7 @@ import torch.distributed as dist
 import torch.nn.functional as F
 from safetensors.torch import save_file
 from torch.nn.parallel import DistributedDataParallel
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from .baselines import initial_fill, sr_base
 from .data import (CompletionPairs, FrameStore, GuidedCompletionPairs, GuidedSRPairs, SRPairs, collate,
@@ -75,6 +76,8 @@ class TrainConfig:
     seed: int = 0
     threads: int = 0                # 0: PyTorch's default
     max_minutes: float = 0.0        # 0: no limit; else stop (and save) after this wall time
+    ema: float = 0.0                # > 0: validate and save an exponential moving average of the weights (decay)
+    grids: dict = field(default_factory=dict)  # completion_guided: {sampling step: probability}; {}: {1: .75, 2: .25}
     model: dict = field(default_factory=dict)
 
     def resolved(self) -> "TrainConfig":
@@ -335,6 +338,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
     torch.manual_seed(cfg.seed)
     model = build_model(cfg.arch, **cfg.model).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    # the averaged weights are what is validated and saved; the model keeps training
+    ema = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema), use_buffers=True) if cfg.ema > 0 else None
     start, elapsed, best = 0, 0.0, float("inf")
     if resume:
         if not ckpt_path.exists():
@@ -343,8 +348,13 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         start, elapsed, best = ck["step"], ck["elapsed_s"], ck.get("best", float("inf"))
+        if ema is not None and "ema" in ck:
+            ema.load_state_dict(ck["ema"])
+        elif ema is not None:  # a run that had no average yet: it starts at the resumed weights
+            ema.update_parameters(model)
         if rank == 0:
             _truncate_log(log_path, start)
+    scored = ema.module if ema is not None else model  # the network validated and saved
     ddp = DistributedDataParallel(model) if world > 1 else model
 
     guided = cfg.arch == "sr_guided"
@@ -352,7 +362,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         by_source, val_frames = completion_frames(cfg.data)
         stores = {s: FrameStore(fs, progress and rank == 0) for s, fs in by_source.items()}
         donors = completion_donors(stores)
-        pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, cfg.crop, seed=cfg.seed)
+        grids = {int(k): float(v) for k, v in (cfg.grids or {1: 0.75, 2: 0.25}).items()}
+        pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, cfg.crop, grids, seed=cfg.seed)
         validator = CompletionValidator(val_frames, donors) if rank == 0 else None
     elif guided:
         by_source, val_frames = guided_sr_frames(cfg.data)
@@ -372,8 +383,11 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
     old = signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True)) if rank == 0 else None
 
     def save(step: int) -> None:
-        _atomic_torch_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
-                            "elapsed_s": elapsed, "best": best, "config": asdict(cfg)}, ckpt_path)
+        state = {"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
+                 "elapsed_s": elapsed, "best": best, "config": asdict(cfg)}
+        if ema is not None:
+            state["ema"] = ema.state_dict()
+        _atomic_torch_save(state, ckpt_path)
 
     bar = None
     if rank == 0 and progress:
@@ -383,10 +397,10 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
                    dynamic_ncols=True)
     last_val: dict = {}
     if rank == 0 and start == 0:  # the untrained (residual) network is a candidate too
-        last_val = validator(model, device)
+        last_val = validator(scored, device)
         _write_log(log_path, {"kind": "val", "step": 0, "elapsed_s": 0.0, **last_val})
         best = last_val[validator.key]
-        save_weights(model, run / "best.safetensors", cfg, 0, last_val)
+        save_weights(scored, run / "best.safetensors", cfg, 0, last_val)
     t_window, n_window, data_s = time.time(), 0, 0.0
     t_prev = time.time()
     step = start
@@ -395,14 +409,23 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         lr = _lr_at(cfg, step)
         for g in opt.param_groups:
             g["lr"] = lr
-        ids = list(range(step * cfg.batch, (step + 1) * cfg.batch))[rank::world]
         t_data = time.perf_counter()
-        b = {k: v.to(device) for k, v in collate([pairs.sample(i) for i in ids]).items()}
+        if cfg.arch == "completion_guided":
+            # a step on every s-th pixel with a smaller crop takes more samples: the same pixels a step
+            g = pairs.grid(step)
+            n = cfg.batch * min((cfg.crop // pairs.crop_at(g)) ** 2, 16)
+            ids = list(range(step * cfg.batch * 16, step * cfg.batch * 16 + n))[rank::world]
+            samples = [pairs.sample(i, g) for i in ids]
+        else:
+            n = cfg.batch
+            ids = list(range(step * cfg.batch, (step + 1) * cfg.batch))[rank::world]
+            samples = [pairs.sample(i) for i in ids]
+        b = {k: v.to(device) for k, v in collate(samples).items()}
         data_s += time.perf_counter() - t_data
         if cfg.arch == "completion_guided":
-            # squared error (the SPEC's) on the hidden, measured pixels, in metres: divided by
-            # 10 m as for the paper network, the gradients reaching the 1/16 stage at the start
-            # (~1e-9) are below Adam's epsilon and those layers barely move
+            # the error on the hidden, measured pixels in metres (L1 by the config; METHOD 13):
+            # divided by 10 m as for the paper network, the gradients reaching the 1/16 stage at
+            # the start (~1e-9) are below Adam's epsilon and those layers barely move
             diff = ddp(b["depth"], b["mask"], b["rgb"], b["base"]) - b["target"]
             err = diff.abs() if cfg.loss_norm == "l1" else diff**2
             loss = (err * b["scored"]).sum() / b["scored"].sum().clamp_min(1.0)
@@ -418,11 +441,13 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        if ema is not None:
+            ema.update_parameters(model)
         step += 1
         now = time.time()
         elapsed += now - t_prev
         t_prev = now
-        n_window += cfg.batch
+        n_window += n
         out_of_time = cfg.max_minutes > 0 and elapsed >= cfg.max_minutes * 60
         if rank == 0:
             sps = n_window / max(now - t_window, 1e-9)
@@ -436,11 +461,11 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
                                       "data_fraction": data_s / window, "grad_norms": grad_norms(model)})
                 t_window, n_window, data_s = now, 0, 0.0
             if step % cfg.val_every == 0 or step == cfg.steps:
-                last_val = validator(model, device)
+                last_val = validator(scored, device)
                 _write_log(log_path, {"kind": "val", "step": step, "elapsed_s": elapsed, **last_val})
                 if last_val[validator.key] < best:
                     best = last_val[validator.key]
-                    save_weights(model, run / "best.safetensors", cfg, step, last_val)
+                    save_weights(scored, run / "best.safetensors", cfg, step, last_val)
             if step % cfg.ckpt_every == 0 or step == cfg.steps or stop["now"] or out_of_time:
                 save(step)
             if stop["now"] or out_of_time:
@@ -451,7 +476,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
             if flag.item() > 0:
                 break
     if rank == 0 and step == cfg.steps:  # the last weights, beside the best ones
-        save_weights(model, run / "final.safetensors", cfg, step, last_val)
+        save_weights(scored, run / "final.safetensors", cfg, step, last_val)
     if bar is not None:
         bar.close()
     if old is not None:
