@@ -1,11 +1,12 @@
 """Score completion weights on guided completion's validation frames (held-out train-split
 frames of NYU-v2, RGB-D-D, 7-Scenes and the RealSense D435, fixed holes: see
 ``rgbd_repair.training.CompletionValidator``) through the Repairer, at one or more completion
-scales, beside OpenCV Telea and the nearest valid pixel. This is where weights and settings
-are chosen; the test splits are only for the final tables.
+scales and, with ``--refine``, followed by the joint bilateral refiner of each window (0: the
+completion alone), beside OpenCV Telea and the nearest valid pixel. This is where weights and
+settings are chosen; the test splits are only for the final tables.
 
     python tools/validate_completion.py --weights runs/completion_guided/best.safetensors \
-        --completion-scale 1 2 4 [--data ../shared/data] [--json out.json]
+        --completion-scale 1 2 4 [--refine 0 3 5] [--data ../shared/data] [--json out.json]
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import numpy as np
 from rgbd_repair import Repairer
 from rgbd_repair.baselines import nearest_fill
 from rgbd_repair.data import FrameStore, completion_donors, completion_frames
+from rgbd_repair.models import Refiner
 from rgbd_repair.training import CompletionValidator
 
 
@@ -32,6 +34,8 @@ def main() -> None:
     ap.add_argument("--weights", required=True, help="a weight set name, .safetensors file or folder")
     ap.add_argument("--data", default="../shared/data")
     ap.add_argument("--completion-scale", type=int, nargs="+", default=[1])
+    ap.add_argument("--refine", type=int, nargs="+", default=[0],
+                    help="refiner windows to follow the completion with (0: completion alone)")
     ap.add_argument("--json", help="also write the results here")
     a = ap.parse_args()
     train, val = completion_frames(a.data)
@@ -40,9 +44,15 @@ def main() -> None:
     results = {"nearest": validator.score(lambda d, m, rgb, b: nearest_fill(None, _np(d)))}
     for s in a.completion_scale:
         rep = Repairer.from_pretrained(a.weights, completion_scale=s)
-        t = time.perf_counter()
-        results[f"ours_scale{s}"] = validator.score(lambda d, m, rgb, b: rep.complete(_np(rgb), _np(d)).depth)
-        results[f"ours_scale{s}"]["s_per_frame"] = (time.perf_counter() - t) / len(val)
+        for win in a.refine:
+            if win:
+                name = f"ours_scale{s}_refine{win}"
+                run = Repairer(rep.modules["completion"], refiner=Refiner(window=win), completion_scale=s).repair
+            else:
+                name, run = f"ours_scale{s}", rep.complete
+            t = time.perf_counter()
+            results[name] = validator.score(lambda d, m, rgb, b: run(_np(rgb), _np(d)).depth)
+            results[name]["s_per_frame"] = (time.perf_counter() - t) / len(val)
     sources = sorted({k[: -len("_rmse_m")] for k in results["nearest"] if k.endswith("_rmse_m")})
     print(f"{len(val)} validation frames; hidden-pixel RMSE (m), mean over frames\n")
     print("| method | " + " | ".join(sources) + " | mean ratio to Telea |")
