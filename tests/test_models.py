@@ -119,9 +119,12 @@ def test_registry_entries_match_their_files():
         assert Repairer.from_pretrained(name).modules["completion"] is not None
 
 
-def test_realtime_weight_set_loads_with_its_settings(small_frame):
+def test_weight_sets_load_with_their_settings(small_frame):
+    default = Repairer.from_pretrained("default")  # completion on every 2nd pixel, chosen on validation
+    assert default.completion_scale == 2 and default.modules["refiner"].config["window"] == 9
+    assert default.scales == [2, 4, 8]
     rep = Repairer.from_pretrained("realtime")
-    assert rep.completion_scale == 4 and rep.modules["refiner"].config["window"] == 5 and rep.scales == [2, 4]
+    assert rep.completion_scale == 4 and rep.modules["refiner"].config["window"] == 3 and rep.scales == [2, 4]
     assert rep.modules["completion"] is not None
     out = rep.repair(small_frame.rgb, small_frame.depth_raw)
     m = small_frame.depth_raw > 0

@@ -135,8 +135,10 @@ def drop_outliers(depth: np.ndarray, max_size: int | None = None, max_jump: floa
 
 
 def _nchw(a: np.ndarray) -> np.ndarray:
-    a = a.astype(np.float32)
-    return a[None, None] if a.ndim == 2 else a.transpose(2, 0, 1)[None]
+    """(1, C, H, W) float32, one copy at most (the runners only read their inputs)."""
+    if a.ndim == 2:
+        return np.ascontiguousarray(a, dtype=np.float32)[None, None]
+    return np.ascontiguousarray(a.transpose(2, 0, 1), dtype=np.float32)[None]
 
 
 class Repairer:
@@ -260,9 +262,9 @@ class Repairer:
         # the grid the network saw: 2 ms less at 640x480 on every 4th pixel): a percentile, not
         # the minimum, so that a few spurious near readings do not pull it down
         floor = 0.9 * float(np.percentile(grid[gm], 1))
-        pred = np.maximum(pred, floor).astype(np.float32)
+        pred = np.maximum(pred, np.float32(floor)).astype(np.float32, copy=False)
         out = np.where(mask, depth, pred) if keep_measured else pred
-        return out.astype(np.float32), ~mask
+        return out.astype(np.float32, copy=False), ~mask
 
     def _refine(self, rgb: np.ndarray, depth: np.ndarray, keep: np.ndarray | None) -> np.ndarray:
         out = self._runner("refiner")(_nchw(depth), _nchw(rgb))[0, 0].astype(np.float32)
