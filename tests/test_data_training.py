@@ -114,6 +114,8 @@ def test_resume_continues_exactly(tiny_dataset, tmp_path, task, arch, extra):
         train(_cfg(tiny_dataset, tmp_path / "a", task=task, arch=arch), progress=False)
     with pytest.raises(RgbdError, match="does not do completion"):
         _cfg(tiny_dataset, tmp_path / "c", task="completion", arch="sr_fast")
+    with pytest.raises(RgbdError, match="grids .* are for completion_guided"):
+        _cfg(tiny_dataset, tmp_path / "c", task="sr", grids={"2": 1.0})
 
 
 def _ddp_worker(rank, world, port, data, out):

@@ -87,6 +87,8 @@ class TrainConfig:
         c.arch = c.arch or TASK_ARCHS[c.task][0]
         if c.arch not in TASK_ARCHS[c.task]:
             raise RgbdError(f"architecture {c.arch!r} does not do {c.task}; use one of {TASK_ARCHS[c.task]}")
+        if c.grids and c.arch != "completion_guided":
+            raise RgbdError(f"grids (sampling steps a training step) are for completion_guided, not {c.arch}; remove it")
         if c.batch <= 0:
             c.batch = 4 if c.task == "completion" else 8
         if c.crop <= 0:
