@@ -92,7 +92,7 @@ def _cfg(data, out, **kw):
 
 @pytest.mark.parametrize("task,arch,extra", [("completion", "", {}), ("completion", "", {"ema": 0.5}),
                                              ("completion", "completion_guided", {"ema": 0.5, "grids": {"1": 0.5, "4": 0.5}}),
-                                             ("sr", "", {}), ("sr", "sr_fast", {})])
+                                             ("sr", "", {}), ("sr", "sr_fast", {}), ("sr", "sr_guided", {"ema": 0.5, "crop": 8})])
 def test_resume_continues_exactly(tiny_dataset, tmp_path, task, arch, extra):
     full = train(_cfg(tiny_dataset, tmp_path / "a", task=task, arch=arch, **extra), progress=False)
     train(_cfg(tiny_dataset, tmp_path / "b", task=task, arch=arch, steps=2, **extra), progress=False)

@@ -155,17 +155,22 @@ GUIDED_SR_VAL = {"nyuv2": VAL_FRAMES, "rgbdd": 25, "7scenes_redkitchen": 40}  # 
 def guided_sr_frames(data_dir: str | Path) -> tuple[dict[str, list[Frame]], list[Frame]]:
     """``(train frames by source, validation frames)`` for :class:`GuidedSRPairs`: the last
     ``GUIDED_SR_VAL[s]`` train-split frames of NYU-v2 and RGB-D-D and the first 40 of 7-Scenes
-    (never trained on) are held out; nothing of a test split is read."""
+    (never trained on) are held out; nothing of a test split is read. A source absent from the
+    index is left out."""
     train: dict[str, list[Frame]] = {}
     val: list[Frame] = []
     for s, n in GUIDED_SR_VAL.items():
         fs = read_index(data_dir, source=s, split="train")
+        if not fs:
+            continue
         if len(fs) <= n and s in GUIDED_SR_SOURCES:
             raise RgbdError(f"{data_dir}: only {len(fs)} train frames of {s}; need more than {n}")
         if s in GUIDED_SR_SOURCES:
             train[s], val = fs[:-n], val + fs[-n:]
         else:
             val += fs[:n]
+    if not train:
+        raise RgbdError(f"{data_dir}: no train frames of {sorted(GUIDED_SR_SOURCES)} in index.csv")
     for fs in train.values():
         _require_train(fs)
     return train, val

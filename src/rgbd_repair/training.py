@@ -432,6 +432,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
             err = diff.abs() if cfg.loss_norm == "l1" else diff**2
             loss = (err * b["scored"]).sum() / b["scored"].sum().clamp_min(1.0)
         elif guided:
+            diff = (ddp(b["x"], b["mu"]) - b["target"]) / DEPTH_SCALE_M
             err = diff.abs() if cfg.loss_norm == "l1" else diff**2
             loss = (err * b["valid"]).sum() / b["valid"].sum().clamp_min(1.0)
         elif cfg.task == "completion":
