@@ -42,14 +42,11 @@ def main() -> None:
     own = {s: FrameStore(fs) for s, fs in train.items() if s in ("7scenes_redkitchen", "realsense_d435")}
     validator = CompletionValidator(val, completion_donors(own))
     results = {"nearest": validator.score(lambda d, m, rgb, b: nearest_fill(None, _np(d)))}
+    net = Repairer.from_pretrained(a.weights).modules["completion"]
     for s in a.completion_scale:
-        rep = Repairer.from_pretrained(a.weights, completion_scale=s)
         for win in a.refine:
-            if win:
-                name = f"ours_scale{s}_refine{win}"
-                run = Repairer(rep.modules["completion"], refiner=Refiner(window=win), completion_scale=s).repair
-            else:
-                name, run = f"ours_scale{s}", rep.complete
+            rep = Repairer(net, refiner=Refiner(window=win) if win else None, completion_scale=s)
+            name, run = (f"ours_scale{s}_refine{win}", rep.repair) if win else (f"ours_scale{s}", rep.complete)
             t = time.perf_counter()
             results[name] = validator.score(lambda d, m, rgb, b: run(_np(rgb), _np(d)).depth)
             results[name]["s_per_frame"] = (time.perf_counter() - t) / len(val)

@@ -346,6 +346,13 @@ class GuidedCompletionPairs:
         smallest frame's grid holds (0: none)."""
         return min(self.crop, self.min_side // s // 16 * 16) if s > 1 else self.crop
 
+    MAX_BATCH_FACTOR = 16  # a step on a smaller crop takes at most this many times the batch
+
+    def batch_at(self, s: int, batch: int) -> int:
+        """The samples of a step on every ``s``-th pixel: ``batch`` times the pixels lost to the
+        smaller crop (the same pixels a step), at most ``MAX_BATCH_FACTOR`` times."""
+        return batch * min((self.crop // self.crop_at(s)) ** 2, self.MAX_BATCH_FACTOR)
+
     def grid(self, step: int) -> int:
         """The sampling step of training step ``step`` (a pure function of the seed and step)."""
         steps = sorted(self.grids)

@@ -77,7 +77,7 @@ class TrainConfig:
     threads: int = 0                # 0: PyTorch's default
     max_minutes: float = 0.0        # 0: no limit; else stop (and save) after this wall time
     ema: float = 0.0                # > 0: validate and save an exponential moving average of the weights (decay)
-    grids: dict = field(default_factory=dict)  # completion_guided: {sampling step: probability}; {}: {1: .75, 2: .25}
+    grids: dict = field(default_factory=dict)  # completion_guided: {sampling step: probability}; {}: the pairs' default
     model: dict = field(default_factory=dict)
 
     def resolved(self) -> "TrainConfig":
@@ -364,8 +364,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         by_source, val_frames = completion_frames(cfg.data)
         stores = {s: FrameStore(fs, progress and rank == 0) for s, fs in by_source.items()}
         donors = completion_donors(stores)
-        grids = {int(k): float(v) for k, v in (cfg.grids or {1: 0.75, 2: 0.25}).items()}
-        pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, cfg.crop, grids, seed=cfg.seed)
+        grids = {"grids": cfg.grids} if cfg.grids else {}  # else the pairs' default
+        pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, cfg.crop, seed=cfg.seed, **grids)
         validator = CompletionValidator(val_frames, donors) if rank == 0 else None
     elif guided:
         by_source, val_frames = guided_sr_frames(cfg.data)
@@ -413,10 +413,10 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
             g["lr"] = lr
         t_data = time.perf_counter()
         if cfg.arch == "completion_guided":
-            # a step on every s-th pixel with a smaller crop takes more samples: the same pixels a step
             g = pairs.grid(step)
-            n = cfg.batch * min((cfg.crop // pairs.crop_at(g)) ** 2, 16)
-            ids = list(range(step * cfg.batch * 16, step * cfg.batch * 16 + n))[rank::world]
+            n = pairs.batch_at(g, cfg.batch)
+            first = step * cfg.batch * pairs.MAX_BATCH_FACTOR
+            ids = list(range(first, first + n))[rank::world]
             samples = [pairs.sample(i, g) for i in ids]
         else:
             n = cfg.batch
