@@ -15,7 +15,7 @@ from rgbd_repair.errors import RgbdError
 from rgbd_repair.holes import HoleGenerator, evaluation_holes, grow_hole_map, shadow_band_holes
 from rgbd_repair.io import read_index
 from rgbd_repair.sampling import downsample, upsample
-from rgbd_repair.training import load_config, train
+from rgbd_repair.training import TrainConfig, load_config, train
 
 
 def test_grow_hole_map_grows_and_stays_in_frame():
@@ -91,7 +91,7 @@ def _cfg(data, out, **kw):
 
 
 @pytest.mark.parametrize("task,arch,extra", [("completion", "", {}), ("completion", "", {"ema": 0.5}),
-                                             ("completion", "completion_guided", {"ema": 0.5, "grids": {"1": 0.5, "4": 0.5}}),
+                                             ("completion", "completion_guided", {"ema": 0.5, "grids": {"1": 0.5, "4": 0.5}, "augment": True}),
                                              ("sr", "", {}), ("sr", "sr_fast", {}), ("sr", "sr_guided", {"ema": 0.5, "crop": 8})])
 def test_resume_continues_exactly(tiny_dataset, tmp_path, task, arch, extra):
     full = train(_cfg(tiny_dataset, tmp_path / "a", task=task, arch=arch, **extra), progress=False)
@@ -116,6 +116,8 @@ def test_resume_continues_exactly(tiny_dataset, tmp_path, task, arch, extra):
         _cfg(tiny_dataset, tmp_path / "c", task="completion", arch="sr_fast")
     with pytest.raises(RgbdError, match="grids .* are for completion_guided"):
         _cfg(tiny_dataset, tmp_path / "c", task="sr", grids={"2": 1.0})
+    with pytest.raises(RgbdError, match="augment is for completion_guided"):
+        _cfg(tiny_dataset, tmp_path / "c", task="sr", augment=True)
 
 
 def _ddp_worker(rank, world, port, data, out):
@@ -143,3 +145,24 @@ def test_two_process_data_parallel_weights_stay_identical(tiny_dataset, tmp_path
     assert len(a) == 30 and all(torch.equal(a[k], b[k]) for k in a)
     start = torch.load(out / "checkpoint.pt", weights_only=False)
     assert start["step"] == 3
+
+
+def test_guided_sr_pairs_point_sample_the_corner_grid_when_asked(tiny_dataset, monkeypatch):
+    import rgbd_repair.data as data
+
+    by_source, _ = data.guided_sr_frames(tiny_dataset)
+    stores = {s: data.FrameStore(fs) for s, fs in by_source.items()}
+    seen = []
+    real = data.guided_sr_example
+    monkeypatch.setattr(data, "guided_sr_example", lambda *a: seen.append(a[3:]) or real(*a))
+    mixed = [data.GuidedSRPairs(stores, crop=16, scales=(2, 4), scale_weights=(0.5, 0.5), seed=1).sample(n) for n in range(40)]
+    mixed_ways, seen[:] = list(seen), []
+    point = [data.GuidedSRPairs(stores, crop=16, scales=(2, 4), scale_weights=(0.5, 0.5), seed=1, corner_point=1.0).sample(n) for n in range(40)]
+    assert {m for m, g in mixed_ways if g == "corner"} > {"nearest"}  # the default mix low-passes some
+    assert all(m == "nearest" for m, g in seen if g == "corner") and any(g == "corner" for _, g in seen)
+    for (m0, g0), (m1, g1), a, b in zip(mixed_ways, seen, mixed, point):
+        assert g0 == g1 and torch.equal(a["target"], b["target"])  # the same frame, crop and grid
+        if g0 == "center" or m0 == "nearest":
+            assert m0 == m1 and torch.equal(a["x"], b["x"])
+    with pytest.raises(RgbdError, match="corner_point is for sr_guided"):
+        TrainConfig(task="sr", arch="sr_fast", corner_point=0.5).resolved()

@@ -8,7 +8,8 @@ import torch
 
 from rgbd_repair import Repairer
 from rgbd_repair.baselines import initial_fill
-from rgbd_repair.data import FrameStore, GuidedCompletionPairs, completion_frames, completion_holes
+from rgbd_repair.data import (FrameStore, GuidedCompletionPairs, border_band_holes, completion_frames, completion_holes,
+                              photometric_jitter)
 from rgbd_repair.export import Cascade, export_onnx
 from rgbd_repair.holes import HoleGenerator
 from rgbd_repair.models import GuidedCompletion, Refiner, push_pull_fill
@@ -116,14 +117,15 @@ def test_colour_changes_the_fill(guided_completion_weights, small_frame):
     assert np.abs(a - b)[holes].max() > 1e-4 and np.array_equal(a[~holes], b[~holes])
 
 
-def test_training_pairs_are_deterministic_and_score_only_measured_hidden_pixels(tiny_dataset):
+@pytest.mark.parametrize("augment", [False, True])
+def test_training_pairs_are_deterministic_and_score_only_measured_hidden_pixels(tiny_dataset, augment):
     train, val = completion_frames(tiny_dataset)
     assert set(train) == {"nyuv2", "7scenes_redkitchen"}
     assert not {f.key for fs in train.values() for f in fs} & {f.key for f in val}
     stores = {s: FrameStore(fs) for s, fs in train.items()}
     donors = [d <= 0 for st in stores.values() for d in st.depth if (d <= 0).any()]
     pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, crop=48, grids={1: 0.5, 2: 0.25, 4: 0.25},
-                                  seed=2)
+                                  seed=2, augment=augment)
     # 72-pixel frames: every 2nd pixel holds a 32-pixel crop, every 4th a 16-pixel one
     assert [pairs.crop_at(s) for s in (1, 2, 4)] == [48, 32, 16]
     grids = [pairs.grid(step) for step in range(40)]
@@ -139,6 +141,42 @@ def test_training_pairs_are_deterministic_and_score_only_measured_hidden_pixels(
         assert torch.equal(a["base"], torch.from_numpy(initial_fill(a["depth"][0].numpy(), "nearest"))[None])
         scored = a["scored"] > 0
         assert (a["target"][scored] > 0).all() and (a["mask"][scored] == 0).all()
+        assert a["rgb"].min() >= 0 and a["rgb"].max() <= 255
+
+
+def test_augmented_pairs_differ_only_in_what_augmentation_touches(tiny_dataset):
+    train, _ = completion_frames(tiny_dataset)
+    stores = {s: FrameStore(fs) for s, fs in train.items()}
+    donors = [d <= 0 for st in stores.values() for d in st.depth if (d <= 0).any()]
+    plain, aug = (GuidedCompletionPairs(stores, HoleGenerator(donors), donors, crop=48, seed=2, augment=a)
+                  for a in (False, True))
+    changed_colour = banded = 0
+    for n in range(24):
+        a, b = plain.sample(n), aug.sample(n)
+        assert torch.equal(a["target"], b["target"])  # the same frame and crop: augmentation draws after them
+        assert ((b["scored"] >= a["scored"]) | (a["target"] <= 0)).all()  # hides more, never less
+        changed_colour += not torch.equal(a["rgb"], b["rgb"])
+        banded += bool((b["scored"] > a["scored"]).any())
+    assert changed_colour == 24 and 0 < banded < 24
+
+
+def test_border_band_holes_lie_along_the_edges():
+    for seed in range(20):
+        m = border_band_holes((40, 60), np.random.default_rng(seed), max_width=8)
+        assert m.any() and m.dtype == bool
+        assert not m[8:-8, 8:-8].any()  # nothing farther than the widest band from every edge
+        rows, cols = m.all(1), m.all(0)  # each band spans a whole row or column
+        assert (m == (rows[:, None] | cols[None, :])).all()
+
+
+def test_photometric_jitter_keeps_range_and_structure():
+    rgb = np.zeros((32, 32, 3), np.uint8)
+    rgb[:, 16:] = (200, 120, 40)
+    for seed in range(10):
+        out = photometric_jitter(rgb, np.random.default_rng(seed))
+        assert out.shape == rgb.shape and out.dtype == np.float32 and 0 <= out.min() and out.max() <= 255
+        assert out[:, 20:].mean() > out[:, :12].mean() + 50  # the edge survives
+    assert np.array_equal(photometric_jitter(rgb, np.random.default_rng(3)), photometric_jitter(rgb, np.random.default_rng(3)))
 
 
 def test_completion_holes_hide_only_measured_pixels():

@@ -21,7 +21,8 @@ from .io import Frame, read_depth, read_index, read_rgb
 from .sampling import DOWNSAMPLERS, downsample
 
 __all__ = ["VAL_FRAMES", "training_frames", "hole_bank", "CompletionPairs", "SRPairs", "collate", "FrameStore",
-           "guided_sr_frames", "GuidedSRPairs", "completion_frames", "completion_donors", "completion_holes", "GuidedCompletionPairs"]
+           "guided_sr_frames", "GuidedSRPairs", "completion_frames", "completion_donors", "completion_holes",
+           "border_band_holes", "photometric_jitter", "GuidedCompletionPairs"]
 
 VAL_FRAMES = 40
 REFERENCE_SOURCE = "nyuv2"        # dense (hole-filled) references
@@ -226,8 +227,10 @@ class GuidedSRPairs:
 
     Each sample draws a source (``GUIDED_SR_SOURCES`` weights), a frame, a scale from
     ``scales``, a pixel grid (center / corner, half each), a down-sampler (bicubic half the
-    time, else nearest or bilinear), a depth scaling factor in [0.6, 1.6] (so that no sensor's
-    range is special) and a horizontal flip. The low resolution is computed on a crop with a
+    time, else nearest or bilinear; with ``corner_point`` > 0, a corner-grid sample is
+    point-sampled, every s-th pixel, with that probability and drawn from the mix otherwise),
+    a depth scaling factor in [0.6, 1.6] (so that no sensor's range is special) and a
+    horizontal flip. The low resolution is computed on a crop with a
     margin of ``4 * scale`` pixels, so that the crop's edge does not change it. ``sample(n)``:
     ``x`` (6, c, c), ``mu`` (1, 1, 1), ``target`` (1, c, c) metres, ``valid`` (1, c, c)."""
 
@@ -236,6 +239,7 @@ class GuidedSRPairs:
     scales: tuple[int, ...] = (2, 4, 8)
     scale_weights: tuple[float, ...] = (0.35, 0.45, 0.2)
     seed: int = 0
+    corner_point: float = 0.0
 
     def sample(self, n: int) -> dict[str, torch.Tensor]:
         rng = np.random.default_rng([self.seed, n])
@@ -244,6 +248,8 @@ class GuidedSRPairs:
         s = int(rng.choice(self.scales, p=np.asarray(self.scale_weights) / sum(self.scale_weights)))
         grid = "center" if rng.random() < 0.5 else "corner"
         method = "bicubic" if rng.random() < 0.5 else ("nearest" if rng.random() < 0.5 else "bilinear")
+        if self.corner_point and grid == "corner":  # its own draw: the rest of the sample stays the same
+            method = "nearest" if np.random.default_rng([self.seed, n, 3]).random() < self.corner_point else method
         pad = 4 * s
         size = self.crop + 2 * pad
         h, w = ref.shape
@@ -300,6 +306,39 @@ def completion_donors(stores: dict[str, "FrameStore"], lo: float = 0.01, hi: flo
     return [d <= 0 for st in stores.values() for d in st.depth if lo <= (d <= 0).mean() <= hi]
 
 
+def border_band_holes(shape: tuple[int, int], rng: np.random.Generator, max_width: int = 32) -> np.ndarray:
+    """One or two bands along the edges of an image (1 to ``max_width`` pixels wide): the
+    invalid margins that sensors leave at a frame's border (the D435's left band, a registered
+    Kinect's frame), which a filled frame must extrapolate into from one side only."""
+    h, w = shape
+    mask = np.zeros(shape, bool)
+    for edge in rng.choice(4, size=int(rng.integers(1, 3)), replace=False):
+        k = int(rng.integers(1, max(max_width, 1) + 1))
+        mask[(slice(0, k), slice(h - k, h), slice(None), slice(None))[edge],
+             (slice(None), slice(None), slice(0, k), slice(w - k, w))[edge]] = True
+    return mask
+
+
+def photometric_jitter(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The colour as another camera could have taken it (uint8 in, float32 0..255 out): a
+    per-channel gain and a brightness (0.8-1.2, 0.7-1.3), a gamma (0.7-1.4), and at random a grey
+    image (10 %), a Gaussian blur (sigma 0.5-1.5, 20 %: motion and focus blur) and sensor noise
+    (sigma up to 6 levels, 30 %)."""
+    import cv2
+
+    x = rgb.astype(np.float32) / 255.0
+    x = np.clip(x * (rng.uniform(0.8, 1.2, 3) * rng.uniform(0.7, 1.3)).astype(np.float32), 0.0, 1.0)
+    x = x ** np.float32(rng.uniform(0.7, 1.4))
+    if rng.random() < 0.1:
+        x = np.repeat(x.mean(2, keepdims=True), 3, 2)
+    if rng.random() < 0.2:
+        x = cv2.GaussianBlur(x, (0, 0), float(rng.uniform(0.5, 1.5)))
+    x = 255.0 * x
+    if rng.random() < 0.3:
+        x = x + rng.normal(0.0, rng.uniform(0.0, 6.0), x.shape).astype(np.float32)
+    return np.clip(x, 0.0, 255.0).astype(np.float32)
+
+
 def completion_holes(ref: np.ndarray, rng: np.random.Generator, donors: list[np.ndarray], factor: int = 8) -> np.ndarray:
     """The pixels to hide in a frame, by the evaluation protocol (:func:`rgbd_repair.holes.
     evaluation_holes` with ``factor``): its own hole map grown, or, for a frame without holes,
@@ -321,10 +360,12 @@ class GuidedCompletionPairs:
     sample draws a source (``COMPLETION_TRAIN`` weights) and a frame, then hides pixels: on frames with their own holes, those grown by the evaluation
     protocol (and half the time the synthetic holes of ``holes`` too); on dense references,
     ``holes`` (real hole maps grown, shadow bands, dark surfaces, far range, blobs); then a crop
-    and its horizontal flip. ``sample(n, s)``: ``depth`` (1,c,c) metres (0 =
-    missing), ``mask``, ``rgb`` (3,c,c) 0..255, ``base`` (1,c,c) the nearest-valid-pixel fill of
-    the crop (metres), ``target`` (1,c,c) metres and
-    ``scored`` (1,c,c): hidden pixels with a measured reference."""
+    and its horizontal flip. With ``augment``, a quarter of the crops also lose a band along one
+    or two of their edges (:func:`border_band_holes`) and the colour is jittered
+    (:func:`photometric_jitter`), for sensors and cameras not in training. ``sample(n, s)``:
+    ``depth`` (1,c,c) metres (0 = missing), ``mask``, ``rgb`` (3,c,c) 0..255, ``base`` (1,c,c)
+    the nearest-valid-pixel fill of the crop (metres), ``target`` (1,c,c) metres and ``scored``
+    (1,c,c): hidden pixels with a measured reference."""
 
     stores: dict[str, FrameStore]
     holes: HoleGenerator
@@ -332,6 +373,7 @@ class GuidedCompletionPairs:
     crop: int = 192
     grids: dict[int, float] = field(default_factory=lambda: {1: 0.75, 2: 0.25})
     seed: int = 0
+    augment: bool = False
 
     def __post_init__(self) -> None:
         self.min_side = min(min(d.shape) for st in self.stores.values() for d in st.depth)
@@ -381,6 +423,9 @@ class GuidedCompletionPairs:
             if known.mean() > 0.05 and hidden[y : y + c, x : x + c].mean() > 0.01:
                 break
         win = (slice(y, y + c), slice(x, x + c))
+        aug = np.random.default_rng([self.seed, n, s, 2])  # its own stream: the frame, holes and crop stay the same
+        if self.augment and aug.random() < 0.25:
+            hidden[win] |= border_band_holes((c, c), aug, max(32 // s, 2)) & (ref[win] > 0)
         raw = np.where(hidden | (ref <= 0), 0, ref)[win].astype(np.float32)
         if not (raw > 0).any():  # keep one measured pixel so the pair is well posed
             raw[c // 2, c // 2] = max(float(ref[win].max()), 1.0)
@@ -388,6 +433,8 @@ class GuidedCompletionPairs:
         if rng.random() < 0.5:
             arrays = [a[:, ::-1] for a in arrays]
         raw, target, scored, rgb = (np.ascontiguousarray(a) for a in arrays)
+        if self.augment:
+            rgb = photometric_jitter(rgb, aug)
         base = initial_fill(raw, "nearest")
         return {"depth": torch.from_numpy(raw)[None], "mask": torch.from_numpy((raw > 0).astype(np.float32))[None],
                 "rgb": torch.from_numpy(rgb.astype(np.float32)).permute(2, 0, 1), "base": torch.from_numpy(base)[None],

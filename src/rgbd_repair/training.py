@@ -78,6 +78,8 @@ class TrainConfig:
     max_minutes: float = 0.0        # 0: no limit; else stop (and save) after this wall time
     ema: float = 0.0                # > 0: validate and save an exponential moving average of the weights (decay)
     grids: dict = field(default_factory=dict)  # completion_guided: {sampling step: probability}; {}: the pairs' default
+    augment: bool = False           # completion_guided: border bands and colour jitter (GuidedCompletionPairs)
+    corner_point: float = 0.0       # sr_guided: probability a corner-grid sample is every s-th pixel; 0: the mix (1/4)
     model: dict = field(default_factory=dict)
 
     def resolved(self) -> "TrainConfig":
@@ -89,6 +91,12 @@ class TrainConfig:
             raise RgbdError(f"architecture {c.arch!r} does not do {c.task}; use one of {TASK_ARCHS[c.task]}")
         if c.grids and c.arch != "completion_guided":
             raise RgbdError(f"grids (sampling steps a training step) are for completion_guided, not {c.arch}; remove it")
+        if c.augment and c.arch != "completion_guided":
+            raise RgbdError(f"augment is for completion_guided, not {c.arch}; remove it")
+        if c.corner_point and c.arch != "sr_guided":
+            raise RgbdError(f"corner_point is for sr_guided, not {c.arch}; remove it")
+        if not 0.0 <= c.corner_point <= 1.0:
+            raise RgbdError(f"corner_point is a probability, got {c.corner_point}; give 0..1")
         if c.batch <= 0:
             c.batch = 4 if c.task == "completion" else 8
         if c.crop <= 0:
@@ -365,12 +373,13 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         stores = {s: FrameStore(fs, progress and rank == 0) for s, fs in by_source.items()}
         donors = completion_donors(stores)
         grids = {"grids": cfg.grids} if cfg.grids else {}  # else the pairs' default
-        pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, cfg.crop, seed=cfg.seed, **grids)
+        pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, cfg.crop, seed=cfg.seed,
+                                      augment=cfg.augment, **grids)
         validator = CompletionValidator(val_frames, donors) if rank == 0 else None
     elif guided:
         by_source, val_frames = guided_sr_frames(cfg.data)
         stores = {s: FrameStore(fs, progress and rank == 0) for s, fs in by_source.items()}
-        pairs = GuidedSRPairs(stores, cfg.crop, seed=cfg.seed)
+        pairs = GuidedSRPairs(stores, cfg.crop, seed=cfg.seed, corner_point=cfg.corner_point)
         validator = _GuidedValidator(val_frames, cfg.scale) if rank == 0 else None
     else:
         train_frames, val_frames = training_frames(cfg.data)
