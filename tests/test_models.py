@@ -7,7 +7,7 @@ import torch
 from rgbd_repair import Repairer, RgbdError
 from rgbd_repair.baselines import initial_fill
 from rgbd_repair.export import Cascade, export_onnx
-from rgbd_repair.models import CompletionNet, Refiner, SuperResolutionNet, count_parameters, to_rgbd
+from rgbd_repair.models import CompletionNet, GuidedSR, Refiner, SuperResolutionNet, count_parameters, to_rgbd
 from rgbd_repair.sampling import upsample_torch
 
 
@@ -126,6 +126,8 @@ def test_weight_sets_load_with_their_settings(small_frame):
     rep = Repairer.from_pretrained("realtime")
     assert rep.completion_scale == 4 and rep.modules["refiner"].config["window"] == 3 and rep.scales == [2, 4]
     assert rep.modules["completion"] is not None
+    assert all(type(rep.modules[k]) is GuidedSR for k in ("sr_x2", "sr_x4"))  # GuidedSR-lite, both grids
+    assert rep.modules["sr_x4"].config["widths"] == [8, 16, 32]
     out = rep.repair(small_frame.rgb, small_frame.depth_raw)
     m = small_frame.depth_raw > 0
     assert np.array_equal(out.depth[m], small_frame.depth_raw[m]) and (out.depth > 0).all()
