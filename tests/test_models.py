@@ -195,6 +195,22 @@ def test_completion_on_a_coarser_grid_keeps_measured_pixels(random_weights, smal
         Repairer(completion_scale=3)
 
 
+def test_upsampling_completes_low_resolution_holes_on_the_output_size_grid(random_weights, small_frame, monkeypatch):
+    lr = small_frame.depth_raw[::4, ::4].copy()
+    lr[2:6, 3:9] = 0  # holes in the low-resolution input
+    rep = Repairer.from_pretrained(random_weights)
+    rep.completion_scale = 4
+    steps = []
+    real = rep._complete
+    monkeypatch.setattr(rep, "_complete", lambda d, k, c, step=None: steps.append(step) or real(d, k, c, step))
+    out = rep.upsample(small_frame.rgb, lr, 4, grid="corner")
+    assert steps == [1]  # every 4th pixel of the output = every pixel of the x4 input
+    ref = Repairer.from_pretrained(random_weights).upsample(small_frame.rgb, lr, 4, grid="corner")
+    assert np.array_equal(out.depth, ref.depth)
+    rep.complete(small_frame.rgb, small_frame.depth_raw)
+    assert steps[-1] is None  # a full-size frame: completion_scale itself
+
+
 @pytest.mark.parametrize("completion_scale", [1, 4])
 def test_determinism_bit_identical_runs_and_backends_within_tolerance(completion_scale, random_weights, small_frame):
     """Same input, weights and thread count: bit-identical output, from one Repairer called twice
