@@ -312,10 +312,16 @@ def border_band_holes(shape: tuple[int, int], rng: np.random.Generator, max_widt
     Kinect's frame), which a filled frame must extrapolate into from one side only."""
     h, w = shape
     mask = np.zeros(shape, bool)
-    for edge in rng.choice(4, size=int(rng.integers(1, 3)), replace=False):
+    for edge in rng.choice(4, size=int(rng.integers(1, 3)), replace=False):  # top, bottom, left, right
         k = int(rng.integers(1, max(max_width, 1) + 1))
-        mask[(slice(0, k), slice(h - k, h), slice(None), slice(None))[edge],
-             (slice(None), slice(None), slice(0, k), slice(w - k, w))[edge]] = True
+        if edge == 0:
+            mask[:k] = True
+        elif edge == 1:
+            mask[h - k :] = True
+        elif edge == 2:
+            mask[:, :k] = True
+        else:
+            mask[:, w - k :] = True
     return mask
 
 
@@ -423,8 +429,9 @@ class GuidedCompletionPairs:
             if known.mean() > 0.05 and hidden[y : y + c, x : x + c].mean() > 0.01:
                 break
         win = (slice(y, y + c), slice(x, x + c))
-        aug = np.random.default_rng([self.seed, n, s, 2])  # its own stream: the frame, holes and crop stay the same
-        if self.augment and aug.random() < 0.25:
+        # augmentation draws from its own stream: the frame, holes, crop and flip stay the plain sampler's
+        aug = np.random.default_rng([self.seed, n, s, 2]) if self.augment else None
+        if aug is not None and aug.random() < 0.25:
             hidden[win] |= border_band_holes((c, c), aug, max(32 // s, 2)) & (ref[win] > 0)
         raw = np.where(hidden | (ref <= 0), 0, ref)[win].astype(np.float32)
         if not (raw > 0).any():  # keep one measured pixel so the pair is well posed
@@ -433,7 +440,7 @@ class GuidedCompletionPairs:
         if rng.random() < 0.5:
             arrays = [a[:, ::-1] for a in arrays]
         raw, target, scored, rgb = (np.ascontiguousarray(a) for a in arrays)
-        if self.augment:
+        if aug is not None:
             rgb = photometric_jitter(rgb, aug)
         base = initial_fill(raw, "nearest")
         return {"depth": torch.from_numpy(raw)[None], "mask": torch.from_numpy((raw > 0).astype(np.float32))[None],
