@@ -166,3 +166,28 @@ def test_guided_sr_pairs_point_sample_the_corner_grid_when_asked(tiny_dataset, m
             assert m0 == m1 and torch.equal(a["x"], b["x"])
     with pytest.raises(RgbdError, match="corner_point is for sr_guided"):
         TrainConfig(task="sr", arch="sr_fast", corner_point=0.5).resolved()
+
+
+def test_init_from_a_smaller_network_starts_where_the_file_left_off(tmp_path):
+    """Warm start with added residual blocks: the new ones start at zero, so the bigger network
+    computes exactly what the file's did; a file of another shape or architecture is refused."""
+    from rgbd_repair.models import build_model
+    from rgbd_repair.training import init_from, save_weights
+
+    torch.manual_seed(0)
+    small = build_model("completion_guided", widths=[8, 8, 8, 8, 8], mid_blocks=1).eval()
+    torch.nn.init.normal_(small.out.weight, std=0.1)  # a trained-looking last layer (it starts at zero)
+    path = tmp_path / "small.safetensors"
+    save_weights(small, path, TrainConfig(arch="completion_guided", model={"widths": [8] * 5, "mid_blocks": 1}), 1, {})
+    big = build_model("completion_guided", widths=[8, 8, 8, 8, 8], mid_blocks=3).eval()
+    zeroed = init_from(big, "completion_guided", path)
+    assert sorted(zeroed) == ["mid.1.bias", "mid.1.weight", "mid.2.bias", "mid.2.weight"]
+    d = torch.rand(1, 1, 35, 47) * 3
+    m = (torch.rand(1, 1, 35, 47) > 0.3).float()
+    rgb, base = torch.rand(1, 3, 35, 47) * 255, torch.rand(1, 1, 35, 47) + 1
+    with torch.no_grad():
+        assert torch.equal(small(d * m, m, rgb, base), big(d * m, m, rgb, base))
+    with pytest.raises(RgbdError, match="do not fit"):
+        init_from(build_model("completion_guided", widths=[8, 8, 8, 8, 16], mid_blocks=1), "completion_guided", path)
+    with pytest.raises(RgbdError, match="not sr_guided"):
+        init_from(build_model("sr_guided"), "sr_guided", path)

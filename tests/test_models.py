@@ -254,3 +254,29 @@ def test_fast_guided_sr_starts_at_its_base_and_exports(scale):
         out = sess.run(None, {"rgbd": x.numpy(), "base": base.numpy()})[0]
         with torch.no_grad():
             assert np.abs(out - net(x, base).numpy()).max() < 1e-5
+
+
+def test_flip_average_runs_the_mirrored_frame_and_keeps_measured_pixels(random_weights, small_frame):
+    """flip_average: a second network run on the mirrored inputs (mask, depth, colour, initial
+    fill), its estimate mirrored back and averaged with the first; measured pixels are kept."""
+    rgb, depth = small_frame.rgb, small_frame.depth_raw
+    rep = Repairer.from_pretrained(random_weights, flip_average=True)
+    calls, outs = [], []
+    runner = rep._runner("completion")
+
+    def spy(*a):
+        calls.append(a)
+        outs.append(runner(*a))
+        return outs[-1]
+
+    rep._runners["completion"] = spy
+    out = rep.complete(rgb, depth, keep_measured=False)
+    assert len(calls) == 2
+    for a, b in zip(*calls):
+        assert np.array_equal(b, a[..., ::-1])  # the second run sees the mirrored inputs
+    avg = 0.5 * (outs[0][0, 0] + outs[1][0, 0][:, ::-1])
+    m = depth > 0
+    floor = 0.9 * np.percentile(depth[m], 1)
+    assert np.allclose(out.depth, np.maximum(avg, floor), atol=1e-6)
+    kept = rep.complete(rgb, depth)
+    assert np.array_equal(kept.depth[m], depth[m]) and (kept.depth > 0).all()

@@ -6,7 +6,7 @@ completion alone), beside OpenCV Telea and the nearest valid pixel. This is wher
 settings are chosen; the test splits are only for the final tables.
 
     python tools/validate_completion.py --weights runs/completion_guided/best.safetensors \
-        --completion-scale 1 2 4 [--refine 0 3 5] [--data ../shared/data] [--json out.json]
+        --completion-scale 1 2 4 [--refine 0 3 5] [--flip] [--data ../shared/data] [--json out.json]
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ def main() -> None:
     ap.add_argument("--completion-scale", type=int, nargs="+", default=[1])
     ap.add_argument("--refine", type=int, nargs="+", default=[0],
                     help="refiner windows to follow the completion with (0: completion alone)")
+    ap.add_argument("--flip", action="store_true", help="also score each setting with flip_average")
     ap.add_argument("--json", help="also write the results here")
     a = ap.parse_args()
     train, val = completion_frames(a.data)
@@ -43,13 +44,15 @@ def main() -> None:
     validator = CompletionValidator(val, completion_donors(own))
     results = {"nearest": validator.score(lambda d, m, rgb, b: nearest_fill(None, _np(d)))}
     net = Repairer.from_pretrained(a.weights).modules["completion"]
-    for s in a.completion_scale:
-        for win in a.refine:
-            rep = Repairer(net, refiner=Refiner(window=win) if win else None, completion_scale=s)
-            name, run = (f"ours_scale{s}_refine{win}", rep.repair) if win else (f"ours_scale{s}", rep.complete)
-            t = time.perf_counter()
-            results[name] = validator.score(lambda d, m, rgb, b: run(_np(rgb), _np(d)).depth)
-            results[name]["s_per_frame"] = (time.perf_counter() - t) / len(val)
+    settings = [(s, win, flip) for s in a.completion_scale for win in a.refine
+                for flip in ([False, True] if a.flip else [False])]
+    for s, win, flip in settings:
+        rep = Repairer(net, refiner=Refiner(window=win) if win else None, completion_scale=s, flip_average=flip)
+        name, run = (f"ours_scale{s}_refine{win}", rep.repair) if win else (f"ours_scale{s}", rep.complete)
+        name += "_flip" if flip else ""
+        t = time.perf_counter()
+        results[name] = validator.score(lambda d, m, rgb, b: run(_np(rgb), _np(d)).depth)
+        results[name]["s_per_frame"] = (time.perf_counter() - t) / len(val)
     sources = sorted({k[: -len("_rmse_m")] for k in results["nearest"] if k.endswith("_rmse_m")})
     print(f"{len(val)} validation frames; hidden-pixel RMSE (m), mean over frames\n")
     print("| method | " + " | ".join(sources) + " | mean ratio to Telea |")

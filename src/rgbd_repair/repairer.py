@@ -148,8 +148,10 @@ class Repairer:
     every s-th pixel of each axis (the sampling grid of :mod:`rgbd_repair.sampling`) with its
     initial fill computed there too, and interpolates the estimate bilinearly back to full size:
     s*s times less arithmetic. Measured pixels are still kept at full resolution, and the
-    refiner then restores colour edges in the filled regions. A weight set's registry entry
-    carries this setting and the refiner's (``settings``, ``refiner``).
+    refiner then restores colour edges in the filled regions. ``flip_average=True`` also runs
+    the completion network on the left-right mirrored frame and averages the two estimates
+    (twice the network's time). A weight set's registry entry carries these settings and the
+    refiner's (``settings``, ``refiner``).
 
     ``outliers="drop"`` removes isolated measured readings before completion
     (:func:`drop_outliers`: specks of a few pixels far from every neighbour, such as the near
@@ -164,7 +166,7 @@ class Repairer:
     def __init__(self, completion: nn.Module | None = None, sr: dict[int, nn.Module] | None = None,
                  refiner: nn.Module | None = None, backend: str = "torch", device: str = "cpu",
                  name: str = "custom", completion_scale: int = 1, outliers: str = "keep",
-                 progress: bool = False) -> None:
+                 progress: bool = False, flip_average: bool = False) -> None:
         torch.set_flush_denormal(True)
         if outliers not in ("keep", "drop"):
             raise RgbdError(f"outliers must be 'keep' or 'drop', got {outliers!r}")
@@ -173,7 +175,7 @@ class Repairer:
             raise RgbdError(f"unknown backend {backend!r}; use torch or onnxruntime")
         if completion_scale not in (1, 2, 4, 8):
             raise RgbdError(f"completion_scale must be 1, 2, 4 or 8, got {completion_scale}")
-        self.completion_scale = completion_scale
+        self.completion_scale, self.flip_average = completion_scale, bool(flip_average)
         if backend == "onnxruntime" and device != "cpu":
             raise RgbdError("the onnxruntime backend runs on the CPU here; use backend='torch' for a GPU")
         self.name, self.backend, self.device = name, backend, device
@@ -256,7 +258,11 @@ class Repairer:
         runner = self._runner("completion")  # a clear error if the weights have no completion network
         net = self.modules["completion"]  # its inputs: the colour or not, and which initial fill
         colour = (_nchw(rgb[::s, ::s]),) if net.takes_rgb else ()
-        pred = runner(_nchw(grid * gm), _nchw(gm), *colour, _nchw(initial_fill(grid, net.fill)))[0, 0]
+        inputs = (_nchw(grid * gm), _nchw(gm), *colour, _nchw(initial_fill(grid, net.fill)))
+        pred = runner(*inputs)[0, 0]
+        if self.flip_average:  # the mirrored frame's estimate, mirrored back, averaged in
+            mirrored = runner(*(np.ascontiguousarray(a[..., ::-1]) for a in inputs))[0, 0]
+            pred = 0.5 * (pred + mirrored[:, ::-1])
         if s > 1:
             pred = upsample(np.where(gm, grid, pred), s, "bilinear")[: depth.shape[0], : depth.shape[1]]
         # a filled pixel is never closer than 0.9 x the 1st percentile of the measured depth (of

@@ -80,6 +80,7 @@ class TrainConfig:
     grids: dict = field(default_factory=dict)  # completion_guided: {sampling step: probability}; {}: the pairs' default
     augment: bool = False           # completion_guided: border bands and colour jitter (GuidedCompletionPairs)
     corner_point: float = 0.0       # sr_guided: probability a corner-grid sample is every s-th pixel; 0: the mix (1/4)
+    init: str = ""                  # a .safetensors file of the same architecture to start from (see init_from)
     model: dict = field(default_factory=dict)
 
     def resolved(self) -> "TrainConfig":
@@ -121,6 +122,29 @@ def load_config(path: str | Path | None, **overrides) -> TrainConfig:
         raise RgbdError(f"{path}: unknown config keys {sorted(unknown)}; known: {sorted(names)}")
     values.update({k: v for k, v in overrides.items() if v is not None})
     return TrainConfig(**values).resolved()
+
+
+def init_from(model: torch.nn.Module, arch: str, path: str | Path) -> list[str]:
+    """Start ``model`` from the weights file ``path`` (a network of the same architecture,
+    possibly with fewer layers): every tensor in the file must exist in the model with the same
+    shape; the model's parameters the file lacks start at zero, so that an added residual block
+    (``x + act(conv(x))``, such as ``GuidedCompletion``'s ``mid`` blocks) starts as the identity
+    and the network computes what the file's did. Returns the names started at zero."""
+    from safetensors.torch import load_file
+
+    from .weights import read_metadata
+
+    meta = read_metadata(path)
+    if meta["arch"] != arch:
+        raise RgbdError(f"{path}: holds a {meta['arch']} network, not {arch}; give weights of the same architecture")
+    src, own = load_file(str(path)), model.state_dict()
+    bad = [k for k, v in src.items() if k not in own or own[k].shape != v.shape]
+    if bad:
+        raise RgbdError(f"{path}: tensors {bad[:4]} do not fit this network's configuration; "
+                        "the model may only add layers to the file's")
+    zeroed = [k for k in own if k not in src]
+    model.load_state_dict({**{k: torch.zeros_like(own[k]) for k in zeroed}, **src})
+    return zeroed
 
 
 def _lr_at(cfg: TrainConfig, step: int) -> float:
@@ -347,6 +371,10 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
 
     torch.manual_seed(cfg.seed)
     model = build_model(cfg.arch, **cfg.model).to(device)
+    if cfg.init and not resume:  # a resumed run has its weights in the checkpoint
+        zeroed = init_from(model, cfg.arch, cfg.init)
+        if rank == 0:
+            print(f"started from {cfg.init}; at zero: {', '.join(zeroed) or 'none'}", flush=True)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     # the averaged weights are what is validated and saved; the model keeps training
     ema = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema), use_buffers=True) if cfg.ema > 0 else None

@@ -1,0 +1,95 @@
+"""Score guided super-resolution weights on the held-out validation frames of
+``rgbd_repair.data.guided_sr_frames`` (NYU-v2 and RGB-D-D train-split frames held out of
+training, 7-Scenes never trained on), every frame on both pixel grids and at each scale: the
+center grid with bicubic down-sampling (the literature's protocol) and the corner grid with
+every s-th pixel (ours), beside bicubic and joint bilateral up-sampling. RMSE in cm over valid
+pixels after a 6-pixel crop, per frame then the mean. This is where super-resolution weights
+are chosen; the test splits are only for the final tables.
+
+    python tools/validate_sr.py --weights A.safetensors [B.safetensors ...] [--scale 4 2] [--regrid-corner] [--json out.json]
+
+``--regrid-corner`` also scores each network on corner-grid input resampled onto the center grid
+first (``rgbd_repair.sampling.regrid``) and run as center-grid input (``<weights>@center``): the
+"resample at the boundary" alternative to training on the corner grid.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import torch
+
+from rgbd_repair.baselines import joint_bilateral_upsample
+from rgbd_repair.data import guided_sr_example, guided_sr_frames
+from rgbd_repair.metrics import rmse_cm_cropped
+from rgbd_repair.models import guided_inputs
+from rgbd_repair.sampling import regrid, upsample
+from rgbd_repair.weights import load_module
+
+GRIDS = {"center": "bicubic", "corner": "nearest"}  # grid: how its low resolution is made
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--weights", nargs="+", required=True, help=".safetensors files of GuidedSR networks")
+    ap.add_argument("--data", default="../shared/data")
+    ap.add_argument("--scale", type=int, nargs="+", default=[4])
+    ap.add_argument("--regrid-corner", action="store_true",
+                    help="also run corner-grid input resampled onto the center grid")
+    ap.add_argument("--json", help="also write the results here")
+    a = ap.parse_args()
+    torch.set_num_threads(2)
+    torch.set_flush_denormal(True)
+    nets = {w: load_module(w).eval() for w in a.weights}
+    _, val = guided_sr_frames(a.data)
+    scores: dict[tuple, list[float]] = {}  # (scale, grid, source, method) -> per-frame RMSE
+    for f in val:
+        rgb, ref = f.load()
+        for s in a.scale:
+            h, w = min(rgb.shape[0], ref.shape[0]) // s * s, min(rgb.shape[1], ref.shape[1]) // s * s
+            rgb_c, ref_c = rgb[:h, :w], ref[:h, :w]
+            for grid, method in GRIDS.items():
+                x, mu, lr = guided_sr_example(rgb_c, ref_c, s, method, grid)
+                preds = {"bicubic": upsample(lr, s, "bicubic", grid),
+                         "joint_bilateral": joint_bilateral_upsample(rgb_c, lr, s, grid)}
+                with torch.no_grad():
+                    for name, net in nets.items():
+                        preds[name] = net(x[None], mu[None])[0, 0].clamp_min(0).numpy()
+                    if grid == "corner" and a.regrid_corner:
+                        t_rgb = torch.from_numpy(rgb_c.astype(np.float32)).permute(2, 0, 1)[None]
+                        t_lr = torch.from_numpy(regrid(lr, s, "corner", "center"))[None, None]
+                        xc, muc = guided_inputs(t_rgb, t_lr, s, "center")
+                        for name, net in nets.items():
+                            preds[f"{name}@center"] = net(xc, muc)[0, 0].clamp_min(0).numpy()
+                for name, p in preds.items():
+                    scores.setdefault((s, grid, f.source, name), []).append(rmse_cm_cropped(p, ref_c))
+    methods = ["bicubic", "joint_bilateral", *a.weights]
+    methods_of = {g: methods + ([f"{w}@center" for w in a.weights] if g == "corner" and a.regrid_corner else [])
+                  for g in GRIDS}
+    sources = sorted({k[2] for k in scores})
+    results = {}
+    print(f"{len(val)} validation frames; RMSE cm, mean over frames; last columns: mean over sources of the ratio\n")
+    for s in a.scale:
+        for grid in GRIDS:
+            print(f"x{s}, {grid} grid ({GRIDS[grid]} down-sampling)\n")
+            print("| method | " + " | ".join(sources) + " | / bicubic | / best classical |")
+            print("|---|" + "---|" * (len(sources) + 2))
+            mean = {(m, src): float(np.mean(scores[(s, grid, src, m)])) for m in methods_of[grid] for src in sources}
+            for m in methods_of[grid]:
+                r_bic = np.mean([mean[(m, src)] / mean[("bicubic", src)] for src in sources])
+                r_best = np.mean([mean[(m, src)] / min(mean[("bicubic", src)], mean[("joint_bilateral", src)])
+                                  for src in sources])
+                print(f"| {m} | " + " | ".join(f"{mean[(m, src)]:.3f}" for src in sources)
+                      + f" | {r_bic:.3f} | {r_best:.3f} |")
+                results[f"x{s}_{grid}_{m}"] = {**{src: mean[(m, src)] for src in sources},
+                                               "ratio_to_bicubic": float(r_bic), "ratio_to_best": float(r_best)}
+            print()
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump(results, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()
