@@ -65,9 +65,8 @@ def main() -> None:
                             preds[f"{name}@center"] = net(xc, muc)[0, 0].clamp_min(0).numpy()
                 for name, p in preds.items():
                     scores.setdefault((s, grid, f.source, name), []).append(rmse_cm_cropped(p, ref_c))
-    methods = ["bicubic", "joint_bilateral", *a.weights]
-    methods_of = {g: methods + ([f"{w}@center" for w in a.weights] if g == "corner" and a.regrid_corner else [])
-                  for g in GRIDS}
+    # the methods scored on each grid, in the order they were first scored
+    methods_of = {g: list(dict.fromkeys(k[3] for k in scores if k[1] == g)) for g in GRIDS}
     sources = sorted({k[2] for k in scores})
     results = {}
     print(f"{len(val)} validation frames; RMSE cm, mean over frames; last columns: mean over sources of the ratio\n")

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 import torch.distributed as dist
 import torch.nn.functional as F
-from safetensors.torch import save_file
+from safetensors.torch import load_file, save_file
 from torch.nn.parallel import DistributedDataParallel
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
@@ -130,8 +130,6 @@ def init_from(model: torch.nn.Module, arch: str, path: str | Path) -> list[str]:
     shape; the model's parameters the file lacks start at zero, so that an added residual block
     (``x + act(conv(x))``, such as ``GuidedCompletion``'s ``mid`` blocks) starts as the identity
     and the network computes what the file's did. Returns the names started at zero."""
-    from safetensors.torch import load_file
-
     from .weights import read_metadata
 
     meta = read_metadata(path)
