@@ -168,6 +168,45 @@ def test_guided_sr_pairs_point_sample_the_corner_grid_when_asked(tiny_dataset, m
         TrainConfig(task="sr", arch="sr_fast", corner_point=0.5).resolved()
 
 
+def test_guided_sr_pairs_and_validation_on_one_grid(tiny_dataset):
+    """A network for one pixel grid: every training sample and every validation frame on it,
+    the rest of each sample (frame, crop, scale) as in the mix."""
+    import rgbd_repair.data as data
+    from rgbd_repair.training import _GuidedValidator
+
+    by_source, val = data.guided_sr_frames(tiny_dataset)
+    stores = {s: data.FrameStore(fs) for s, fs in by_source.items()}
+    kw = dict(scales=(2, 4), scale_weights=(0.5, 0.5))  # the tiny frames hold no x8 crop
+    mixed = [data.GuidedSRPairs(stores, crop=16, seed=2, **kw).sample(n) for n in range(12)]
+    corner = [data.GuidedSRPairs(stores, crop=16, seed=2, grid="corner", **kw).sample(n) for n in range(12)]
+    assert all(torch.equal(a["target"], b["target"]) for a, b in zip(mixed, corner))
+    # point-sampled corner grid: the nearest up-sampled channel holds the reference itself at
+    # every s-th pixel (s in 2, 4: every 4th pixel is on both lattices), whatever the frame
+    point = [data.GuidedSRPairs(stores, crop=16, seed=2, grid="corner", corner_point=1.0, **kw).sample(n) for n in range(12)]
+    for b in point:
+        near = (b["x"][4] * 0.1 + 1.0) * b["mu"][0]
+        ref = b["target"][0]
+        on = ref[::4, ::4] > 0
+        assert on.any() and torch.allclose(near[::4, ::4][on], ref[::4, ::4][on], rtol=1e-4)
+    with pytest.raises(RgbdError, match="grid must be both, center or corner"):
+        data.GuidedSRPairs(stores, crop=16, grid="edge")
+    def nearest_is_reference(v):  # (on the corner grid, every 4th pixel of the reference)
+        out = []
+        for _, x, mu, ref, _ in v.items:
+            near = ((x[0, 4] * 0.1 + 1.0) * mu[0, 0]).numpy()[::4, ::4]
+            on = ref[::4, ::4] > 0
+            out.append(bool(np.allclose(near[on], ref[::4, ::4][on], rtol=1e-4)))
+        return out
+
+    assert all(nearest_is_reference(_GuidedValidator(val, 4, "corner")))
+    assert not any(nearest_is_reference(_GuidedValidator(val, 4, "center")))
+    assert nearest_is_reference(_GuidedValidator(val, 4)) == [i % 2 == 1 for i in range(len(val))]
+    with pytest.raises(RgbdError, match="sr_grid is for sr_guided"):
+        TrainConfig(task="sr", arch="sr_fast", sr_grid="corner").resolved()
+    with pytest.raises(RgbdError, match="sr_grid must be"):
+        TrainConfig(task="sr", arch="sr_guided", sr_grid="middle").resolved()
+
+
 def test_init_from_a_smaller_network_starts_where_the_file_left_off(tmp_path):
     """Warm start with added residual blocks: the new ones start at zero, so the bigger network
     computes exactly what the file's did; a file of another shape or architecture is refused."""
@@ -191,3 +230,25 @@ def test_init_from_a_smaller_network_starts_where_the_file_left_off(tmp_path):
         init_from(build_model("completion_guided", widths=[8, 8, 8, 8, 16], mid_blocks=1), "completion_guided", path)
     with pytest.raises(RgbdError, match="not sr_guided"):
         init_from(build_model("sr_guided"), "sr_guided", path)
+
+
+def test_masked_loss_is_the_per_sample_rmse_of_the_evaluation():
+    from rgbd_repair.training import masked_loss
+
+    g = torch.Generator().manual_seed(3)
+    diff = torch.randn(3, 1, 9, 7, generator=g, dtype=torch.float64)
+    w = (torch.rand(3, 1, 9, 7, generator=g) < 0.4).double()
+    w[2] = 0  # a sample without scored pixels counts for nothing
+    ref = np.mean([np.sqrt(np.mean(diff[i][w[i] > 0].numpy() ** 2)) for i in range(2)])
+    assert abs(masked_loss(diff, w, "rmse").item() - ref) < 1e-6
+    sel = diff[w > 0]
+    assert abs(masked_loss(diff, w, "l1").item() - sel.abs().mean().item()) < 1e-12
+    assert abs(masked_loss(diff, w, "l2").item() - (sel**2).mean().item()) < 1e-12
+    d = diff.clone().requires_grad_()
+    masked_loss(d, w, "rmse").backward()
+    assert torch.isfinite(d.grad).all() and (d.grad[w == 0] == 0).all()
+    assert masked_loss(torch.zeros_like(diff), torch.zeros_like(w), "rmse").item() == 0.0
+    with pytest.raises(RgbdError, match="loss_norm rmse is for"):
+        TrainConfig(task="completion", arch="completion", loss_norm="rmse").resolved()
+    with pytest.raises(RgbdError, match="unknown loss_norm"):
+        TrainConfig(task="completion", loss_norm="huber").resolved()

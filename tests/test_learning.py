@@ -10,7 +10,7 @@ from rgbd_repair.baselines import initial_fill, sr_base
 from rgbd_repair.models import CompletionNet, FastGuidedSR, GuidedSR, SuperResolutionNet, guided_inputs, to_rgbd
 from rgbd_repair.sampling import downsample
 from rgbd_repair.synthetic import demo_frame
-from rgbd_repair.training import completion_loss, sr_loss
+from rgbd_repair.training import completion_loss, masked_loss, sr_loss
 
 pytestmark = pytest.mark.slow
 
@@ -77,7 +77,8 @@ def test_guided_sr_overfits_one_batch():
     assert _fall(net, lambda: (net(x, mu) - ref).abs().mean(), 300) > 10
 
 
-def test_guided_completion_overfits_one_batch():
+@pytest.mark.parametrize("norm", ["l1", "rmse"])
+def test_guided_completion_overfits_one_batch(norm):
     from rgbd_repair.models import GuidedCompletion
 
     f, rgb, ref = _frame(64, 48)
@@ -86,5 +87,5 @@ def test_guided_completion_overfits_one_batch():
     hidden = mask == 0
     torch.manual_seed(0)
     net = GuidedCompletion()
-    # the training loss: absolute error in metres on the hidden pixels
-    assert _fall(net, lambda: (net(ref * mask, mask, rgb, base) - ref)[hidden].abs().mean(), 300) > 10
+    # the training loss: absolute error (or the RMSE) in metres on the hidden pixels
+    assert _fall(net, lambda: masked_loss(net(ref * mask, mask, rgb, base) - ref, hidden.float(), norm), 300) > 10

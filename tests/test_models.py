@@ -280,3 +280,33 @@ def test_flip_average_runs_the_mirrored_frame_and_keeps_measured_pixels(random_w
     assert np.allclose(out.depth, np.maximum(avg, floor), atol=1e-6)
     kept = rep.complete(rgb, depth)
     assert np.array_equal(kept.depth[m], depth[m]) and (kept.depth > 0).all()
+
+
+def test_a_corner_grid_network_serves_corner_input_only(tmp_path, small_frame):
+    """A weight folder with a GuidedSR for both grids and one trained on the corner grid only
+    (``sr_grid`` ``corner`` in its config): corner-grid input goes to the second, center-grid
+    input to the first, at every scale; module names parse back to (scale, grid)."""
+    from rgbd_repair.models import build_model
+    from rgbd_repair.training import TrainConfig, save_weights
+    from rgbd_repair.weights import load_module, parse_sr_key, sr_key
+
+    assert parse_sr_key(sr_key(4)) == (4, "center") and parse_sr_key(sr_key(2, "corner")) == (2, "corner")
+    assert parse_sr_key("completion") is None and parse_sr_key("sr_x4_edge") is None
+    for name, grid, seed in (("both", "both", 0), ("corner", "corner", 1)):
+        torch.manual_seed(seed)
+        net = build_model("sr_guided", widths=[8, 8, 8], mid_blocks=1)
+        torch.nn.init.normal_(net.out.weight, std=0.1)  # not the bicubic start: the two differ
+        save_weights(net, tmp_path / f"{name}.safetensors",
+                     TrainConfig(task="sr", arch="sr_guided", sr_grid=grid, model=net.config), 0, {})
+    rep = Repairer.from_pretrained(tmp_path)
+    assert rep.scales == [2, 4, 8] and rep.modules["sr_x4_corner"] is not rep.modules["sr_x4"]
+    lr = small_frame.depth_raw[::4, ::4].copy()
+    lr[lr == 0] = 1.0
+    alone = {g: Repairer(sr={4: load_module(tmp_path / f"{n}.safetensors")}) for g, n in (("center", "both"), ("corner", "corner"))}
+    for grid in ("center", "corner"):
+        got = rep.upsample(small_frame.rgb, lr, 4, grid=grid).depth
+        assert np.array_equal(got, alone[grid].upsample(small_frame.rgb, lr, 4, grid=grid).depth)
+    other = alone["center"].upsample(small_frame.rgb, lr, 4, grid="corner").depth  # the both-grids network
+    assert not np.array_equal(rep.upsample(small_frame.rgb, lr, 4, grid="corner").depth, other)
+    with pytest.raises(RgbdError, match="needs the x4 network for the center grid"):
+        Repairer(sr_corner={4: rep.modules["sr_x4_corner"]})

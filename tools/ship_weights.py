@@ -8,7 +8,8 @@
 Each file's safetensors metadata already holds its architecture and arguments; the registry adds
 sha256, size, the training summary and measured metrics (see rgbd_repair.weights). A file that
 already lies in the package's weights folder (another set's) is referenced, not copied, and a
-file given for several modules (GuidedSR serves sr_x2, sr_x4 and sr_x8) is copied once.
+file given for several modules (GuidedSR serves sr_x2, sr_x4 and sr_x8) is copied once;
+``sr_x4_corner`` and the like name a network for corner-grid input (rgbd_repair.weights.sr_key).
 ``--refiner`` and ``--settings`` are the Refiner's and the Repairer's arguments for this set.
 """
 
@@ -46,6 +47,7 @@ def main() -> None:
             dest = copied[Path(src).resolve()]
         else:
             name = meta["arch"] if meta["arch"] in ("sr_guided", "completion_guided") else module
+            name += "_corner" if module.endswith("_corner") else ""  # a network for corner-grid input
             dest = WEIGHTS_DIR / f"{a.name}_{name}.safetensors"
             shutil.copyfile(src, dest)
             copied[Path(src).resolve()] = dest

@@ -226,7 +226,8 @@ class GuidedSRPairs:
     """Training pairs for :class:`rgbd_repair.models.GuidedSR`, drawn from a :class:`FrameStore`.
 
     Each sample draws a source (``GUIDED_SR_SOURCES`` weights), a frame, a scale from
-    ``scales``, a pixel grid (center / corner, half each), a down-sampler (bicubic half the
+    ``scales``, a pixel grid (center / corner, half each; ``grid`` ``center`` or ``corner``
+    trains a network for that grid only), a down-sampler (bicubic half the
     time, else nearest or bilinear; with ``corner_point`` > 0, a corner-grid sample is
     point-sampled, every s-th pixel, with that probability and drawn from the mix otherwise),
     a depth scaling factor in [0.6, 1.6] (so that no sensor's range is special) and a
@@ -240,6 +241,11 @@ class GuidedSRPairs:
     scale_weights: tuple[float, ...] = (0.35, 0.45, 0.2)
     seed: int = 0
     corner_point: float = 0.0
+    grid: str = "both"
+
+    def __post_init__(self) -> None:
+        if self.grid not in ("both", "center", "corner"):
+            raise RgbdError(f"grid must be both, center or corner, got {self.grid!r}")
 
     def sample(self, n: int) -> dict[str, torch.Tensor]:
         rng = np.random.default_rng([self.seed, n])
@@ -247,6 +253,7 @@ class GuidedSRPairs:
         rgb, ref = store.rgb[k], store.depth[k]
         s = int(rng.choice(self.scales, p=np.asarray(self.scale_weights) / sum(self.scale_weights)))
         grid = "center" if rng.random() < 0.5 else "corner"
+        grid = grid if self.grid == "both" else self.grid  # the draw stays, so the rest of the sample does too
         method = "bicubic" if rng.random() < 0.5 else ("nearest" if rng.random() < 0.5 else "bilinear")
         if self.corner_point and grid == "corner":  # its own draw: the rest of the sample stays the same
             method = "nearest" if np.random.default_rng([self.seed, n, 3]).random() < self.corner_point else method

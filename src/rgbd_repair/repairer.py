@@ -23,6 +23,7 @@ from .errors import RgbdError
 from .export import ort_session
 from .models import GuidedSR, Refiner, from_rgbd, guided_inputs, to_rgbd
 from .sampling import check_grid, downsample, regrid, upsample
+from .weights import parse_sr_key, sr_key
 
 __all__ = ["RepairResult", "Repairer"]
 
@@ -161,12 +162,17 @@ class Repairer:
 
     Latency does not depend on content: the Repairer makes PyTorch flush denormal floats to
     zero (``torch.set_flush_denormal``, process-wide) and its onnxruntime sessions treat them as
-    zero; a noisy frame once ran 35 times slower without."""
+    zero; a noisy frame once ran 35 times slower without.
+
+    ``sr`` holds the super-resolution network of each scale; ``sr_corner`` optional networks
+    for corner-grid (every s-th pixel) input of a scale, where the one in ``sr`` then serves
+    the center grid only."""
 
     def __init__(self, completion: nn.Module | None = None, sr: dict[int, nn.Module] | None = None,
                  refiner: nn.Module | None = None, backend: str = "torch", device: str = "cpu",
                  name: str = "custom", completion_scale: int = 1, outliers: str = "keep",
-                 progress: bool = False, flip_average: bool = False) -> None:
+                 progress: bool = False, flip_average: bool = False,
+                 sr_corner: dict[int, nn.Module] | None = None) -> None:
         torch.set_flush_denormal(True)
         if outliers not in ("keep", "drop"):
             raise RgbdError(f"outliers must be 'keep' or 'drop', got {outliers!r}")
@@ -180,7 +186,11 @@ class Repairer:
             raise RgbdError("the onnxruntime backend runs on the CPU here; use backend='torch' for a GPU")
         self.name, self.backend, self.device = name, backend, device
         self.modules = {"completion": completion, "refiner": refiner or Refiner()}
-        self.modules.update({f"sr_x{s}": m for s, m in (sr or {}).items()})
+        self.modules.update({sr_key(s): m for s, m in (sr or {}).items()})
+        for s, m in (sr_corner or {}).items():
+            if sr_key(s) not in self.modules:
+                raise RgbdError(f"a corner-grid network for x{s} needs the x{s} network for the center grid too; pass sr={{{s}: ...}}")
+            self.modules[sr_key(s, "corner")] = m
         self._runners: dict[str, object] = {}
 
     # ------------------------------------------------------------------ construction
@@ -188,7 +198,8 @@ class Repairer:
     def from_pretrained(cls, name_or_path: str | Path = "default", backend: str = "torch", device: str = "cpu",
                         **kwargs) -> "Repairer":
         """Load a shipped weight set by name, a single ``.safetensors`` file, or a folder of them
-        (``completion.safetensors``, ``sr_x4.safetensors`` ...). Nothing is downloaded.
+        (``completion.safetensors``, ``sr_x4.safetensors`` ...; a GuidedSR file trained on the
+        corner grid only, ``sr_grid`` ``corner`` in its config, serves that grid). Nothing is downloaded.
         ``kwargs`` (``outliers``, ``progress``) go to the constructor."""
         from .weights import get_weight_set, load_module, read_metadata
 
@@ -205,7 +216,8 @@ class Repairer:
                 if meta["arch"] in ("completion", "completion_guided"):
                     mods["completion"] = m
                 elif meta["arch"] == "sr_guided":  # one network for every scale
-                    mods.update({f"sr_x{s}": m for s in (2, 4, 8)})
+                    grid = "corner" if meta["config"].get("sr_grid") == "corner" else "center"
+                    mods.update({sr_key(s, grid): m for s in (2, 4, 8)})
                 else:
                     mods[f"sr_x{meta['arch_args'].get('scale', 4)}"] = m
             label = str(p)
@@ -215,13 +227,15 @@ class Repairer:
                 mods[key] = load_module(wf.path, wf.sha256, device=device)
             refiner, settings = Refiner(**ws.refiner), ws.settings
             label = f"{ws.name} v{ws.version}"
-        sr = {int(k[4:]): m for k, m in mods.items() if k.startswith("sr_x")}
+        keys = {k: parse_sr_key(k) for k in mods}
+        sr = {p[0]: mods[k] for k, p in keys.items() if p and p[1] == "center"}
+        corner = {p[0]: mods[k] for k, p in keys.items() if p and p[1] == "corner"}
         return cls(mods.get("completion"), sr, refiner, backend=backend, device=device, name=label,
-                   **{**settings, **kwargs})
+                   sr_corner=corner, **{**settings, **kwargs})
 
     @property
     def scales(self) -> list[int]:
-        return sorted(int(k[4:]) for k, m in self.modules.items() if k.startswith("sr_x") and m is not None)
+        return sorted({p[0] for k, m in self.modules.items() if m is not None and (p := parse_sr_key(k))})
 
     def _runner(self, key: str):
         if key not in self._runners:
@@ -337,7 +351,7 @@ class Repairer:
         up-sampled colour (GuidedSR). A network trained on the corner grid only (``sr``,
         ``sr_fast``) gets center-grid input resampled onto the corner grid first (:func:`regrid`)."""
         s = scale
-        key = f"sr_x{s}"
+        key = sr_key(s, grid) if sr_key(s, grid) in self.modules else sr_key(s)
         runner = self._runner(key)
         guided = isinstance(self.modules[key], GuidedSR)
         h, w = depth_lr.shape

@@ -68,7 +68,8 @@ class TrainConfig:
     w_valid: float = 1.0
     w_invalid: float = 6.0
     w_depth: float = 1.0            # super-resolution: weight of the depth channel in the loss
-    loss_norm: str = "l2"           # "l2" (the SPEC's MSE) or "l1" (robust; see docs/METHOD.md)
+    loss_norm: str = "l2"           # "l2" (the SPEC's MSE), "l1" (robust; see docs/METHOD.md), or "rmse"
+                                    # (guided networks: each sample's RMSE, averaged: the evaluation's measure)
     val_every: int = 500
     val_frames: int = 12
     ckpt_every: int = 100
@@ -80,6 +81,7 @@ class TrainConfig:
     grids: dict = field(default_factory=dict)  # completion_guided: {sampling step: probability}; {}: the pairs' default
     augment: bool = False           # completion_guided: border bands and colour jitter (GuidedCompletionPairs)
     corner_point: float = 0.0       # sr_guided: probability a corner-grid sample is every s-th pixel; 0: the mix (1/4)
+    sr_grid: str = "both"           # sr_guided: the pixel grid trained and validated on: both, center or corner
     init: str = ""                  # a .safetensors file of the same architecture to start from (see init_from)
     model: dict = field(default_factory=dict)
 
@@ -96,8 +98,16 @@ class TrainConfig:
             raise RgbdError(f"augment is for completion_guided, not {c.arch}; remove it")
         if c.corner_point and c.arch != "sr_guided":
             raise RgbdError(f"corner_point is for sr_guided, not {c.arch}; remove it")
+        if c.sr_grid != "both" and c.arch != "sr_guided":
+            raise RgbdError(f"sr_grid is for sr_guided, not {c.arch}; remove it")
+        if c.sr_grid not in ("both", "center", "corner"):
+            raise RgbdError(f"sr_grid must be both, center or corner, got {c.sr_grid!r}")
         if not 0.0 <= c.corner_point <= 1.0:
             raise RgbdError(f"corner_point is a probability, got {c.corner_point}; give 0..1")
+        if c.loss_norm not in ("l1", "l2", "rmse"):
+            raise RgbdError(f"unknown loss_norm {c.loss_norm!r}; use l1, l2 or rmse")
+        if c.loss_norm == "rmse" and c.arch not in ("completion_guided", "sr_guided"):
+            raise RgbdError(f"loss_norm rmse is for completion_guided and sr_guided, not {c.arch}; use l1 or l2")
         if c.batch <= 0:
             c.batch = 4 if c.task == "completion" else 8
         if c.crop <= 0:
@@ -167,6 +177,21 @@ def completion_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor
     return w_valid * lv + w_invalid * lh
 
 
+def masked_loss(diff: torch.Tensor, weight: torch.Tensor, norm: str) -> torch.Tensor:
+    """The error ``diff`` (B,1,H,W) over the pixels where ``weight`` (0/1) is set: the mean
+    absolute (``l1``) or squared (``l2``) error over every such pixel of the batch, or (``rmse``)
+    each sample's root mean squared error averaged over the samples that have such pixels, the
+    per-frame RMSE the evaluation reports (squared error weighs the metres-off pixels as the
+    measure does, and each sample counts once whatever its number of pixels)."""
+    if norm == "rmse":
+        n = weight.sum((1, 2, 3))
+        mse = (diff**2 * weight).sum((1, 2, 3)) / n.clamp_min(1.0)
+        has = n > 0
+        return torch.sqrt(mse[has] + 1e-8).sum() / has.sum().clamp_min(1)  # + 1e-8 m^2: a finite gradient at 0
+    err = diff.abs() if norm == "l1" else diff**2
+    return (err * weight).sum() / weight.sum().clamp_min(1.0)
+
+
 def sr_loss(pred: torch.Tensor, target: torch.Tensor, w_depth: float = 1.0, norm: str = "l2") -> torch.Tensor:
     """Mean error over the RGB-D channels (normalised form), the depth channel weighted by
     ``w_depth``. ``w_depth = 1`` with ``l2`` is the paper's plain MSE."""
@@ -195,21 +220,24 @@ class _GuidedValidator:
     """Validation of :class:`rgbd_repair.models.GuidedSR` on the held-out frames of
     :func:`rgbd_repair.data.guided_sr_frames` (NYU-v2, RGB-D-D, 7-Scenes): x4, even frames on the
     center grid with bicubic down-sampling (the literature's protocol), odd frames on the corner
-    grid with every 4th pixel (ours). RMSE in cm over valid pixels after a 6-pixel crop; the
+    grid with every 4th pixel (ours); with ``grid`` ``center`` or ``corner``, every frame on that
+    grid (a network for one grid). RMSE in cm over valid pixels after a 6-pixel crop; the
     selection key is the mean over sources of our RMSE divided by bicubic up-sampling's."""
 
     key = "ratio_to_bicubic"
+    PROTOCOL = {"center": "bicubic", "corner": "nearest"}  # the down-sampler validated on each grid
 
-    def __init__(self, frames, scale: int = 4) -> None:
+    def __init__(self, frames, scale: int = 4, grid: str = "both") -> None:
         self.items, self.scale = [], scale
         for i, f in enumerate(frames):
             rgb, ref = f.load()
             h, w = min(rgb.shape[0], ref.shape[0]), min(rgb.shape[1], ref.shape[1])
-            grid, method = ("center", "bicubic") if i % 2 == 0 else ("corner", "nearest")
+            g = grid if grid != "both" else ("center" if i % 2 == 0 else "corner")
+            method = self.PROTOCOL[g]
             H, W = (h // scale) * scale, (w // scale) * scale
             rgb, ref = rgb[:H, :W], ref[:H, :W]
-            x, mu, lr = guided_sr_example(rgb, ref, scale, method, grid)
-            bic = upsample(lr, scale, "bicubic", grid)
+            x, mu, lr = guided_sr_example(rgb, ref, scale, method, g)
+            bic = upsample(lr, scale, "bicubic", g)
             self.items.append((f.source, x[None], mu[None], ref, rmse_cm_cropped(bic, ref)))
 
     @torch.no_grad()
@@ -405,8 +433,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
     elif guided:
         by_source, val_frames = guided_sr_frames(cfg.data)
         stores = {s: FrameStore(fs, progress and rank == 0) for s, fs in by_source.items()}
-        pairs = GuidedSRPairs(stores, cfg.crop, seed=cfg.seed, corner_point=cfg.corner_point)
-        validator = _GuidedValidator(val_frames, cfg.scale) if rank == 0 else None
+        pairs = GuidedSRPairs(stores, cfg.crop, seed=cfg.seed, corner_point=cfg.corner_point, grid=cfg.sr_grid)
+        validator = _GuidedValidator(val_frames, cfg.scale, cfg.sr_grid) if rank == 0 else None
     else:
         train_frames, val_frames = training_frames(cfg.data)
         bank = hole_bank(cfg.data) if cfg.task == "completion" else []
@@ -464,12 +492,10 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
             # divided by 10 m as for the paper network, the gradients reaching the 1/16 stage at
             # the start (~1e-9) are below Adam's epsilon and those layers barely move
             diff = ddp(b["depth"], b["mask"], b["rgb"], b["base"]) - b["target"]
-            err = diff.abs() if cfg.loss_norm == "l1" else diff**2
-            loss = (err * b["scored"]).sum() / b["scored"].sum().clamp_min(1.0)
+            loss = masked_loss(diff, b["scored"], cfg.loss_norm)
         elif guided:
             diff = (ddp(b["x"], b["mu"]) - b["target"]) / DEPTH_SCALE_M
-            err = diff.abs() if cfg.loss_norm == "l1" else diff**2
-            loss = (err * b["valid"]).sum() / b["valid"].sum().clamp_min(1.0)
+            loss = masked_loss(diff, b["valid"], cfg.loss_norm)
         elif cfg.task == "completion":
             pred = ddp(b["depth"], b["mask"], b["base"])
             loss = completion_loss(pred, b["target"], b["mask"], cfg.w_valid, cfg.w_invalid, cfg.loss_norm)

@@ -1,7 +1,8 @@
 """Shipped weights: a registry of named, versioned sets, each file a safetensors inside the package.
 
 A *weight set* (``"default"``, later ``"realtime"``) names one file per module: ``completion``
-and ``sr_x<N>`` for each super-resolution scale. Each file's safetensors metadata carries the
+and ``sr_x<N>`` for each super-resolution scale (:func:`sr_key`; ``sr_x<N>_corner``, where
+given, serves every-N-th-pixel input and ``sr_x<N>`` the center grid, else ``sr_x<N>`` both). Each file's safetensors metadata carries the
 architecture and its arguments (config and weights travel together, as in
 segmentation_models_pytorch), so a file also loads on its own by path. The registry
 (``weights/registry.json``) adds what a user needs to choose: the training data, recipe, steps,
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,10 +26,24 @@ from safetensors.torch import load_file
 from .errors import RgbdError
 from .models import build_model
 
-__all__ = ["WEIGHTS_DIR", "WeightFile", "WeightSet", "registry", "get_weight_set", "load_module", "sha256_of"]
+__all__ = ["WEIGHTS_DIR", "WeightFile", "WeightSet", "registry", "get_weight_set", "load_module", "sha256_of",
+           "sr_key", "parse_sr_key"]
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 _REGISTRY = WEIGHTS_DIR / "registry.json"
+_SR_KEY = re.compile(r"sr_x(\d+)(_corner)?")
+
+
+def sr_key(scale: int, grid: str = "center") -> str:
+    """The module name of the super-resolution network for ``scale`` on pixel grid ``grid``:
+    ``sr_x4`` (the center grid, and the corner grid too where a set has no ``sr_x4_corner``)."""
+    return f"sr_x{scale}" + ("_corner" if grid == "corner" else "")
+
+
+def parse_sr_key(key: str) -> tuple[int, str] | None:
+    """``(scale, grid)`` of a super-resolution module name (:func:`sr_key`), None for others."""
+    m = _SR_KEY.fullmatch(key)
+    return (int(m.group(1)), "corner" if m.group(2) else "center") if m else None
 
 
 @dataclass(frozen=True)
@@ -60,7 +76,7 @@ class WeightSet:
 
     @property
     def scales(self) -> list[int]:
-        return sorted(int(k[4:]) for k in self.files if k.startswith("sr_x"))
+        return sorted({p[0] for p in map(parse_sr_key, self.files) if p})
 
 
 def registry() -> dict[str, WeightSet]:
@@ -94,7 +110,8 @@ def sha256_of(path: Path) -> str:
 
 
 def read_metadata(path: str | Path) -> dict:
-    """The architecture (``arch``) and arguments (``arch_args``) stored in a weights file."""
+    """The architecture (``arch``), its arguments (``arch_args``), validation ``metrics`` and
+    training ``config`` stored in a weights file."""
     path = Path(path)
     if not path.is_file():
         raise RgbdError(f"{path}: no such weights file")
@@ -106,7 +123,7 @@ def read_metadata(path: str | Path) -> dict:
     if "arch" not in meta:
         raise RgbdError(f"{path}: safetensors file without 'arch' metadata; save it with rgbd-repair's training")
     return {"arch": meta["arch"], "arch_args": json.loads(meta.get("arch_args", "{}")),
-            "metrics": json.loads(meta.get("metrics", "{}"))}
+            "metrics": json.loads(meta.get("metrics", "{}")), "config": json.loads(meta.get("config", "{}"))}
 
 
 def load_module(path: str | Path, expected_sha256: str | None = None, device: str = "cpu") -> torch.nn.Module:
