@@ -263,3 +263,32 @@ def test_bench_prints_a_table_and_strict_json(random_weights):
     assert all(r["median_ms"] > 0 for r in rows.values()) and rows["refine"]["gflop"] is None
     assert rows["complete"]["gflop"] > 0 and res["peak_gflop_per_s"] > 0 and res["size"] == "64x48"
     assert all(r["peak_extra_mb"] >= 0 for r in rows.values())
+
+
+def test_export_sr_takes_the_network_of_the_grid_asked(tmp_path):
+    """Weights with a network per pixel grid: `export --model sr --lr-grid corner` writes the
+    corner-grid network, the default the center-grid one."""
+    import onnxruntime as ort
+    import torch
+
+    from rgbd_repair.models import build_model, guided_inputs
+    from rgbd_repair.training import TrainConfig, save_weights
+
+    nets = {}
+    (tmp_path / "w").mkdir()
+    for grid, seed in (("both", 0), ("corner", 1)):
+        torch.manual_seed(seed)
+        nets[grid] = build_model("sr_guided", widths=[8, 8, 8], mid_blocks=1).eval()
+        torch.nn.init.normal_(nets[grid].out.weight, std=0.1)
+        save_weights(nets[grid], tmp_path / "w" / f"{grid}.safetensors",
+                     TrainConfig(task="sr", arch="sr_guided", sr_grid=grid, model=nets[grid].config), 0, {})
+    rgb = torch.rand(1, 3, 36, 52) * 255
+    x, mu = guided_inputs(rgb, torch.rand(1, 1, 9, 13) + 1, 4, "corner")
+    for grid, name in (("corner", "corner"), ("center", "both")):
+        out = tmp_path / f"sr_{grid}.onnx"
+        rc, _, err = run("export", "--model", "sr", "--lr-grid", grid, "--out", out, "--weights", tmp_path / "w")
+        assert rc == 0, err
+        sess = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+        got = sess.run(None, dict(zip([i.name for i in sess.get_inputs()], (x.numpy(), mu.numpy()))))[0]
+        with torch.no_grad():
+            assert np.allclose(got, nets[name](x, mu).numpy(), atol=1e-4)

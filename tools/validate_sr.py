@@ -22,13 +22,13 @@ import numpy as np
 import torch
 
 from rgbd_repair.baselines import joint_bilateral_upsample
-from rgbd_repair.data import guided_sr_example, guided_sr_frames
+from rgbd_repair.data import SR_GRID_PROTOCOL, guided_sr_example, guided_sr_frames
 from rgbd_repair.metrics import rmse_cm_cropped
 from rgbd_repair.models import guided_inputs
 from rgbd_repair.sampling import regrid, upsample
 from rgbd_repair.weights import load_module
 
-GRIDS = {"center": "bicubic", "corner": "nearest"}  # grid: how its low resolution is made
+GRIDS = SR_GRID_PROTOCOL  # grid: how its low resolution is made (as in training's validation)
 
 
 def main() -> None:

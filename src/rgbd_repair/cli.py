@@ -428,6 +428,7 @@ def cmd_demo(args) -> int:
 def cmd_export(args) -> int:
     from .export import Cascade, export_onnx
     from .models import GuidedSR
+    from .weights import sr_key
 
     out = Path(args.out)
     if out.suffix.lower() != ".onnx":
@@ -440,8 +441,9 @@ def cmd_export(args) -> int:
             model = rep.modules["completion"]
             kind = getattr(model, "graph_kind", "completion")
         elif args.model == "sr":
-            rep._runner(f"sr_x{args.scale}")  # raises a clear error if that scale is not shipped
-            model = rep.modules[f"sr_x{args.scale}"]
+            rep._runner(sr_key(args.scale))  # raises a clear error if that scale is not shipped
+            # the network that serves --lr-grid input (a set's corner-grid network where it has one)
+            model = rep.modules.get(sr_key(args.scale, args.lr_grid)) or rep.modules[sr_key(args.scale)]
             kind = "sr_guided" if isinstance(model, GuidedSR) else "sr"
         else:
             sr = rep.modules.get(f"sr_x{args.scale}") if args.scale and args.scale > 1 else None
@@ -585,6 +587,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--model", required=True, choices=["completion", "refiner", "sr", "cascade"])
     sp.add_argument("--out", required=True)
     sp.add_argument("--scale", type=int, default=4, help="super-resolution scale for sr / cascade (cascade: 1 = none)")
+    grid_opt(sp)  # --model sr: which pixel grid's network (weights with one network per grid)
     model_opts(sp)
     sp.set_defaults(func=cmd_export)
 

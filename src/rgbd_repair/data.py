@@ -150,6 +150,9 @@ def collate(samples: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
 # ----------------------------------------------------------------------------- guided super-resolution
 
 GUIDED_SR_SOURCES = {"nyuv2": 0.6, "rgbdd": 0.4}  # training sources and how often a sample draws from each
+# how the low resolution of each pixel grid is made for validation: the literature's bicubic
+# down-sampling on the center grid, every s-th pixel on the corner grid
+SR_GRID_PROTOCOL = {"center": "bicubic", "corner": "nearest"}
 GUIDED_SR_VAL = {"nyuv2": VAL_FRAMES, "rgbdd": 25, "7scenes_redkitchen": 40}  # held-out validation frames
 
 

@@ -348,8 +348,10 @@ class Repairer:
         context, discarded), so that memory stays bounded whatever the output size; returns
         (depth metres, uint8 colour, mask of output pixels holding a kept measured value). The
         colour is ``rgb_hr`` where given, else the network's (paper network) or the bicubic
-        up-sampled colour (GuidedSR). A network trained on the corner grid only (``sr``,
-        ``sr_fast``) gets center-grid input resampled onto the corner grid first (:func:`regrid`)."""
+        up-sampled colour (GuidedSR). Corner-grid input goes to the set's corner-grid network
+        where it has one (``sr_x4_corner``, :func:`rgbd_repair.weights.sr_key`). A network
+        trained on the corner grid only (``sr``, ``sr_fast``) gets center-grid input resampled
+        onto the corner grid first (:func:`regrid`)."""
         s = scale
         key = sr_key(s, grid) if sr_key(s, grid) in self.modules else sr_key(s)
         runner = self._runner(key)

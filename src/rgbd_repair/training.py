@@ -35,9 +35,9 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from .baselines import initial_fill, sr_base
-from .data import (CompletionPairs, FrameStore, GuidedCompletionPairs, GuidedSRPairs, SRPairs, collate,
-                   completion_donors, completion_frames, completion_holes, guided_sr_example, guided_sr_frames,
-                   hole_bank, training_frames)
+from .data import (SR_GRID_PROTOCOL, CompletionPairs, FrameStore, GuidedCompletionPairs, GuidedSRPairs, SRPairs,
+                   collate, completion_donors, completion_frames, completion_holes, guided_sr_example,
+                   guided_sr_frames, hole_bank, training_frames)
 from .errors import RgbdError
 from .holes import HoleGenerator
 from .io import read_depth, read_rgb
@@ -225,7 +225,6 @@ class _GuidedValidator:
     selection key is the mean over sources of our RMSE divided by bicubic up-sampling's."""
 
     key = "ratio_to_bicubic"
-    PROTOCOL = {"center": "bicubic", "corner": "nearest"}  # the down-sampler validated on each grid
 
     def __init__(self, frames, scale: int = 4, grid: str = "both") -> None:
         self.items, self.scale = [], scale
@@ -233,7 +232,7 @@ class _GuidedValidator:
             rgb, ref = f.load()
             h, w = min(rgb.shape[0], ref.shape[0]), min(rgb.shape[1], ref.shape[1])
             g = grid if grid != "both" else ("center" if i % 2 == 0 else "corner")
-            method = self.PROTOCOL[g]
+            method = SR_GRID_PROTOCOL[g]
             H, W = (h // scale) * scale, (w // scale) * scale
             rgb, ref = rgb[:H, :W], ref[:H, :W]
             x, mu, lr = guided_sr_example(rgb, ref, scale, method, g)
