@@ -487,7 +487,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         b = {k: v.to(device) for k, v in collate(samples).items()}
         data_s += time.perf_counter() - t_data
         if cfg.arch == "completion_guided":
-            # the error on the hidden, measured pixels in metres (L1 by the config; METHOD 13):
+            # the error on the hidden, measured pixels in metres (loss_norm: L1 in v3-v8, each
+            # sample's RMSE from v9; METHOD 13, 18):
             # divided by 10 m as for the paper network, the gradients reaching the 1/16 stage at
             # the start (~1e-9) are below Adam's epsilon and those layers barely move
             diff = ddp(b["depth"], b["mask"], b["rgb"], b["base"]) - b["target"]
