@@ -20,7 +20,7 @@ import json
 import shutil
 from pathlib import Path
 
-from rgbd_repair.weights import WEIGHTS_DIR, _REGISTRY, read_metadata, sha256_of
+from rgbd_repair.weights import WEIGHTS_DIR, _REGISTRY, parse_sr_key, read_metadata, sha256_of
 
 
 def main() -> None:
@@ -47,7 +47,7 @@ def main() -> None:
             dest = copied[Path(src).resolve()]
         else:
             name = meta["arch"] if meta["arch"] in ("sr_guided", "completion_guided") else module
-            name += "_corner" if module.endswith("_corner") else ""  # a network for corner-grid input
+            name += "_corner" if (parse_sr_key(module) or (0, ""))[1] == "corner" else ""  # corner-grid input
             dest = WEIGHTS_DIR / f"{a.name}_{name}.safetensors"
             shutil.copyfile(src, dest)
             copied[Path(src).resolve()] = dest

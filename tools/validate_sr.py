@@ -28,7 +28,6 @@ from rgbd_repair.models import guided_inputs
 from rgbd_repair.sampling import regrid, upsample
 from rgbd_repair.weights import load_module
 
-GRIDS = SR_GRID_PROTOCOL  # grid: how its low resolution is made (as in training's validation)
 
 
 def main() -> None:
@@ -50,7 +49,7 @@ def main() -> None:
         for s in a.scale:
             h, w = min(rgb.shape[0], ref.shape[0]) // s * s, min(rgb.shape[1], ref.shape[1]) // s * s
             rgb_c, ref_c = rgb[:h, :w], ref[:h, :w]
-            for grid, method in GRIDS.items():
+            for grid, method in SR_GRID_PROTOCOL.items():  # how each grid's low resolution is made
                 x, mu, lr = guided_sr_example(rgb_c, ref_c, s, method, grid)
                 preds = {"bicubic": upsample(lr, s, "bicubic", grid),
                          "joint_bilateral": joint_bilateral_upsample(rgb_c, lr, s, grid)}
@@ -66,13 +65,13 @@ def main() -> None:
                 for name, p in preds.items():
                     scores.setdefault((s, grid, f.source, name), []).append(rmse_cm_cropped(p, ref_c))
     # the methods scored on each grid, in the order they were first scored
-    methods_of = {g: list(dict.fromkeys(k[3] for k in scores if k[1] == g)) for g in GRIDS}
+    methods_of = {g: list(dict.fromkeys(k[3] for k in scores if k[1] == g)) for g in SR_GRID_PROTOCOL}
     sources = sorted({k[2] for k in scores})
     results = {}
     print(f"{len(val)} validation frames; RMSE cm, mean over frames; last columns: mean over sources of the ratio\n")
     for s in a.scale:
-        for grid in GRIDS:
-            print(f"x{s}, {grid} grid ({GRIDS[grid]} down-sampling)\n")
+        for grid, method in SR_GRID_PROTOCOL.items():
+            print(f"x{s}, {grid} grid ({method} down-sampling)\n")
             print("| method | " + " | ".join(sources) + " | / bicubic | / best classical |")
             print("|---|" + "---|" * (len(sources) + 2))
             mean = {(m, src): float(np.mean(scores[(s, grid, src, m)])) for m in methods_of[grid] for src in sources}

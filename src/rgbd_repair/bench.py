@@ -114,6 +114,7 @@ def run_bench(weights: str = "default", size: tuple[int, int] = (640, 480), back
               runs: int = 15, worst_case: bool = False) -> dict:
     from .models import GuidedSR, guided_inputs, to_rgbd
     from .repairer import Repairer
+    from .weights import sr_key
     from .synthetic import demo_frame
 
     w, h = size
@@ -132,7 +133,7 @@ def run_bench(weights: str = "default", size: tuple[int, int] = (640, 480), back
             ("refine", rep.modules["refiner"], (d, rgb), lambda: rep.refine(frame.rgb, frame.depth_raw))]
     for s in rep.scales:
         lr_d = np.ascontiguousarray(frame.depth_true[s // 2 :: s, s // 2 :: s][: h // s, : w // s])
-        module = rep.modules[f"sr_x{s}"]
+        module = rep.modules[sr_key(s)]
         if isinstance(module, GuidedSR):
             inputs = guided_inputs(rgb[..., : (h // s) * s, : (w // s) * s], torch.from_numpy(lr_d)[None, None], s)
         else:

@@ -441,14 +441,14 @@ def cmd_export(args) -> int:
             model = rep.modules["completion"]
             kind = getattr(model, "graph_kind", "completion")
         elif args.model == "sr":
-            rep._runner(sr_key(args.scale))  # raises a clear error if that scale is not shipped
-            # the network that serves --lr-grid input (a set's corner-grid network where it has one)
-            model = rep.modules.get(sr_key(args.scale, args.lr_grid)) or rep.modules[sr_key(args.scale)]
+            key = rep.sr_module_key(args.scale, args.lr_grid)  # the network that serves --lr-grid input
+            rep._runner(key)  # raises a clear error if that scale is not shipped
+            model = rep.modules[key]
             kind = "sr_guided" if isinstance(model, GuidedSR) else "sr"
         else:
-            sr = rep.modules.get(f"sr_x{args.scale}") if args.scale and args.scale > 1 else None
+            sr = rep.modules.get(sr_key(args.scale)) if args.scale and args.scale > 1 else None
             if args.scale and args.scale > 1 and sr is None:
-                rep._runner(f"sr_x{args.scale}")
+                rep._runner(sr_key(args.scale))
             if isinstance(sr, GuidedSR):
                 raise RgbdError(f"weights {args.weights} super-resolve with GuidedSR, whose inputs are built on the "
                                 "pixel grid outside the graph; export the cascade with --scale 1 and the "

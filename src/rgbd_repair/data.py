@@ -153,6 +153,7 @@ GUIDED_SR_SOURCES = {"nyuv2": 0.6, "rgbdd": 0.4}  # training sources and how oft
 # how the low resolution of each pixel grid is made for validation: the literature's bicubic
 # down-sampling on the center grid, every s-th pixel on the corner grid
 SR_GRID_PROTOCOL = {"center": "bicubic", "corner": "nearest"}
+SR_TRAIN_GRIDS = ("both", *SR_GRID_PROTOCOL)  # what a GuidedSR can be trained (and validated) on
 GUIDED_SR_VAL = {"nyuv2": VAL_FRAMES, "rgbdd": 25, "7scenes_redkitchen": 40}  # held-out validation frames
 
 
@@ -247,7 +248,7 @@ class GuidedSRPairs:
     grid: str = "both"
 
     def __post_init__(self) -> None:
-        if self.grid not in ("both", "center", "corner"):
+        if self.grid not in SR_TRAIN_GRIDS:
             raise RgbdError(f"grid must be both, center or corner, got {self.grid!r}")
 
     def sample(self, n: int) -> dict[str, torch.Tensor]:

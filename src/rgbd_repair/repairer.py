@@ -219,7 +219,7 @@ class Repairer:
                     grid = "corner" if meta["config"].get("sr_grid") == "corner" else "center"
                     mods.update({sr_key(s, grid): m for s in (2, 4, 8)})
                 else:
-                    mods[f"sr_x{meta['arch_args'].get('scale', 4)}"] = m
+                    mods[sr_key(meta["arch_args"].get("scale", 4))] = m
             label = str(p)
         else:
             ws = get_weight_set(str(name_or_path))
@@ -236,6 +236,12 @@ class Repairer:
     @property
     def scales(self) -> list[int]:
         return sorted({p[0] for k, m in self.modules.items() if m is not None and (p := parse_sr_key(k))})
+
+    def sr_module_key(self, scale: int, grid: str = "center") -> str:
+        """The name of the module that super-resolves ``grid`` input at ``scale``: the set's
+        corner-grid network (``sr_x4_corner``) where it has one, else ``sr_x4``."""
+        key = sr_key(scale, grid)
+        return key if key in self.modules else sr_key(scale)
 
     def _runner(self, key: str):
         if key not in self._runners:
@@ -353,7 +359,7 @@ class Repairer:
         trained on the corner grid only (``sr``, ``sr_fast``) gets center-grid input resampled
         onto the corner grid first (:func:`regrid`)."""
         s = scale
-        key = sr_key(s, grid) if sr_key(s, grid) in self.modules else sr_key(s)
+        key = self.sr_module_key(s, grid)
         runner = self._runner(key)
         guided = isinstance(self.modules[key], GuidedSR)
         h, w = depth_lr.shape

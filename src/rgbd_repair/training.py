@@ -35,7 +35,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from .baselines import initial_fill, sr_base
-from .data import (SR_GRID_PROTOCOL, CompletionPairs, FrameStore, GuidedCompletionPairs, GuidedSRPairs, SRPairs,
+from .data import (SR_GRID_PROTOCOL, SR_TRAIN_GRIDS, CompletionPairs, FrameStore, GuidedCompletionPairs, GuidedSRPairs, SRPairs,
                    collate, completion_donors, completion_frames, completion_holes, guided_sr_example,
                    guided_sr_frames, hole_bank, training_frames)
 from .errors import RgbdError
@@ -100,7 +100,7 @@ class TrainConfig:
             raise RgbdError(f"corner_point is for sr_guided, not {c.arch}; remove it")
         if c.sr_grid != "both" and c.arch != "sr_guided":
             raise RgbdError(f"sr_grid is for sr_guided, not {c.arch}; remove it")
-        if c.sr_grid not in ("both", "center", "corner"):
+        if c.sr_grid not in SR_TRAIN_GRIDS:
             raise RgbdError(f"sr_grid must be both, center or corner, got {c.sr_grid!r}")
         if not 0.0 <= c.corner_point <= 1.0:
             raise RgbdError(f"corner_point is a probability, got {c.corner_point}; give 0..1")
