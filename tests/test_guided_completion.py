@@ -100,7 +100,8 @@ def test_repairer_keeps_measured_pixels_and_backends_agree(guided_completion_wei
     depth.flat[0] = 1.5
     outs = []
     for backend in ("torch", "onnxruntime"):
-        rep = Repairer.from_pretrained(guided_completion_weights, backend=backend, completion_scale=completion_scale)
+        rep = Repairer.from_pretrained(guided_completion_weights, backend=backend, completion_scale=completion_scale,
+                                       completion_reference=None)  # the coarse grid even on these small frames
         out = rep.complete(rgb, depth)
         m = depth > 0
         assert out.depth.shape == depth.shape and np.isfinite(out.depth).all() and (out.depth > 0).all()

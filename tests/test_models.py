@@ -9,6 +9,7 @@ from rgbd_repair.baselines import initial_fill
 from rgbd_repair.export import Cascade, export_onnx
 from rgbd_repair.models import CompletionNet, GuidedSR, Refiner, SuperResolutionNet, count_parameters, to_rgbd
 from rgbd_repair.sampling import upsample_torch
+from rgbd_repair.repairer import completion_step
 
 
 def test_parameter_counts_beside_the_spec_tables():
@@ -185,7 +186,7 @@ def test_completion_on_a_coarser_grid_keeps_measured_pixels(random_weights, smal
     depth.flat[0] = 1.5  # at least one measured pixel
     full = Repairer.from_pretrained(random_weights)
     coarse = Repairer.from_pretrained(random_weights)
-    coarse.completion_scale = 4
+    coarse.completion_scale, coarse.completion_reference = 4, None  # every 4th pixel even of a small frame
     for rep in (full, coarse):
         out = rep.repair(rgb, depth)
         m = depth > 0
@@ -195,20 +196,27 @@ def test_completion_on_a_coarser_grid_keeps_measured_pixels(random_weights, smal
         Repairer(completion_scale=3)
 
 
-def test_upsampling_completes_low_resolution_holes_on_the_output_size_grid(random_weights, small_frame, monkeypatch):
+@pytest.mark.parametrize("shape, scale, step", [
+    ((480, 640), 4, 4), ((1080, 1920), 4, 4), ((384, 512), 4, 4), ((300, 400), 4, 2), ((240, 320), 4, 2),
+    ((120, 160), 4, 1), ((1, 1), 4, 1), ((240, 320), 2, 1), ((480, 640), 2, 2), ((240, 320), 1, 1)])
+def test_completion_step_keeps_the_grid_density_of_a_640x480_frame(shape, scale, step):
+    assert completion_step(shape, scale) == step
+    assert completion_step(shape, scale, None) == scale
+
+
+def test_small_frames_and_low_resolution_input_are_completed_on_a_finer_grid(random_weights, small_frame, monkeypatch):
+    """``completion_scale`` 4 on a 96x72 frame (and on its x4 input for upsampling) completes
+    every pixel: bit-identical to ``completion_scale`` 1; ``completion_reference=None`` keeps
+    every 4th pixel."""
     lr = small_frame.depth_raw[::4, ::4].copy()
     lr[2:6, 3:9] = 0  # holes in the low-resolution input
-    rep = Repairer.from_pretrained(random_weights)
-    rep.completion_scale = 4
-    steps = []
-    real = rep._complete
-    monkeypatch.setattr(rep, "_complete", lambda d, k, c, step=None: steps.append(step) or real(d, k, c, step))
-    out = rep.upsample(small_frame.rgb, lr, 4, grid="corner")
-    assert steps == [1]  # every 4th pixel of the output = every pixel of the x4 input
-    ref = Repairer.from_pretrained(random_weights).upsample(small_frame.rgb, lr, 4, grid="corner")
-    assert np.array_equal(out.depth, ref.depth)
-    rep.complete(small_frame.rgb, small_frame.depth_raw)
-    assert steps[-1] is None  # a full-size frame: completion_scale itself
+    full = Repairer.from_pretrained(random_weights)
+    coarse = Repairer.from_pretrained(random_weights, completion_scale=4)
+    forced = Repairer.from_pretrained(random_weights, completion_scale=4, completion_reference=None)
+    a, b, c = (r.repair(small_frame.rgb, small_frame.depth_raw).depth for r in (full, coarse, forced))
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    up = [r.upsample(small_frame.rgb, lr, 4, grid="corner").depth for r in (full, coarse)]
+    assert np.array_equal(up[0], up[1])
 
 
 @pytest.mark.parametrize("completion_scale", [1, 4])
@@ -220,7 +228,7 @@ def test_determinism_bit_identical_runs_and_backends_within_tolerance(completion
 
     def load(backend="torch"):
         rep = Repairer.from_pretrained(random_weights, backend=backend)
-        rep.completion_scale = completion_scale
+        rep.completion_scale, rep.completion_reference = completion_scale, None
         return rep
 
     rep = load()

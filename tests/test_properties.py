@@ -88,6 +88,7 @@ def test_cascade_preserves_measured_pixels(random_weights, shape, p, seed, compl
     rgb = rng.integers(0, 256, (*shape, 3)).astype(np.uint8)
     rep = _cached(random_weights)
     rep.completion_scale = completion_scale  # full resolution, and the realtime weights' coarse grid
+    rep.completion_reference = None  # that grid even on these small frames
     out = rep.repair(rgb, depth)
     m = depth > 0
     assert np.array_equal(out.depth[m], depth[m]) and np.isfinite(out.depth).all() and (out.depth > 0).all()

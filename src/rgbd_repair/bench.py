@@ -113,7 +113,7 @@ def worst_case_frames(w: int, h: int, seed: int = 0) -> dict[str, tuple[np.ndarr
 def run_bench(weights: str = "default", size: tuple[int, int] = (640, 480), backend: str = "torch",
               runs: int = 15, worst_case: bool = False) -> dict:
     from .models import GuidedSR, guided_inputs, to_rgbd
-    from .repairer import Repairer
+    from .repairer import Repairer, completion_step
     from .weights import sr_key
     from .synthetic import demo_frame
 
@@ -124,7 +124,7 @@ def run_bench(weights: str = "default", size: tuple[int, int] = (640, 480), back
     rows = []
     d = torch.from_numpy(frame.depth_raw)[None, None]
     rgb = torch.from_numpy(frame.rgb.astype(np.float32)).permute(2, 0, 1)[None]
-    cs = rep.completion_scale  # the network's arithmetic is counted on the grid it runs on
+    cs = completion_step((h, w), rep.completion_scale, rep.completion_reference)  # the grid it runs on
     dc = d[..., ::cs, ::cs].contiguous()
     mc = (dc > 0).float()
     colour = (rgb[..., ::cs, ::cs].contiguous(),) if rep.modules["completion"].takes_rgb else ()

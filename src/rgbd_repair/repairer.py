@@ -135,6 +135,26 @@ def drop_outliers(depth: np.ndarray, max_size: int | None = None, max_jump: floa
     return valid & (cleaned == 0)
 
 
+COMPLETION_REFERENCE = (480, 640)
+
+
+def completion_step(shape: tuple[int, int], completion_scale: int,
+                    reference: tuple[int, int] | None = COMPLETION_REFERENCE) -> int:
+    """The pixel step a frame of ``shape`` (h, w) is completed on: ``completion_scale`` for a
+    frame of ``reference``'s size or larger; for a smaller one, half the step for each halving
+    of its side (the geometric mean of both sides, the halvings rounded), at least 1, so that a
+    320x240 frame keeps the grid density of a 640x480 one (``realtime``: every 2nd pixel, not
+    an 80x60 grid of every 4th) and never costs more than it. ``reference`` None:
+    ``completion_scale`` whatever the size."""
+    if reference is None:
+        return completion_scale
+    ratio = (shape[0] * shape[1]) / float(reference[0] * reference[1])
+    if ratio >= 1.0:
+        return completion_scale
+    halvings = int(round(-0.5 * np.log2(max(ratio, 1e-12))))
+    return max(1, completion_scale >> halvings)
+
+
 def _nchw(a: np.ndarray) -> np.ndarray:
     """(1, C, H, W) float32, one copy at most (the runners only read their inputs)."""
     if a.ndim == 2:
@@ -148,7 +168,9 @@ class Repairer:
     ``completion_scale`` s > 1 (the ``realtime`` weights use 4) runs the completion network on
     every s-th pixel of each axis (the sampling grid of :mod:`rgbd_repair.sampling`) with its
     initial fill computed there too, and interpolates the estimate bilinearly back to full size:
-    s*s times less arithmetic. Measured pixels are still kept at full resolution, and the
+    s*s times less arithmetic. s is the step for a frame of ``completion_reference``'s size
+    (640x480) or larger; a smaller frame is completed on a finer grid (:func:`completion_step`:
+    every 2nd pixel of a 320x240 frame at s = 4), ``completion_reference=None`` keeps s. Measured pixels are still kept at full resolution, and the
     refiner then restores colour edges in the filled regions. ``flip_average=True`` also runs
     the completion network on the left-right mirrored frame and averages the two estimates
     (twice the network's time). A weight set's registry entry carries these settings and the
@@ -172,7 +194,8 @@ class Repairer:
                  refiner: nn.Module | None = None, backend: str = "torch", device: str = "cpu",
                  name: str = "custom", completion_scale: int = 1, outliers: str = "keep",
                  progress: bool = False, flip_average: bool = False,
-                 sr_corner: dict[int, nn.Module] | None = None) -> None:
+                 sr_corner: dict[int, nn.Module] | None = None,
+                 completion_reference: tuple[int, int] | None = COMPLETION_REFERENCE) -> None:
         torch.set_flush_denormal(True)
         if outliers not in ("keep", "drop"):
             raise RgbdError(f"outliers must be 'keep' or 'drop', got {outliers!r}")
@@ -182,6 +205,7 @@ class Repairer:
         if completion_scale not in (1, 2, 4, 8):
             raise RgbdError(f"completion_scale must be 1, 2, 4 or 8, got {completion_scale}")
         self.completion_scale, self.flip_average = completion_scale, bool(flip_average)
+        self.completion_reference = completion_reference
         if backend == "onnxruntime" and device != "cpu":
             raise RgbdError("the onnxruntime backend runs on the CPU here; use backend='torch' for a GPU")
         self.name, self.backend, self.device = name, backend, device
@@ -262,15 +286,14 @@ class Repairer:
         return self._runners[key]
 
     # ------------------------------------------------------------------ stages
-    def _complete(self, depth: np.ndarray, keep_measured: bool, rgb: np.ndarray,
-                  step: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Completion on every ``step``-th pixel (default ``completion_scale``); ``rgb`` at the depth's size."""
+    def _complete(self, depth: np.ndarray, keep_measured: bool, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Completion on the frame's grid (:func:`completion_step`); ``rgb`` at the depth's size."""
         if self.outliers == "drop":
             depth = np.where(drop_outliers(depth), 0, depth).astype(np.float32)
         mask = depth > 0
         if mask.all():
             return depth.copy(), np.zeros_like(mask)
-        s = self.completion_scale if step is None else step
+        s = completion_step(depth.shape, self.completion_scale, self.completion_reference)
         if s > 1 and not (depth[::s, ::s] > 0).any():
             s = 1  # the coarse grid holds no measured pixel: complete at full resolution
         grid = depth[::s, ::s]
@@ -327,9 +350,9 @@ class Repairer:
         ``keep_measured`` on the corner grid every measured pixel ``(i, j)`` appears unchanged at
         ``(i*scale, j*scale)``; on the center grid a low-resolution pixel is the average of a
         block, not one output pixel, so nothing is put back. The holes of ``depth_lr`` are
-        completed on every ``completion_scale // scale``-th pixel (at least every pixel): the grid
-        a frame of the output's size would be completed on (``realtime``'s every 4th pixel of a
-        160x120 input would leave a 40x30 grid; Middlebury x4 lost 6 % of its RMSE to it)."""
+        completed on the grid of its own size (:func:`completion_step`: every pixel of a 160x120
+        input, where ``realtime``'s every 4th pixel would leave a 40x30 grid; Middlebury x4 lost
+        6 % of its RMSE to that)."""
         check_grid(grid)
         _check_frame(rgb_hr, depth_lr, "depth_lr")
         h, w = depth_lr.shape
@@ -341,8 +364,8 @@ class Repairer:
         rgb_lr = downsample(rgb_hr, scale, "nearest", grid=grid)
         measured = depth_lr > 0
         filled_lr = np.zeros_like(measured)
-        if not measured.all():  # on the grid the output-size frame would be completed on
-            depth_lr, filled_lr = self._complete(depth_lr, True, rgb_lr, max(1, self.completion_scale // scale))
+        if not measured.all():
+            depth_lr, filled_lr = self._complete(depth_lr, True, rgb_lr)
         t1 = time.perf_counter()
         depth, rgb_out, kept = self._sr(rgb_lr, depth_lr, scale, rgb_hr, measured if keep_measured else None, grid)
         return RepairResult(depth, rgb_out, _filled_hr(filled_lr, scale, grid), scale,
