@@ -6,14 +6,14 @@ import onnxruntime as ort
 import pytest
 import torch
 
-from rgbd_repair import Repairer
+from rgbd_repair import Repairer, RgbdError
 from rgbd_repair.baselines import initial_fill
 from rgbd_repair.data import (FrameStore, GuidedCompletionPairs, border_band_holes, completion_frames, completion_holes,
                               photometric_jitter)
 from rgbd_repair.export import Cascade, export_onnx
 from rgbd_repair.holes import HoleGenerator
 from rgbd_repair.models import GuidedCompletion, Refiner, push_pull_fill
-from rgbd_repair.training import TrainConfig, save_weights
+from rgbd_repair.training import CompletionValidator, TrainConfig, save_weights
 
 from .conftest import shared_data_or_skip
 
@@ -143,6 +143,25 @@ def test_training_pairs_are_deterministic_and_score_only_measured_hidden_pixels(
         scored = a["scored"] > 0
         assert (a["target"][scored] > 0).all() and (a["mask"][scored] == 0).all()
         assert a["rgb"].min() >= 0 and a["rgb"].max() <= 255
+
+
+def test_validation_on_a_coarse_grid_scores_the_network_as_the_repairer_runs_it(tiny_dataset):
+    train, val = completion_frames(tiny_dataset)
+    stores = {s: FrameStore(fs) for s, fs in train.items()}
+    donors = [d <= 0 for st in stores.values() for d in st.depth if (d <= 0).any()]
+    torch.manual_seed(0)
+    net = GuidedCompletion(widths=(8, 16, 16, 16, 16), mid_blocks=1)
+    full, coarse = (CompletionValidator(val, donors, completion_scale=s) for s in (1, 4))
+    a, b = full(net, "cpu"), coarse(net, "cpu")
+    assert net.training and a[CompletionValidator.key] != b[CompletionValidator.key]
+    rep = Repairer(net, completion_scale=4, completion_reference=None)
+    manual = coarse.score(lambda d, m, rgb, base: rep.complete(
+        rgb[0].permute(1, 2, 0).numpy().astype(np.uint8), d[0, 0].numpy()).depth)
+    assert manual == b
+    with pytest.raises(RgbdError, match="val_completion_scale is for completion_guided"):
+        TrainConfig(task="sr", arch="sr_guided", val_completion_scale=4).resolved()
+    with pytest.raises(RgbdError, match="must be 1, 2, 4 or 8"):
+        TrainConfig(task="completion", arch="completion_guided", val_completion_scale=3).resolved()
 
 
 def test_augmented_pairs_differ_only_in_what_augmentation_touches(tiny_dataset):

@@ -82,6 +82,7 @@ class TrainConfig:
     augment: bool = False           # completion_guided: border bands and colour jitter (GuidedCompletionPairs)
     corner_point: float = 0.0       # sr_guided: probability a corner-grid sample is every s-th pixel; 0: the mix (1/4)
     sr_grid: str = "both"           # sr_guided: the pixel grid trained and validated on: both, center or corner
+    val_completion_scale: int = 1   # completion_guided: validate through the Repairer on every n-th pixel (realtime: 4)
     init: str = ""                  # a .safetensors file of the same architecture to start from (see init_from)
     model: dict = field(default_factory=dict)
 
@@ -100,6 +101,10 @@ class TrainConfig:
             raise RgbdError(f"corner_point is for sr_guided, not {c.arch}; remove it")
         if c.sr_grid != "both" and c.arch != "sr_guided":
             raise RgbdError(f"sr_grid is for sr_guided, not {c.arch}; remove it")
+        if c.val_completion_scale != 1 and c.arch != "completion_guided":
+            raise RgbdError(f"val_completion_scale is for completion_guided, not {c.arch}; remove it")
+        if c.val_completion_scale not in (1, 2, 4, 8):
+            raise RgbdError(f"val_completion_scale must be 1, 2, 4 or 8, got {c.val_completion_scale}")
         if c.sr_grid not in SR_TRAIN_GRIDS:
             raise RgbdError(f"sr_grid must be both, center or corner, got {c.sr_grid!r}")
         if not 0.0 <= c.corner_point <= 1.0:
@@ -256,11 +261,15 @@ class CompletionValidator:
     fixed holes (seed 1) by the evaluation protocol (:func:`rgbd_repair.data.completion_holes`;
     frames without holes borrow a training sensor frame's hole map). Per source the mean
     per-frame RMSE on the hidden pixels, and OpenCV Telea's (the best fast classical fill); the
-    selection key is the mean over sources of our RMSE divided by Telea's."""
+    selection key is the mean over sources of our RMSE divided by Telea's. ``completion_scale``
+    > 1 scores the network as the Repairer runs it on every n-th pixel (``Repairer.complete``:
+    the grid, its bilinear interpolation back, the depth floor), where a network meant for that
+    grid is chosen."""
 
     key = "ratio_to_telea"
 
-    def __init__(self, frames, donors, seed: int = 1) -> None:
+    def __init__(self, frames, donors, seed: int = 1, completion_scale: int = 1) -> None:
+        self.completion_scale = completion_scale
         self.items = []
         for i, f in enumerate(frames):
             rgb, ref = f.load()
@@ -274,8 +283,16 @@ class CompletionValidator:
     @torch.no_grad()
     def __call__(self, model, device) -> dict[str, float]:
         model.eval()
-        res = self.score(lambda d, m, rgb, b: model(d.to(device), m.to(device), rgb.to(device), b.to(device))[0, 0]
-                         .cpu().numpy())
+        if self.completion_scale > 1:
+            from .repairer import Repairer
+
+            rep = Repairer(model, device=str(device), completion_scale=self.completion_scale,
+                           completion_reference=None)  # that grid whatever the frame's size
+            res = self.score(lambda d, m, rgb, b: rep.complete(
+                rgb[0].permute(1, 2, 0).numpy().round().astype(np.uint8), d[0, 0].numpy()).depth)
+        else:
+            res = self.score(lambda d, m, rgb, b: model(d.to(device), m.to(device), rgb.to(device), b.to(device))[0, 0]
+                             .cpu().numpy())
         model.train()
         return res
 
@@ -428,7 +445,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         grids = {"grids": cfg.grids} if cfg.grids else {}  # else the pairs' default
         pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, cfg.crop, seed=cfg.seed,
                                       augment=cfg.augment, **grids)
-        validator = CompletionValidator(val_frames, donors) if rank == 0 else None
+        validator = CompletionValidator(val_frames, donors, completion_scale=cfg.val_completion_scale) if rank == 0 else None
     elif guided:
         by_source, val_frames = guided_sr_frames(cfg.data)
         stores = {s: FrameStore(fs, progress and rank == 0) for s, fs in by_source.items()}
