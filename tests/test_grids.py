@@ -104,6 +104,39 @@ def test_tiles_give_the_same_output_as_one_pass(guided_weights, small_frame, mon
     np.testing.assert_allclose(tiled, whole, atol=1e-5)
 
 
+@pytest.mark.parametrize("scale, lr_width", [(2, 47), (4, 24)])
+def test_mirror_averaged_super_resolution(guided_weights, small_frame, monkeypatch, scale, lr_width):
+    """``sr_flip_average``: the mean of the network's output and its output on the mirrored
+    input, mirrored back; mirror-equivariant exactly; the same in tiles (an odd x2 width puts
+    the mirrored tiles off the strided layers' phase unless padded); the corner grid untouched."""
+    import rgbd_repair.repairer as rr
+    from rgbd_repair import Repairer
+    from rgbd_repair.models import guided_inputs
+
+    plain = Repairer.from_pretrained(guided_weights)
+    rep = Repairer.from_pretrained(guided_weights, sr_flip_average=True)
+    lr = downsample(small_frame.depth_true, scale, "bicubic", depth=True, grid="center")[:, :lr_width]
+    rgb = np.ascontiguousarray(small_frame.rgb[: lr.shape[0] * scale, : lr_width * scale])
+    out = rep.upsample(rgb, lr, scale).depth
+    net = plain.modules[f"sr_x{scale}"]
+    t = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
+    x, mu = guided_inputs(t(rgb).permute(2, 0, 1)[None], t(lr)[None, None], scale, "center")
+    mu = torch.full_like(mu, float(lr.mean()))
+    with torch.no_grad():
+        ref = 0.5 * (net(x, mu) + net(x.flip(-1), mu).flip(-1))[0, 0].clamp_min(0).numpy()
+    np.testing.assert_allclose(out, ref, atol=1e-5)
+    assert np.abs(out - plain.upsample(rgb, lr, scale).depth).max() > 1e-4
+    mirrored = rep.upsample(np.ascontiguousarray(rgb[:, ::-1]), np.ascontiguousarray(lr[:, ::-1]), scale).depth
+    np.testing.assert_allclose(mirrored[:, ::-1], out, atol=1e-6)
+    corner_lr = np.ascontiguousarray(small_frame.depth_true[::scale, ::scale][:, :lr_width])
+    assert np.array_equal(rep.upsample(rgb, corner_lr, scale, grid="corner").depth,
+                          plain.upsample(rgb, corner_lr, scale, grid="corner").depth)
+    monkeypatch.setattr(rr, "SR_TILE", 16)
+    monkeypatch.setattr(rr, "SR_OVERLAP", 8)
+    monkeypatch.setattr(rr, "MIN_OVERLAP_LR", 3)
+    np.testing.assert_allclose(rep.upsample(rgb, lr, scale).depth, out, atol=1e-5)
+
+
 @pytest.mark.parametrize("grid", ["center", "corner"])
 def test_any_frame_size_gives_exactly_s_times_the_depth(guided_weights, random_weights, grid):
     from rgbd_repair import Repairer

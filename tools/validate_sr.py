@@ -37,6 +37,8 @@ def main() -> None:
     ap.add_argument("--scale", type=int, nargs="+", default=[4])
     ap.add_argument("--regrid-corner", action="store_true",
                     help="also run corner-grid input resampled onto the center grid")
+    ap.add_argument("--flip", action="store_true",
+                    help="also score each network on center-grid input averaged with its left-right mirror (<weights>+flip)")
     ap.add_argument("--json", help="also write the results here")
     a = ap.parse_args()
     torch.set_num_threads(2)
@@ -56,6 +58,9 @@ def main() -> None:
                 with torch.no_grad():
                     for name, net in nets.items():
                         preds[name] = net(x[None], mu[None])[0, 0].clamp_min(0).numpy()
+                        if grid == "center" and a.flip:  # the center grid is symmetric under a mirror
+                            mirrored = net(x[None].flip(-1), mu[None])[0, 0].flip(-1).clamp_min(0).numpy()
+                            preds[f"{name}+flip"] = 0.5 * (preds[name] + mirrored)
                     if grid == "corner" and a.regrid_corner:
                         t_rgb = torch.from_numpy(rgb_c.astype(np.float32)).permute(2, 0, 1)[None]
                         t_lr = torch.from_numpy(regrid(lr, s, "corner", "center"))[None, None]

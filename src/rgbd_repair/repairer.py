@@ -173,8 +173,10 @@ class Repairer:
     every 2nd pixel of a 320x240 frame at s = 4), ``completion_reference=None`` keeps s. Measured pixels are still kept at full resolution, and the
     refiner then restores colour edges in the filled regions. ``flip_average=True`` also runs
     the completion network on the left-right mirrored frame and averages the two estimates
-    (twice the network's time). A weight set's registry entry carries these settings and the
-    refiner's (``settings``, ``refiner``).
+    (twice the network's time). ``sr_flip_average=True`` does the same for a GuidedSR on
+    center-grid input (the corner grid is not symmetric under a mirror: every s-th pixel from
+    the left is not every s-th from the right). A weight set's registry entry carries these
+    settings and the refiner's (``settings``, ``refiner``).
 
     ``outliers="drop"`` removes isolated measured readings before completion
     (:func:`drop_outliers`: specks of a few pixels far from every neighbour, such as the near
@@ -195,7 +197,8 @@ class Repairer:
                  name: str = "custom", completion_scale: int = 1, outliers: str = "keep",
                  progress: bool = False, flip_average: bool = False,
                  sr_corner: dict[int, nn.Module] | None = None,
-                 completion_reference: tuple[int, int] | None = COMPLETION_REFERENCE) -> None:
+                 completion_reference: tuple[int, int] | None = COMPLETION_REFERENCE,
+                 sr_flip_average: bool = False) -> None:
         torch.set_flush_denormal(True)
         if outliers not in ("keep", "drop"):
             raise RgbdError(f"outliers must be 'keep' or 'drop', got {outliers!r}")
@@ -205,7 +208,7 @@ class Repairer:
         if completion_scale not in (1, 2, 4, 8):
             raise RgbdError(f"completion_scale must be 1, 2, 4 or 8, got {completion_scale}")
         self.completion_scale, self.flip_average = completion_scale, bool(flip_average)
-        self.completion_reference = completion_reference
+        self.completion_reference, self.sr_flip_average = completion_reference, bool(sr_flip_average)
         if backend == "onnxruntime" and device != "cpu":
             raise RgbdError("the onnxruntime backend runs on the CPU here; use backend='torch' for a GPU")
         self.name, self.backend, self.device = name, backend, device
@@ -409,9 +412,19 @@ class Repairer:
             d_t = d_in[ya:yb, xa:xb]
             hr_t = None if rgb_hr is None else rgb_hr[s * ya : s * yb, s * xa : s * xb]
             if guided:
-                x, _ = guided_inputs(torch.from_numpy(_nchw(hr_t)), torch.from_numpy(_nchw(d_t)), s, grid,
-                                     torch.from_numpy(mu))
-                pred = runner(x.numpy(), mu)[0, 0]
+                def run(hr_part, d_part):
+                    x, _ = guided_inputs(torch.from_numpy(_nchw(hr_part)), torch.from_numpy(_nchw(d_part)), s, grid,
+                                         torch.from_numpy(mu))
+                    return runner(x.numpy(), mu)[0, 0]
+
+                pred = run(hr_t, d_t)
+                if self.sr_flip_average and grid == "center":
+                    # the mirrored tile, padded by q columns so that it starts on a multiple of 4
+                    # of the mirrored frame (the phase of the strided layers, as above)
+                    q = (w - xb) * s % 4 // s
+                    d_m = np.pad(d_t[:, ::-1], ((0, 0), (q, 0)), mode="edge")
+                    hr_m = np.pad(hr_t[:, ::-1], ((0, 0), (q * s, 0), (0, 0)), mode="edge")
+                    pred = 0.5 * (pred + run(hr_m, d_m)[:, q * s :][:, ::-1])
             else:
                 lr_t = rgb_lr[ya:yb, xa:xb]
                 x = to_rgbd(torch.from_numpy(_nchw(lr_t)), torch.from_numpy(_nchw(d_t))).numpy()
