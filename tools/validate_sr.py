@@ -6,11 +6,13 @@ every s-th pixel (ours), beside bicubic and joint bilateral up-sampling. RMSE in
 pixels after a 6-pixel crop, per frame then the mean. This is where super-resolution weights
 are chosen; the test splits are only for the final tables.
 
-    python tools/validate_sr.py --weights A.safetensors [B.safetensors ...] [--scale 4 2] [--regrid-corner] [--json out.json]
+    python tools/validate_sr.py --weights A.safetensors [B.safetensors ...] [--scale 4 2] [--regrid-corner] [--flip] [--json out.json]
 
 ``--regrid-corner`` also scores each network on corner-grid input resampled onto the center grid
 first (``rgbd_repair.sampling.regrid``) and run as center-grid input (``<weights>@center``): the
-"resample at the boundary" alternative to training on the corner grid.
+"resample at the boundary" alternative to training on the corner grid. ``--flip`` also scores
+each network on center-grid input averaged with its run on the mirrored input
+(``<weights>+flip``, ``Repairer(sr_flip_average=True)``).
 """
 
 from __future__ import annotations
