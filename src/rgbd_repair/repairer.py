@@ -170,8 +170,9 @@ class Repairer:
     initial fill computed there too, and interpolates the estimate bilinearly back to full size:
     s*s times less arithmetic. s is the step for a frame of ``completion_reference``'s size
     (640x480) or larger; a smaller frame is completed on a finer grid (:func:`completion_step`:
-    every 2nd pixel of a 320x240 frame at s = 4), ``completion_reference=None`` keeps s. Measured pixels are still kept at full resolution, and the
-    refiner then restores colour edges in the filled regions. ``flip_average=True`` also runs
+    every 2nd pixel of a 320x240 frame at s = 4), ``completion_reference=None`` keeps s.
+    Measured pixels are still kept at full resolution, and the refiner then restores colour
+    edges in the filled regions. ``flip_average=True`` also runs
     the completion network on the left-right mirrored frame and averages the two estimates
     (twice the network's time). ``sr_flip_average=True`` does the same for a GuidedSR on
     center-grid input (the corner grid is not symmetric under a mirror: every s-th pixel from
@@ -407,24 +408,25 @@ class Repairer:
             from tqdm import tqdm
 
             tiles = tqdm(tiles, desc=f"upsample x{s}", unit="tile", leave=False)
+
+        def run_guided(hr_part: np.ndarray, d_part: np.ndarray) -> np.ndarray:
+            x, _ = guided_inputs(torch.from_numpy(_nchw(hr_part)), torch.from_numpy(_nchw(d_part)), s, grid,
+                                 torch.from_numpy(mu))
+            return runner(x.numpy(), mu)[0, 0]
+
         for y0, y1, x0, x1 in tiles:
             ya, yb, xa, xb = max(y0 - o_lr, 0), min(y1 + o_lr, h), max(x0 - o_lr, 0), min(x1 + o_lr, w)
             d_t = d_in[ya:yb, xa:xb]
             hr_t = None if rgb_hr is None else rgb_hr[s * ya : s * yb, s * xa : s * xb]
             if guided:
-                def run(hr_part, d_part):
-                    x, _ = guided_inputs(torch.from_numpy(_nchw(hr_part)), torch.from_numpy(_nchw(d_part)), s, grid,
-                                         torch.from_numpy(mu))
-                    return runner(x.numpy(), mu)[0, 0]
-
-                pred = run(hr_t, d_t)
+                pred = run_guided(hr_t, d_t)
                 if self.sr_flip_average and grid == "center":
                     # the mirrored tile, padded by q columns so that it starts on a multiple of 4
                     # of the mirrored frame (the phase of the strided layers, as above)
                     q = (w - xb) * s % 4 // s
                     d_m = np.pad(d_t[:, ::-1], ((0, 0), (q, 0)), mode="edge")
                     hr_m = np.pad(hr_t[:, ::-1], ((0, 0), (q * s, 0), (0, 0)), mode="edge")
-                    pred = 0.5 * (pred + run(hr_m, d_m)[:, q * s :][:, ::-1])
+                    pred = 0.5 * (pred + run_guided(hr_m, d_m)[:, q * s :][:, ::-1])
             else:
                 lr_t = rgb_lr[ya:yb, xa:xb]
                 x = to_rgbd(torch.from_numpy(_nchw(lr_t)), torch.from_numpy(_nchw(d_t))).numpy()
