@@ -32,6 +32,23 @@ from rgbd_repair.weights import load_module
 
 
 
+def _corner_mirror_average(net, rgb: np.ndarray, lr: np.ndarray, s: int, mu, plain: np.ndarray) -> np.ndarray:
+    """Corner-grid input mirrored: low-resolution pixel i (at i*s) lands at W-1-i*s, s-1
+    columns right of the corner grid, so the mirrored colour is shifted left by s-1 (its last
+    s-1 columns repeated); the output's column k is column W-s-k of the frame, and the frame's
+    last s-1 columns keep the plain output."""
+    W = lr.shape[1] * s
+    rgb_m = np.ascontiguousarray(rgb[:, ::-1][:, s - 1 :])
+    rgb_m = np.concatenate([rgb_m, np.repeat(rgb_m[:, -1:], s - 1, axis=1)], 1)
+    t_rgb = torch.from_numpy(rgb_m.astype(np.float32)).permute(2, 0, 1)[None]
+    t_lr = torch.from_numpy(np.ascontiguousarray(lr[:, ::-1], dtype=np.float32))[None, None]
+    xm, _ = guided_inputs(t_rgb, t_lr, s, "corner", mu[None])
+    out = net(xm, mu[None])[0, 0].clamp_min(0).numpy()
+    avg = plain.copy()
+    avg[:, : W - s + 1] = 0.5 * (plain[:, : W - s + 1] + out[:, W - s :: -1])
+    return avg
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--weights", nargs="+", required=True, help=".safetensors files of GuidedSR networks")
@@ -40,7 +57,7 @@ def main() -> None:
     ap.add_argument("--regrid-corner", action="store_true",
                     help="also run corner-grid input resampled onto the center grid")
     ap.add_argument("--flip", action="store_true",
-                    help="also score each network on center-grid input averaged with its left-right mirror (<weights>+flip)")
+                    help="also score each network averaged with its run on the left-right mirrored input (<weights>+flip)")
     ap.add_argument("--json", help="also write the results here")
     a = ap.parse_args()
     torch.set_num_threads(2)
@@ -63,6 +80,8 @@ def main() -> None:
                         if grid == "center" and a.flip:  # the center grid is symmetric under a mirror
                             mirrored = net(x[None].flip(-1), mu[None])[0, 0].flip(-1).clamp_min(0).numpy()
                             preds[f"{name}+flip"] = 0.5 * (preds[name] + mirrored)
+                        elif a.flip:  # corner: mirrored, the low-resolution pixels s-1 columns off
+                            preds[f"{name}+flip"] = _corner_mirror_average(net, rgb_c, lr, s, mu, preds[name])
                     if grid == "corner" and a.regrid_corner:
                         t_rgb = torch.from_numpy(rgb_c.astype(np.float32)).permute(2, 0, 1)[None]
                         t_lr = torch.from_numpy(regrid(lr, s, "corner", "center"))[None, None]
