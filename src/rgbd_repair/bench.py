@@ -147,6 +147,8 @@ def run_bench(weights: str = "default", size: tuple[int, int] = (640, 480), back
                      lambda: rep.repair(frame.rgb, frame.depth_raw, scale=4)))
     for name, module, inputs, call in mods:
         gflop = count_gflop(module, *inputs) if module is not None else float("nan")
+        if name.startswith("upsample") and rep.sr_flip_average and isinstance(module, GuidedSR):
+            gflop *= 2  # the network also runs on the mirrored input (the bench's input is center-grid)
         ms = time_call(call, warmup=1 if name.startswith("repair x4") else 3,
                        runs=max(3, runs // 5) if name.startswith("repair x4") else runs)
         with _PeakRss() as mem:  # apart from the timed calls: the sampling thread takes the GIL
