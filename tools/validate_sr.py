@@ -11,8 +11,9 @@ are chosen; the test splits are only for the final tables.
 ``--regrid-corner`` also scores each network on corner-grid input resampled onto the center grid
 first (``rgbd_repair.sampling.regrid``) and run as center-grid input (``<weights>@center``): the
 "resample at the boundary" alternative to training on the corner grid. ``--flip`` also scores
-each network on center-grid input averaged with its run on the mirrored input
-(``<weights>+flip``, ``Repairer(sr_flip_average=True)``).
+each network averaged with its run on the mirrored input (``<weights>+flip``): on the center grid
+as ``Repairer(sr_flip_average=True)`` runs it; on the corner grid with the mirrored input shifted
+by s-1 columns back onto the grid (measured only: the Repairer does not do it).
 """
 
 from __future__ import annotations
