@@ -204,7 +204,7 @@ def test_completion_step_keeps_the_grid_density_of_a_640x480_frame(shape, scale,
     assert completion_step(shape, scale, None) == scale
 
 
-def test_small_frames_and_low_resolution_input_are_completed_on_a_finer_grid(random_weights, small_frame, monkeypatch):
+def test_small_frames_and_low_resolution_input_are_completed_on_a_finer_grid(random_weights, small_frame):
     """``completion_scale`` 4 on a 96x72 frame (and on its x4 input for upsampling) completes
     every pixel: bit-identical to ``completion_scale`` 1; ``completion_reference=None`` keeps
     every 4th pixel."""

@@ -136,6 +136,7 @@ def drop_outliers(depth: np.ndarray, max_size: int | None = None, max_jump: floa
 
 
 COMPLETION_REFERENCE = (480, 640)
+COMPLETION_STEPS = (1, 2, 4, 8)  # the grids a completion network can run on (``completion_scale``)
 
 
 def completion_step(shape: tuple[int, int], completion_scale: int,
@@ -206,7 +207,7 @@ class Repairer:
         self.outliers, self.progress = outliers, progress
         if backend not in ("torch", "onnxruntime"):
             raise RgbdError(f"unknown backend {backend!r}; use torch or onnxruntime")
-        if completion_scale not in (1, 2, 4, 8):
+        if completion_scale not in COMPLETION_STEPS:
             raise RgbdError(f"completion_scale must be 1, 2, 4 or 8, got {completion_scale}")
         self.completion_scale, self.flip_average = completion_scale, bool(flip_average)
         self.completion_reference, self.sr_flip_average = completion_reference, bool(sr_flip_average)

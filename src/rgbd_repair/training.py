@@ -41,6 +41,7 @@ from .data import (SR_GRID_PROTOCOL, SR_TRAIN_GRIDS, CompletionPairs, FrameStore
 from .errors import RgbdError
 from .holes import HoleGenerator
 from .io import read_depth, read_rgb
+from .repairer import COMPLETION_STEPS, Repairer
 from .metrics import depth_errors, rmse_cm_cropped
 from .models import DEPTH_SCALE_M, build_model, from_rgbd, to_rgbd
 from .sampling import downsample, upsample
@@ -103,7 +104,7 @@ class TrainConfig:
             raise RgbdError(f"sr_grid is for sr_guided, not {c.arch}; remove it")
         if c.val_completion_scale != 1 and c.arch != "completion_guided":
             raise RgbdError(f"val_completion_scale is for completion_guided, not {c.arch}; remove it")
-        if c.val_completion_scale not in (1, 2, 4, 8):
+        if c.val_completion_scale not in COMPLETION_STEPS:
             raise RgbdError(f"val_completion_scale must be 1, 2, 4 or 8, got {c.val_completion_scale}")
         if c.sr_grid not in SR_TRAIN_GRIDS:
             raise RgbdError(f"sr_grid must be both, center or corner, got {c.sr_grid!r}")
@@ -284,8 +285,6 @@ class CompletionValidator:
     def __call__(self, model, device) -> dict[str, float]:
         model.eval()
         if self.completion_scale > 1:
-            from .repairer import Repairer
-
             rep = Repairer(model, device=str(device), completion_scale=self.completion_scale,
                            completion_reference=None)  # that grid whatever the frame's size
             res = self.score(lambda d, m, rgb, b: rep.complete(
