@@ -84,6 +84,122 @@ def test_onnx_matches_torch_at_untraced_sizes():
             assert np.abs(cout - casc(d, rgb, base).numpy()).max() < 1e-4
 
 
+def _block_net(seed=0, trained_additions=True):
+    """A step-4 network with a random trunk; stem and head random too or at their zero start."""
+    net = _random(seed, widths=(4, 8, 8, 8, 8), mid_blocks=1, step=4)
+    if trained_additions:
+        with torch.no_grad():
+            net.stem.weight.normal_(0, 0.05)
+            net.head.weight.normal_(0, 0.05)
+    return net
+
+
+@pytest.mark.parametrize("hw", [(1, 1), (5, 7), (37, 53), (64, 96)])
+def test_block_network_starts_as_its_trunk_on_every_4th_pixel(hw, small_frame):
+    """Stem and head at zero: the step-4 network through the Repairer equals its trunk run by the
+    Repairer on every 4th pixel (completion_scale 4), up to the mean depth taken over every
+    measured pixel instead of the grid's."""
+    net = _block_net(trained_additions=False)
+    trunk = GuidedCompletion(widths=(4, 8, 8, 8, 8), mid_blocks=1).eval()
+    trunk.load_state_dict({k: v for k, v in net.state_dict().items() if not k.startswith(("stem", "head"))})
+    rgb, depth = small_frame.rgb[: hw[0], : hw[1]].copy(), small_frame.depth_raw[: hw[0], : hw[1]].copy()
+    depth.flat[0] = 1.5
+    a = Repairer(net, completion_reference=None).complete(rgb, depth).depth  # every 4th pixel at any size
+    b = Repairer(trunk, completion_scale=4, completion_reference=None).complete(rgb, depth).depth
+    assert a.shape == depth.shape and np.isfinite(a).all()
+    grid = depth[::4, ::4]
+    if (grid > 0).all() or abs(grid[grid > 0].mean() - depth[depth > 0].mean()) < 1e-6:
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+    else:  # relative units of another mean: the same fill to within a fraction of a percent
+        assert np.abs(a - b).max() < 0.01 * float(depth.max())
+
+
+@pytest.mark.parametrize("hw", [(1, 1), (6, 9), (37, 53)])
+def test_block_network_sizes_units_and_backends(hw):
+    net = _block_net()
+    d, m, rgb, _ = _inputs(*hw)
+    base = torch.from_numpy(initial_fill(d[0, 0, ::4, ::4].numpy().copy(), "nearest"))[None, None]
+    with torch.no_grad():
+        out, far = net(d, m, rgb, base), net(2.0 * d, m, rgb, 2.0 * base)
+    assert out.shape == d.shape and torch.isfinite(out).all()
+    np.testing.assert_allclose(far.numpy(), 2.0 * out.numpy(), rtol=1e-4, atol=1e-5)
+    sess = ort.InferenceSession(export_onnx("completion_guided", net), providers=["CPUExecutionProvider"])
+    got = sess.run(None, {"depth": d.numpy(), "mask": m.numpy(), "rgb": rgb.numpy(), "base": base.numpy()})[0]
+    assert np.abs(got - out.numpy()).max() < 1e-4
+    casc = Cascade(net, Refiner(3))
+    csess = ort.InferenceSession(export_onnx("cascade", casc), providers=["CPUExecutionProvider"])
+    got = csess.run(None, {"depth": d.numpy(), "rgb": rgb.numpy(), "base": base.numpy()})[0]
+    with torch.no_grad():
+        assert np.abs(got - casc(d, rgb, base).numpy()).max() < 1e-4
+
+
+@pytest.mark.parametrize("hw", [(8, 12), (37, 53)])
+def test_block_network_stem_and_head_match_their_layers(hw):
+    """stem_features and head_blocks are the stem and head layers written per input: compare
+    with the layers applied to the stacked, padded full-resolution channels."""
+    net = _block_net()
+    d, m, rgb, _ = _inputs(*hw)
+    mu = torch.tensor(2.0).view(1, 1, 1, 1)
+    rel = torch.where(m > 0, (d - mu) / (0.1 * mu), torch.zeros_like(d))
+    full = torch.cat([rgb / 255.0, m, rel], 1)
+    full = torch.nn.functional.pad(full, (0, (-hw[1]) % 4, 0, (-hw[0]) % 4), mode="replicate")
+    g = torch.randn(1, 4, 5, 7)
+    with torch.no_grad():
+        torch.testing.assert_close(net.stem_features(d, m, rgb, mu), net.stem(full), rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(net.head_blocks(g), net.head(g), rtol=1e-5, atol=1e-6)
+
+
+def test_block_network_sees_full_resolution_pixels_off_its_grid():
+    net = _block_net()
+    d, m, rgb, _ = _inputs(32, 48)
+    base = torch.from_numpy(initial_fill(d[0, 0, ::4, ::4].numpy().copy(), "nearest"))[None, None]
+    d2 = d.clone()
+    d2[..., 1::4, 1::4] *= 1.2  # change only pixels that are not on the grid
+    rgb2 = rgb.clone()
+    rgb2[..., 2::4, 3::4] = 255 - rgb2[..., 2::4, 3::4]
+    with torch.no_grad():
+        out = net(d, m, rgb, base)
+        assert (net(d2, m, rgb, base) - out).abs().max() > 1e-4
+        assert (net(d, m, rgb2, base) - out).abs().max() > 1e-4
+
+
+@pytest.mark.parametrize("hw", [(60, 80), (120, 160)])
+def test_block_network_runs_its_trunk_alone_on_the_finer_grid_of_a_small_frame(hw, small_frame):
+    """160x120 and smaller have a finer grid than every 4th pixel (departure 21): there the
+    network's trunk runs alone, as a step-1 network with completion_scale 4 would."""
+    net = _block_net()
+    rgb = np.ascontiguousarray(np.resize(small_frame.rgb, (*hw, 3)))
+    depth = np.ascontiguousarray(np.resize(small_frame.depth_raw, hw))
+    rep = Repairer(net)
+    assert rep.completion_grid(hw) < 4
+    a = rep.complete(rgb, depth).depth
+    b = Repairer(net.trunk(), completion_scale=4).complete(rgb, depth).depth
+    assert np.array_equal(a, b)
+    assert Repairer(net).completion_grid((480, 640)) == 4
+
+
+def test_block_network_backends_agree_through_the_repairer(small_frame, tmp_path):
+    net = _block_net()
+    save_weights(net, tmp_path / "completion.safetensors",
+                 TrainConfig(task="completion", arch="completion_guided", model=net.config), 0, {})
+    rgb, depth = small_frame.rgb[:37, :53].copy(), small_frame.depth_raw[:37, :53].copy()
+    depth.flat[0] = 1.5
+    outs = [Repairer.from_pretrained(tmp_path, backend=b, completion_reference=None).complete(rgb, depth).depth
+            for b in ("torch", "onnxruntime")]
+    m = depth > 0
+    assert np.array_equal(outs[0][m], depth[m]) and (outs[0] > 0).all()
+    assert np.abs(outs[0] - outs[1]).max() < 1e-4
+
+
+def test_block_network_needs_completion_scale_1_and_full_resolution_training():
+    with pytest.raises(RgbdError, match="completion_scale 1"):
+        Repairer(_block_net(), completion_scale=4)
+    with pytest.raises(RgbdError, match="step 4 samples its own grid"):
+        TrainConfig(task="completion", arch="completion_guided", model={"step": 4}, grids={4: 1.0}).resolved()
+    with pytest.raises(RgbdError, match="multiple of 4"):
+        TrainConfig(task="completion", arch="completion_guided", model={"step": 4}, crop=190).resolved()
+
+
 @pytest.fixture()
 def guided_completion_weights(tmp_path):
     net = _random(widths=(4, 8, 8, 8, 8), mid_blocks=1)

@@ -89,3 +89,16 @@ def test_guided_completion_overfits_one_batch(norm):
     net = GuidedCompletion()
     # the training loss: absolute error (or the RMSE) in metres on the hidden pixels
     assert _fall(net, lambda: masked_loss(net(ref * mask, mask, rgb, base) - ref, hidden.float(), norm), 300) > 10
+
+
+def test_block_completion_overfits_one_batch():
+    """GuidedCompletion with step 4 (the trunk on every 4th pixel, full-resolution blocks in and out)."""
+    from rgbd_repair.models import GuidedCompletion
+
+    f, rgb, ref = _frame(64, 48)
+    mask = torch.from_numpy(f.depth_raw > 0).float()[None, None]
+    base = torch.from_numpy(initial_fill(f.depth_raw[::4, ::4].copy(), "nearest"))[None, None]
+    hidden = mask == 0
+    torch.manual_seed(0)
+    net = GuidedCompletion(step=4)
+    assert _fall(net, lambda: masked_loss(net(ref * mask, mask, rgb, base) - ref, hidden.float(), "rmse"), 300) > 10

@@ -125,7 +125,10 @@ def test_weight_sets_load_with_their_settings(small_frame):
     assert default.completion_scale == 2 and default.modules["refiner"].config["window"] == 9
     assert default.scales == [2, 4, 8]
     rep = Repairer.from_pretrained("realtime")
-    assert rep.completion_scale == 4 and rep.modules["refiner"].config["window"] == 3 and rep.scales == [2, 4]
+    assert rep.modules["refiner"].config["window"] == 3 and rep.scales == [2, 4]
+    # v12: the network samples every 4th pixel of a 640x480 frame itself (completion_scale 1)
+    assert rep.completion_scale == 1 and rep.modules["completion"].step == 4
+    assert rep.completion_grid((480, 640)) == 4 and rep.completion_grid((240, 320)) == 2
     assert rep.modules["completion"] is not None
     assert all(type(rep.modules[k]) is GuidedSR for k in ("sr_x2", "sr_x4"))  # GuidedSR-lite, both grids
     assert rep.modules["sr_x4"].config["widths"] == [8, 16, 32]

@@ -113,7 +113,7 @@ def worst_case_frames(w: int, h: int, seed: int = 0) -> dict[str, tuple[np.ndarr
 def run_bench(weights: str = "default", size: tuple[int, int] = (640, 480), backend: str = "torch",
               runs: int = 15, worst_case: bool = False) -> dict:
     from .models import GuidedSR, guided_inputs, to_rgbd
-    from .repairer import Repairer, completion_step
+    from .repairer import Repairer
     from .weights import sr_key
     from .synthetic import demo_frame
 
@@ -124,11 +124,11 @@ def run_bench(weights: str = "default", size: tuple[int, int] = (640, 480), back
     rows = []
     d = torch.from_numpy(frame.depth_raw)[None, None]
     rgb = torch.from_numpy(frame.rgb.astype(np.float32)).permute(2, 0, 1)[None]
-    cs = completion_step((h, w), rep.completion_scale, rep.completion_reference)  # the grid it runs on
-    dc = d[..., ::cs, ::cs].contiguous()
-    mc = (dc > 0).float()
-    colour = (rgb[..., ::cs, ::cs].contiguous(),) if rep.modules["completion"].takes_rgb else ()
-    cin = (dc, mc, *colour, dc)
+    cs = rep.completion_grid((h, w))  # the grid it runs on
+    full = cs > 1 and getattr(rep.modules["completion"], "step", 1) == cs  # the network samples the grid itself
+    dc = d if full else d[..., ::cs, ::cs].contiguous()
+    colour = ((rgb if full else rgb[..., ::cs, ::cs].contiguous()),) if rep.modules["completion"].takes_rgb else ()
+    cin = (dc, (dc > 0).float(), *colour, d[..., ::cs, ::cs].contiguous())
     mods = [("complete", rep.modules["completion"], cin, lambda: rep.complete(frame.rgb, frame.depth_raw)),
             ("refine", rep.modules["refiner"], (d, rgb), lambda: rep.refine(frame.rgb, frame.depth_raw))]
     for s in rep.scales:

@@ -391,6 +391,7 @@ class GuidedCompletionPairs:
     grids: dict[int, float] = field(default_factory=lambda: {1: 0.75, 2: 0.25})
     seed: int = 0
     augment: bool = False
+    fill_step: int = 1  # > 1: ``base`` is the fill of the crop's every fill_step-th pixel (a GuidedCompletion with that step)
 
     def __post_init__(self) -> None:
         self.min_side = min(min(d.shape) for st in self.stores.values() for d in st.depth)
@@ -453,7 +454,8 @@ class GuidedCompletionPairs:
         raw, target, scored, rgb = (np.ascontiguousarray(a) for a in arrays)
         if aug is not None:
             rgb = photometric_jitter(rgb, aug)
-        base = initial_fill(raw, "nearest")
+        k = self.fill_step
+        base = initial_fill(raw[::k, ::k] if k > 1 else raw, "nearest")
         return {"depth": torch.from_numpy(raw)[None], "mask": torch.from_numpy((raw > 0).astype(np.float32))[None],
                 "rgb": torch.from_numpy(rgb.astype(np.float32)).permute(2, 0, 1), "base": torch.from_numpy(base)[None],
                 "target": torch.from_numpy(target)[None], "scored": torch.from_numpy(scored.astype(np.float32))[None]}

@@ -5,13 +5,14 @@ Graphs (inputs -> outputs, batch 1 or more, any H and W):
 * ``completion``: ``depth`` (B,1,H,W) metres, ``mask`` (B,1,H,W), ``base`` (B,1,H,W) the
   initial fill (``baselines.initial_fill``) -> ``depth``
 * ``completion_guided``: ``depth`` (B,1,H,W) metres, ``mask`` (B,1,H,W), ``rgb`` (B,3,H,W)
-  0..255, ``base`` (B,1,H,W) the nearest fill (``baselines.initial_fill(d, "nearest")``) -> ``depth``
+  0..255, ``base`` (B,1,H,W) the nearest fill (``baselines.initial_fill(d, "nearest")``; for a
+  network with ``step`` k > 1 the fill of its grid, ``initial_fill(d[::k, ::k], "nearest")``) -> ``depth``
 * ``refiner``: ``depth`` (B,1,H,W) metres, ``rgb`` (B,3,H,W) 0..255 -> ``depth``
 * ``sr``: ``rgbd`` (B,4,h,w) normalised, ``base`` (B,4,s*h,s*w) the estimate it corrects
   (``baselines.sr_base``) -> ``rgbd`` (B,4,s*h,s*w)
 * ``sr_guided``: ``x`` (B,6,H,W), ``mu`` (B,1,1,1) from ``models.guided_inputs`` -> ``depth``
   (B,1,H,W) metres
-* ``cascade``: ``depth``, ``rgb``, ``base`` (the completion network's initial fill) -> ``depth``
+* ``cascade``: ``depth``, ``rgb``, ``base`` (the completion network's initial fill, as above) -> ``depth``
   (completed, measured pixels kept, refined) and, with a super-resolution net, ``rgbd`` at s
   times the size.
 
@@ -62,8 +63,9 @@ def _example(kind: str, model: nn.Module) -> tuple[tuple[Tensor, ...], list[str]
     rgb = torch.rand(1, 3, h, w) * 255
     if kind == "completion":
         return (d * m, m, d), ["depth", "mask", "base"], ["depth_out"]
-    if kind == "completion_guided":
-        return (d * m, m, rgb, d), ["depth", "mask", "rgb", "base"], ["depth_out"]
+    if kind == "completion_guided":  # a network with step > 1 reads its grid's fill
+        k = getattr(model, "step", 1)
+        return (d * m, m, rgb, d[:, :, ::k, ::k]), ["depth", "mask", "rgb", "base"], ["depth_out"]
     if kind == "refiner":
         return (d, rgb), ["depth", "rgb"], ["depth_out"]
     if kind == "sr_guided":
@@ -73,7 +75,8 @@ def _example(kind: str, model: nn.Module) -> tuple[tuple[Tensor, ...], list[str]
         return (torch.rand(1, 4, 16, 24), torch.rand(1, 4, 16 * s, 24 * s)), ["rgbd", "base"], ["rgbd_out"]
     if kind == "cascade":
         outs = ["depth_out"] + (["rgbd_out"] if getattr(model, "sr", None) is not None else [])
-        return (d * m, rgb, d), ["depth", "rgb", "base"], outs
+        k = getattr(model.completion, "step", 1)  # base: as for completion_guided
+        return (d * m, rgb, d[:, :, ::k, ::k]), ["depth", "rgb", "base"], outs
     raise ValueError(f"unknown graph kind {kind!r}")
 
 

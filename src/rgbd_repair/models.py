@@ -350,6 +350,11 @@ class GuidedSR(nn.Module):
         return mu * (1.0 + 0.1 * y)
 
 
+def _mean_measured(depth: Tensor, mask: Tensor) -> Tensor:
+    """(B,1,1,1) mean measured depth of each image (metres, at least 1 cm)."""
+    return ((depth * mask).sum((2, 3), keepdim=True) / mask.sum((2, 3), keepdim=True).clamp_min(1.0)).clamp_min(1e-2)
+
+
 class GuidedCompletion(nn.Module):
     """Colour-guided depth completion (not in the paper; docs/METHOD.md): the ``default`` v3
     completion network.
@@ -369,13 +374,25 @@ class GuidedCompletion(nn.Module):
     convolutions there (a receptive field of about 250 pixels, for large holes), and
     pixel-shuffle up-sampling added to the encoder's features. The last layer starts at zero,
     so the untrained network returns ``base``. About 7.2 GFLOP at 640x480.
+
+    ``step`` k > 1 (``realtime`` v12; docs/METHOD.md, departure 22): the UNet above (the
+    *trunk*) runs on every k-th pixel of the full-resolution input (``t[::k, ::k]``), with
+    ``base`` the fill of that grid, (B,1,ceil(H/k),ceil(W/k)); a stride-k convolution
+    (``stem``) adds every full-resolution pixel of each k x k block to its first layer, and the
+    estimate (measured grid pixels put back), interpolated bilinearly to full resolution, gets a
+    per-pixel correction of each block from a stride-k transposed convolution (``head``) of the
+    trunk's last features. Both start at zero: ``init`` from a step-1 file computes exactly what
+    that network computes on every k-th pixel.
     """
 
     graph_kind, fill, takes_rgb = "completion_guided", "nearest", True
 
-    def __init__(self, widths=(16, 32, 48, 64, 96), mid_blocks: int = 2) -> None:
+    def __init__(self, widths=(16, 32, 48, 64, 96), mid_blocks: int = 2, step: int = 1) -> None:
         super().__init__()
-        self.config = dict(widths=list(widths), mid_blocks=mid_blocks)
+        if step not in (1, 2, 4, 8):
+            raise ValueError(f"step must be 1, 2, 4 or 8, got {step}")
+        self.config = dict(widths=list(widths), mid_blocks=mid_blocks, step=step)
+        self.step = step
         self.multiple = 2 ** (len(widths) - 1)
         self.inp = nn.Conv2d(7, widths[0], 3, padding=1)
         self.down = nn.ModuleList(nn.Conv2d(a, b, 3, stride=2, padding=1) for a, b in zip(widths[:-1], widths[1:]))
@@ -384,21 +401,79 @@ class GuidedCompletion(nn.Module):
         self.up = nn.ModuleList(nn.Conv2d(b, 4 * a, 1) for a, b in zip(widths[:-1], widths[1:]))
         self.dec = nn.ModuleList(nn.Conv2d(c, c, 3, padding=1) for c in widths[1:-1])  # levels 1/2 .. 1/8
         self.out = nn.Conv2d(widths[0], 1, 3, padding=1)
-        nn.init.zeros_(self.out.weight)
-        nn.init.zeros_(self.out.bias)
+        zero = [self.out]
+        if step > 1:  # each step x step block of full-resolution pixels in, and a block out
+            self.stem = nn.Conv2d(5, widths[0], step, stride=step)
+            self.head = nn.ConvTranspose2d(widths[0], 1, step, stride=step)
+            zero += [self.stem, self.head]
+        for m in zero:
+            nn.init.zeros_(m.weight)
+            nn.init.zeros_(m.bias)
+
+    def trunk(self) -> "GuidedCompletion":
+        """The network without ``stem`` and ``head``: a ``step`` 1 network of the same weights,
+        for a grid finer than ``step`` (the Repairer's on frames smaller than 640x480)."""
+        net = GuidedCompletion(self.config["widths"], self.config["mid_blocks"])
+        net.load_state_dict({k: v for k, v in self.state_dict().items() if not k.startswith(("stem.", "head."))})
+        return net.to(next(self.parameters()).device).train(self.training)
 
     def forward(self, depth: Tensor, mask: Tensor, rgb: Tensor, base: Tensor) -> Tensor:
+        if self.step > 1:
+            return self._forward_blocks(depth, mask, rgb, base)
+        y, _, mu = self._trunk(depth, mask, rgb, base)
+        return mu * (1.0 + 0.1 * y)
+
+    def _forward_blocks(self, depth: Tensor, mask: Tensor, rgb: Tensor, base: Tensor) -> Tensor:
+        """``step`` > 1 (see the class): the trunk on the grid, ``stem`` in, ``head`` out."""
+        s, (h, w) = self.step, depth.shape[-2:]
+        mask = mask.to(depth.dtype)
+        grid = lambda t: t[:, :, ::s, ::s]  # noqa: E731
+        # the mean over every measured pixel, so that a grid without one is still well posed
+        mu = _mean_measured(depth, mask)
+        gd, gm = grid(depth), grid(mask)
+        y, g, mu = self._trunk(gd, gm, grid(rgb), base, extra=self.stem_features(depth, mask, rgb, mu), mu=mu)
+        coarse = torch.where(gm > 0, gd, mu * (1.0 + 0.1 * y))
+        out = upsample_torch(coarse, s, "bilinear", "corner") + (0.1 * mu) * self.head_blocks(g[:, :, : gd.shape[2], : gd.shape[3]])
+        return out[:, :, :h, :w]
+
+    def stem_features(self, depth: Tensor, mask: Tensor, rgb: Tensor, mu: Tensor) -> Tensor:
+        """``stem`` of the full-resolution colour / 255, mask and depth in relative units
+        (``(d - mu) / (0.1 mu)`` where measured, 0 elsewhere), replicate-padded to a multiple of
+        ``step``: the same linear map written per input, ``W_rgb * rgb / 255 + (W_m - 10 W_d) *
+        mask + (10 / mu) W_d * d``, so that no full-resolution channel is computed or stacked
+        (3 ms of 640x480 elementwise work)."""
+        s, (h, w) = self.step, depth.shape[-2:]
+        pad = lambda t: F.pad(t, (0, (-w) % s, 0, (-h) % s), mode="replicate")  # noqa: E731  (% only: dynamic in ONNX)
+        W, b = self.stem.weight, self.stem.bias.view(1, -1, 1, 1)
+        wr, wm, wd = W[:, :3], W[:, 3:4], W[:, 4:5]
+        return (F.conv2d(pad(rgb), wr * (1.0 / 255.0), stride=s) + F.conv2d(pad(mask), wm - 10.0 * wd, stride=s)
+                + (10.0 / mu) * F.conv2d(pad(depth), wd, stride=s) + b)
+
+    def head_blocks(self, g: Tensor) -> Tensor:
+        """``head`` (a transposed convolution whose kernel is its stride) written as a 1x1
+        convolution to ``step``**2 channels and a pixel shuffle: the same values, 5x faster on
+        the CPU (0.5 against 2.5 ms at 640x480)."""
+        s, W = self.step, self.head.weight  # (C, 1, s, s)
+        return F.pixel_shuffle(F.conv2d(g, W.permute(1, 2, 3, 0).reshape(s * s, -1, 1, 1)), s) + self.head.bias.view(1, -1, 1, 1)
+
+    def _trunk(self, depth: Tensor, mask: Tensor, rgb: Tensor, base: Tensor, extra=None, mu=None):
+        """The UNet on one grid: ``(y, g, mu)``, the corrected fill in relative units, the last
+        features (padded to a multiple of ``multiple``) and the mean measured depth. ``extra``
+        (the grid's size) is added to the first layer; ``mu`` None: that of this grid."""
         h, w = depth.shape[-2:]
         mask = mask.to(depth.dtype)
         smooth = push_pull_fill(depth * mask, mask)
-        mu = ((depth * mask).sum((2, 3), keepdim=True) / mask.sum((2, 3), keepdim=True).clamp_min(1.0)).clamp_min(1e-2)
+        mu = _mean_measured(depth, mask) if mu is None else mu
         unit = 0.1 * mu
         b = (base - mu) / unit
         x = torch.cat([rgb / 255.0, mask, b, (smooth - mu) / unit, mask * (depth - mu) / unit], 1)
         ph, pw = (-h) % self.multiple, (-w) % self.multiple
         x = F.pad(x, (0, pw, 0, ph), mode="replicate")  # unconditional: an exported graph keeps it
         act = lambda t: F.leaky_relu(t, _SLOPE)  # noqa: E731
-        feats = [act(self.inp(x))]
+        first = self.inp(x)
+        if extra is not None:
+            first = first + F.pad(extra, (0, pw, 0, ph), mode="replicate")
+        feats = [act(first)]
         for i, down in enumerate(self.down):
             f = act(down(feats[-1]))
             if 1 <= i < 1 + len(self.enc):
@@ -410,8 +485,7 @@ class GuidedCompletion(nn.Module):
         for i in reversed(range(len(self.up))):
             g = F.pixel_shuffle(self.up[i](g), 2) + feats[i]
             g = act(self.dec[i - 1](g)) if i >= 1 else act(g)
-        y = b + self.out(g)[:, :, :h, :w]
-        return mu * (1.0 + 0.1 * y)
+        return b + self.out(g)[:, :, :h, :w], g, mu
 
 
 _ARCHS = {"completion": CompletionNet, "completion_guided": GuidedCompletion, "sr": SuperResolutionNet, "sr_fast": FastGuidedSR, "sr_guided": GuidedSR,

@@ -173,7 +173,10 @@ class Repairer:
     (640x480) or larger; a smaller frame is completed on a finer grid (:func:`completion_step`:
     every 2nd pixel of a 320x240 frame at s = 4), ``completion_reference=None`` keeps s.
     Measured pixels are still kept at full resolution, and the refiner then restores colour
-    edges in the filled regions. ``flip_average=True`` also runs
+    edges in the filled regions. A :class:`rgbd_repair.models.GuidedCompletion` with ``step``
+    > 1 (``realtime`` from v12) samples that grid itself: it takes the full-resolution frame,
+    sees every pixel of each block and returns full resolution; ``completion_scale`` is 1 with
+    it, and a smaller frame, whose grid is finer, is completed by its trunk alone on that grid. ``flip_average=True`` also runs
     the completion network on the left-right mirrored frame and averages the two estimates
     (twice the network's time). ``sr_flip_average=True`` does the same for a GuidedSR on
     center-grid input (the corner grid is not symmetric under a mirror: every s-th pixel from
@@ -221,6 +224,9 @@ class Repairer:
                 raise RgbdError(f"a corner-grid network for x{s} needs the x{s} network for the center grid too; pass sr={{{s}: ...}}")
             self.modules[sr_key(s, "corner")] = m
         self._runners: dict[str, object] = {}
+        if getattr(completion, "step", 1) > 1 and completion_scale != 1:
+            raise RgbdError(f"this completion network samples every {completion.step}th pixel itself; "
+                            f"use completion_scale 1, not {completion_scale}")
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -290,6 +296,15 @@ class Repairer:
             self._runners[key] = _OrtRunner(kind, module) if ort else _TorchRunner(module, self.device)
         return self._runners[key]
 
+    def completion_grid(self, shape: tuple[int, int]) -> int:
+        """The pixel step the completion network runs on for a frame of ``shape`` (h, w):
+        :func:`completion_step` of ``completion_scale``, or of the network's own ``step`` where it
+        has one (:class:`rgbd_repair.models.GuidedCompletion` with ``step`` > 1 takes the
+        full-resolution frame and samples that grid itself; on a smaller frame, whose grid is
+        finer, its trunk runs alone on that grid)."""
+        step = getattr(self.modules["completion"], "step", 1)
+        return completion_step(shape, step if step > 1 else self.completion_scale, self.completion_reference)
+
     # ------------------------------------------------------------------ stages
     def _complete(self, depth: np.ndarray, keep_measured: bool, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Completion on the frame's grid (:func:`completion_step`); ``rgb`` at the depth's size."""
@@ -298,15 +313,26 @@ class Repairer:
         mask = depth > 0
         if mask.all():
             return depth.copy(), np.zeros_like(mask)
-        s = completion_step(depth.shape, self.completion_scale, self.completion_reference)
+        key = "completion"
+        self._runner(key)  # a clear error if the weights have no completion network
+        s = self.completion_grid(depth.shape)
+        step = getattr(self.modules[key], "step", 1)  # > 1: the network samples its own grid
+        if step > 1 and s == step:
+            s = 1  # it takes the full-resolution frame
+        elif step > 1:  # a smaller frame: its trunk alone on the finer grid (departure 21)
+            key = "completion_trunk"
+            if key not in self.modules:
+                self.modules[key] = self.modules["completion"].trunk()
+            step = 1
+        runner = self._runner(key)
+        net = self.modules[key]  # its inputs: the colour or not, and which initial fill
         if s > 1 and not (depth[::s, ::s] > 0).any():
             s = 1  # the coarse grid holds no measured pixel: complete at full resolution
         grid = depth[::s, ::s]
         gm = grid > 0
-        runner = self._runner("completion")  # a clear error if the weights have no completion network
-        net = self.modules["completion"]  # its inputs: the colour or not, and which initial fill
         colour = (_nchw(rgb[::s, ::s]),) if net.takes_rgb else ()
-        inputs = (_nchw(grid * gm), _nchw(gm), *colour, _nchw(initial_fill(grid, net.fill)))
+        fill = initial_fill(depth[::step, ::step] if step > 1 else grid, net.fill)  # a step net reads its grid's
+        inputs = (_nchw(grid * gm), _nchw(gm), *colour, _nchw(fill))
         pred = runner(*inputs)[0, 0]
         if self.flip_average:  # the mirrored frame's estimate, mirrored back, averaged in
             mirrored = runner(*(np.ascontiguousarray(a[..., ::-1]) for a in inputs))[0, 0]
@@ -316,7 +342,8 @@ class Repairer:
         # a filled pixel is never closer than 0.9 x the 1st percentile of the measured depth (of
         # the grid the network saw: 2 ms less at 640x480 on every 4th pixel): a percentile, not
         # the minimum, so that a few spurious near readings do not pull it down
-        floor = 0.9 * float(np.percentile(grid[gm], 1))
+        pts = depth[::step, ::step][depth[::step, ::step] > 0] if step > 1 else grid[gm]
+        floor = 0.9 * float(np.percentile(pts if pts.size else depth[mask], 1))
         pred = np.maximum(pred, np.float32(floor)).astype(np.float32, copy=False)
         out = np.where(mask, depth, pred) if keep_measured else pred
         return out.astype(np.float32, copy=False), ~mask

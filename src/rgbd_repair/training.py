@@ -118,6 +118,10 @@ class TrainConfig:
             c.batch = 4 if c.task == "completion" else 8
         if c.crop <= 0:
             c.crop = 256 if c.task == "completion" else 128
+        k = int(c.model.get("step", 1))
+        if k > 1 and ({int(g) for g in c.grids or {1: 1}} != {1} or c.val_completion_scale != 1 or c.crop % k):
+            raise RgbdError(f"a completion network with step {k} samples its own grid: train it on full "
+                            f"resolution (grids {{1: 1.0}}, val_completion_scale 1) with a crop that is a multiple of {k}")
         if c.task == "sr" and c.arch != "sr_guided":  # GuidedSR serves every scale; validated at c.scale
             c.model = {"scale": c.scale, **c.model}
             c.scale = int(c.model["scale"])
@@ -284,7 +288,7 @@ class CompletionValidator:
     @torch.no_grad()
     def __call__(self, model, device) -> dict[str, float]:
         model.eval()
-        if self.completion_scale > 1:
+        if self.completion_scale > 1 or getattr(model, "step", 1) > 1:  # (a step net reads its grid's fill)
             rep = Repairer(model, device=str(device), completion_scale=self.completion_scale,
                            completion_reference=None)  # that grid whatever the frame's size
             res = self.score(lambda d, m, rgb, b: rep.complete(
@@ -443,7 +447,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         donors = completion_donors(stores)
         grids = {"grids": cfg.grids} if cfg.grids else {}  # else the pairs' default
         pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, cfg.crop, seed=cfg.seed,
-                                      augment=cfg.augment, **grids)
+                                      augment=cfg.augment, fill_step=int(cfg.model.get("step", 1)), **grids)
         validator = CompletionValidator(val_frames, donors, completion_scale=cfg.val_completion_scale) if rank == 0 else None
     elif guided:
         by_source, val_frames = guided_sr_frames(cfg.data)
