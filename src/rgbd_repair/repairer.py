@@ -176,8 +176,9 @@ class Repairer:
     edges in the filled regions. A :class:`rgbd_repair.models.GuidedCompletion` with ``step``
     > 1 (``realtime`` from v12) samples that grid itself: it takes the full-resolution frame,
     sees every pixel of each block and returns full resolution; ``completion_scale`` is 1 with
-    it, and a smaller frame, whose grid is finer, is completed by its trunk alone on that grid. ``flip_average=True`` also runs
-    the completion network on the left-right mirrored frame and averages the two estimates
+    it, and a smaller frame, whose grid is finer, is completed by its trunk alone on that grid.
+    ``flip_average=True`` also runs the completion network on the left-right mirrored frame and
+    averages the two estimates
     (twice the network's time). ``sr_flip_average=True`` does the same for a GuidedSR on
     center-grid input (the corner grid is not symmetric under a mirror: every s-th pixel from
     the left is not every s-th from the right). A weight set's registry entry carries these
