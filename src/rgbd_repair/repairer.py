@@ -315,7 +315,8 @@ class Repairer:
         if mask.all():
             return depth.copy(), np.zeros_like(mask)
         key = "completion"
-        self._runner(key)  # a clear error if the weights have no completion network
+        if self.modules.get(key) is None:
+            self._runner(key)  # the clear error for weights without a completion network
         s = self.completion_grid(depth.shape)
         step = getattr(self.modules[key], "step", 1)  # > 1: the network samples its own grid
         if step > 1 and s == step:
@@ -331,9 +332,9 @@ class Repairer:
             s = 1  # the coarse grid holds no measured pixel: complete at full resolution
         grid = depth[::s, ::s]
         gm = grid > 0
+        seen = depth[::step, ::step] if step > 1 else grid  # the grid the network reads its fill on
         colour = (_nchw(rgb[::s, ::s]),) if net.takes_rgb else ()
-        fill = initial_fill(depth[::step, ::step] if step > 1 else grid, net.fill)  # a step net reads its grid's
-        inputs = (_nchw(grid * gm), _nchw(gm), *colour, _nchw(fill))
+        inputs = (_nchw(grid * gm), _nchw(gm), *colour, _nchw(initial_fill(seen, net.fill)))
         pred = runner(*inputs)[0, 0]
         if self.flip_average:  # the mirrored frame's estimate, mirrored back, averaged in
             mirrored = runner(*(np.ascontiguousarray(a[..., ::-1]) for a in inputs))[0, 0]
@@ -343,7 +344,7 @@ class Repairer:
         # a filled pixel is never closer than 0.9 x the 1st percentile of the measured depth (of
         # the grid the network saw: 2 ms less at 640x480 on every 4th pixel): a percentile, not
         # the minimum, so that a few spurious near readings do not pull it down
-        pts = depth[::step, ::step][depth[::step, ::step] > 0] if step > 1 else grid[gm]
+        pts = seen[seen > 0]
         floor = 0.9 * float(np.percentile(pts if pts.size else depth[mask], 1))
         pred = np.maximum(pred, np.float32(floor)).astype(np.float32, copy=False)
         out = np.where(mask, depth, pred) if keep_measured else pred
