@@ -122,7 +122,10 @@ def test_registry_entries_match_their_files():
 
 def test_weight_sets_load_with_their_settings(small_frame):
     default = Repairer.from_pretrained("default")  # completion on every 2nd pixel, chosen on validation
-    assert default.completion_scale == 2 and default.modules["refiner"].config["window"] == 9
+    # v14: the network samples every 2nd pixel of a 640x480 frame itself (completion_scale 1)
+    assert default.completion_scale == 1 and default.modules["completion"].step == 2
+    assert default.completion_grid((480, 640)) == 2 and default.completion_grid((240, 320)) == 1
+    assert default.modules["refiner"].config["window"] == 9
     assert default.scales == [2, 4, 8]
     rep = Repairer.from_pretrained("realtime")
     assert rep.modules["refiner"].config["window"] == 3 and rep.scales == [2, 4]
