@@ -6,7 +6,10 @@ completion alone), beside OpenCV Telea and the nearest valid pixel. This is wher
 settings are chosen; the test splits are only for the final tables.
 
     python tools/validate_completion.py --weights runs/completion_guided/best.safetensors \
-        --completion-scale 1 2 4 [--refine 0 3 5] [--flip] [--data ../shared/data] [--json out.json]
+        --completion-scale 1 2 4 [--refine 0 3 5] [--flip] [--half-size] [--data ../shared/data] [--json out.json]
+
+``--half-size`` scores the same frames at half their size (colour area-averaged, depth every 2nd
+pixel, holes drawn at that size): the path of frames smaller than 640x480 (docs/METHOD.md, 21).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import argparse
 import json
 import time
 
+import cv2
 import numpy as np
 
 from rgbd_repair import Repairer
@@ -29,6 +33,18 @@ def _np(t):
     return a[0] if a.shape[0] == 1 else np.ascontiguousarray(a.transpose(1, 2, 0).round().astype(np.uint8))
 
 
+class HalfSize:
+    """A validation frame at half its size (colour area-averaged, depth every 2nd pixel)."""
+
+    def __init__(self, frame) -> None:
+        self.frame, self.source = frame, frame.source
+
+    def load(self):
+        rgb, ref = self.frame.load()
+        h, w = ref.shape[0] // 2, ref.shape[1] // 2
+        return cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA), np.ascontiguousarray(ref[::2, ::2][:h, :w])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--weights", required=True, help="a weight set name, .safetensors file or folder")
@@ -37,11 +53,12 @@ def main() -> None:
     ap.add_argument("--refine", type=int, nargs="+", default=[0],
                     help="refiner windows to follow the completion with (0: completion alone)")
     ap.add_argument("--flip", action="store_true", help="also score each setting with flip_average")
+    ap.add_argument("--half-size", action="store_true", help="score the frames at half their size")
     ap.add_argument("--json", help="also write the results here")
     a = ap.parse_args()
     train, val = completion_frames(a.data)
     own = {s: FrameStore(fs) for s, fs in train.items() if s in ("7scenes_redkitchen", "realsense_d435")}
-    validator = CompletionValidator(val, completion_donors(own))
+    validator = CompletionValidator([HalfSize(f) for f in val] if a.half_size else val, completion_donors(own))
     results = {"nearest": validator.score(lambda d, m, rgb, b: nearest_fill(None, _np(d)))}
     net = Repairer.from_pretrained(a.weights).modules["completion"]
     settings = [(s, win, flip) for s in a.completion_scale for win in a.refine
