@@ -174,7 +174,7 @@ class Repairer:
     every 2nd pixel of a 320x240 frame at s = 4), ``completion_reference=None`` keeps s.
     Measured pixels are still kept at full resolution, and the refiner then restores colour
     edges in the filled regions. A :class:`rgbd_repair.models.GuidedCompletion` with ``step``
-    > 1 (``realtime`` from v12) samples that grid itself: it takes the full-resolution frame,
+    > 1 (``realtime`` from v12, ``default`` from v14) samples that grid itself: it takes the full-resolution frame,
     sees every pixel of each block and returns full resolution; ``completion_scale`` is 1 with
     it, and a smaller frame, whose grid is finer, is completed by its trunk alone on that grid.
     ``flip_average=True`` also runs the completion network on the left-right mirrored frame and
