@@ -324,3 +324,34 @@ def test_a_corner_grid_network_serves_corner_input_only(tmp_path, small_frame):
     assert not np.array_equal(rep.upsample(small_frame.rgb, lr, 4, grid="corner").depth, other)
     with pytest.raises(RgbdError, match="needs the x4 network for the center grid"):
         Repairer(sr_corner={4: rep.modules["sr_x4_corner"]})
+
+
+def test_joint_bilateral_base_network_in_the_repairer_and_from_a_bicubic_file(tmp_path, small_frame):
+    """A GuidedSR on the ``joint_bilateral`` base: untrained, the Repairer's x4 output on
+    every-4th-pixel input is joint bilateral upsampling (measured pixels put back); started by
+    ``init_from`` from a bicubic-base file it keeps that file's layers but its last, which starts
+    at zero, so it too starts at its new base; saved and loaded, it keeps its base."""
+    from rgbd_repair.baselines import joint_bilateral_upsample
+    from rgbd_repair.models import build_model
+    from rgbd_repair.training import TrainConfig, init_from, save_weights
+    from rgbd_repair.weights import load_module
+
+    lr = small_frame.depth_raw[::4, ::4].copy()
+    lr[lr == 0] = 1.0
+    jbu = joint_bilateral_upsample(small_frame.rgb, lr, 4, "corner")
+    torch.manual_seed(0)
+    bic = build_model("sr_guided", widths=[8, 8, 8], mid_blocks=1)
+    torch.nn.init.normal_(bic.out.weight, std=0.1)
+    save_weights(bic, tmp_path / "bic.safetensors", TrainConfig(task="sr", arch="sr_guided", model=bic.config), 0, {})
+    net = build_model("sr_guided", widths=[8, 8, 8], mid_blocks=1, base="joint_bilateral")
+    assert sorted(init_from(net, "sr_guided", tmp_path / "bic.safetensors")) == ["out.bias", "out.weight"]
+    assert torch.equal(net.in0.weight, bic.in0.weight) and not net.out.weight.any()
+    got = Repairer(sr={4: net}).upsample(small_frame.rgb, lr, 4, grid="corner").depth
+    m = np.zeros_like(got, bool)
+    m[::4, ::4] = True
+    np.testing.assert_allclose(got[~m], jbu[~m], rtol=1e-5, atol=1e-5)
+    assert np.array_equal(got[m], lr.ravel())
+    save_weights(net, tmp_path / "jbu.safetensors", TrainConfig(task="sr", arch="sr_guided", model=net.config), 0, {})
+    assert load_module(tmp_path / "jbu.safetensors").base == "joint_bilateral"
+    with pytest.raises(ValueError, match="unknown super-resolution base"):
+        build_model("sr_guided", base="bilinear")

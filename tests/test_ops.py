@@ -256,3 +256,24 @@ def test_joint_bilateral_upsample_matches_formula(scale, hw, grid):
     out = joint_bilateral_upsample(rgb, d, scale, grid)
     assert out.shape == (hw[0] * scale, hw[1] * scale)
     np.testing.assert_allclose(out, _jbu_reference(rgb, d, scale, grid), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("grid", ["corner", "center"])
+def test_joint_bilateral_upsample_torch_batches_and_checks_colour(grid):
+    """The batched tensor form (the base of a ``joint_bilateral`` GuidedSR) gives each image of a
+    batch what the NumPy baseline gives it alone, reads only the colour the output covers, and
+    says what is wrong when the colour is smaller than the output."""
+    from rgbd_repair.baselines import joint_bilateral_upsample
+    from rgbd_repair.sampling import joint_bilateral_upsample_torch
+
+    rng = np.random.default_rng(7)
+    d = rng.uniform(0.5, 4.0, (2, 1, 5, 6)).astype(np.float32)
+    d[rng.random(d.shape) < 0.2] = 0
+    rgb = rng.integers(0, 256, (2, 3, 5 * 4 + 3, 6 * 4 + 1)).astype(np.float32)
+    out = joint_bilateral_upsample_torch(torch.from_numpy(d), torch.from_numpy(rgb), 4, grid)
+    assert out.shape == (2, 1, 20, 24)
+    for b in range(2):
+        one = joint_bilateral_upsample(rgb[b].transpose(1, 2, 0).astype(np.uint8), d[b, 0], 4, grid)
+        np.testing.assert_allclose(out[b, 0].numpy(), one, rtol=1e-6, atol=1e-6)
+    with pytest.raises(ValueError, match="smaller than the output"):
+        joint_bilateral_upsample_torch(torch.from_numpy(d), torch.from_numpy(rgb[..., :19, :]), 4, grid)

@@ -43,7 +43,7 @@ def _corner_mirror_average(net, rgb: np.ndarray, lr: np.ndarray, s: int, mu, pla
     rgb_m = np.concatenate([rgb_m, np.repeat(rgb_m[:, -1:], s - 1, axis=1)], 1)
     t_rgb = torch.from_numpy(rgb_m.astype(np.float32)).permute(2, 0, 1)[None]
     t_lr = torch.from_numpy(np.ascontiguousarray(lr[:, ::-1], dtype=np.float32))[None, None]
-    xm, _ = guided_inputs(t_rgb, t_lr, s, "corner", mu[None])
+    xm, _ = guided_inputs(t_rgb, t_lr, s, "corner", mu[None], base=net.base)
     out = net(xm, mu[None])[0, 0].clamp_min(0).numpy()
     avg = plain.copy()
     avg[:, : W - s + 1] = 0.5 * (plain[:, : W - s + 1] + out[:, W - s :: -1])
@@ -73,10 +73,14 @@ def main() -> None:
             rgb_c, ref_c = rgb[:h, :w], ref[:h, :w]
             for grid, method in SR_GRID_PROTOCOL.items():  # how each grid's low resolution is made
                 x, mu, lr = guided_sr_example(rgb_c, ref_c, s, method, grid)
+                xs = {"bicubic": x}  # the input of each base the networks correct
                 preds = {"bicubic": upsample(lr, s, "bicubic", grid),
                          "joint_bilateral": joint_bilateral_upsample(rgb_c, lr, s, grid)}
                 with torch.no_grad():
                     for name, net in nets.items():
+                        if net.base not in xs:
+                            xs[net.base] = guided_sr_example(rgb_c, ref_c, s, method, grid, net.base)[0]
+                        x = xs[net.base]
                         preds[name] = net(x[None], mu[None])[0, 0].clamp_min(0).numpy()
                         if grid == "center" and a.flip:  # the center grid is symmetric under a mirror
                             mirrored = net(x[None].flip(-1), mu[None])[0, 0].flip(-1).clamp_min(0).numpy()
@@ -86,8 +90,8 @@ def main() -> None:
                     if grid == "corner" and a.regrid_corner:
                         t_rgb = torch.from_numpy(rgb_c.astype(np.float32)).permute(2, 0, 1)[None]
                         t_lr = torch.from_numpy(regrid(lr, s, "corner", "center"))[None, None]
-                        xc, muc = guided_inputs(t_rgb, t_lr, s, "center")
                         for name, net in nets.items():
+                            xc, muc = guided_inputs(t_rgb, t_lr, s, "center", base=net.base)
                             preds[f"{name}@center"] = net(xc, muc)[0, 0].clamp_min(0).numpy()
                 for name, p in preds.items():
                     scores.setdefault((s, grid, f.source, name), []).append(rmse_cm_cropped(p, ref_c))

@@ -14,17 +14,14 @@ guided-filter upsampling (He et al. 2010).
 
 from __future__ import annotations
 
-import math
-
 import cv2
 import numpy as np
 import scipy.ndimage as ndi
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 import torch
-import torch.nn.functional as F
 
-from .sampling import upsample, upsample_torch
+from .sampling import joint_bilateral_upsample_torch, upsample
 
 __all__ = ["COMPLETION_BASELINES", "SR_BASELINES", "nearest_fill", "push_pull", "inpaint_telea", "inpaint_ns",
            "ip_basic_fill", "colorization_fill", "initial_fill", "realsense_fill", "joint_bilateral_upsample", "sr_base",
@@ -209,57 +206,12 @@ def _interp(mode: str):
 
 def joint_bilateral_upsample(rgb_hr: np.ndarray, depth_lr: np.ndarray, scale: int, grid: str = "corner",
                              radius: int = 2, sigma_space: float = 0.5, sigma_range: float = 50.0) -> np.ndarray:
-    """Joint bilateral upsampling (Kopf et al. 2007): each output pixel ``Y`` averages the
-    low-resolution samples ``q = floor(Y / s) + d`` for ``d`` in ``-radius+1 .. radius`` (per
-    axis, clamped to the frame), weighted by ``exp(-|q - y|^2 / (2 sigma_space^2))`` with ``y``
-    the pixel's low-resolution coordinate on ``grid`` (``Y/s`` on the corner grid,
-    ``(Y+.5)/s - .5`` on the center grid) and by ``exp(-||I(Y) - I(p_q)||^2 / (2 sigma_range^2))``,
-    the high-resolution colour difference between the pixel and the sample's position ``p_q``
-    (``q*s``; on the center grid the block's middle pixel ``q*s + s//2``). Missing
-    samples get weight 0; a pixel without any falls back to its nearest sample. The defaults were
-    tuned on NYU-v2 train frames at x4 (sigma_space 0.5, sigma_range 50: 4.84 cm against
-    bilinear's 5.85 cm; sigma_space 1 and 2 were worse than bilinear).
-
-    Computed with shifted slices rather than gathers: the sample ``floor(Y/s) + d`` of every
-    pixel is the nearest-floor up-sampled frame shifted by ``d * s`` pixels (edge-replicated), so
-    each tap is a handful of whole-frame operations (measured at 640x480 output, 2 threads: 26 ms at
-    x2 and 22 ms at x4, against 78 and 83 ms for indexed gathers; the outputs agree within 2e-6 m)."""
-    h, w = depth_lr.shape
-    H, W = h * scale, w * scale
+    """Joint bilateral upsampling (Kopf et al. 2007) with the baselines' interface: the NumPy
+    form of :func:`rgbd_repair.sampling.joint_bilateral_upsample_torch` (its docstring gives
+    the weights and the tuning)."""
     dl = torch.from_numpy(np.ascontiguousarray(depth_lr, dtype=np.float32))[None, None]
-    rgb = torch.from_numpy(rgb_hr[:H, :W].astype(np.float32)).permute(2, 0, 1)[None]
-    lo, hi = radius - 1, radius  # taps d = -lo .. hi
-
-    def floor_up(x: torch.Tensor) -> torch.Tensor:  # value of sample floor(Y/s), padded for the shifts
-        up = x.repeat_interleave(scale, dim=2).repeat_interleave(scale, dim=3)
-        return F.pad(up, (lo * scale, hi * scale, lo * scale, hi * scale), mode="replicate")
-
-    dq_all = floor_up(dl)
-    off = scale // 2 if grid == "center" else 0
-    cq_all = floor_up(rgb[:, :, off::scale, off::scale].contiguous()) * (1.0 / (math.sqrt(2.0) * sigma_range))
-    g = rgb * (1.0 / (math.sqrt(2.0) * sigma_range))
-
-    def space(n: int, m: int, d: int) -> torch.Tensor:  # exp(-|q - y|^2 / 2 sigma^2), q clamped
-        Y = torch.arange(n * scale, dtype=torch.float32)
-        pos = (Y + 0.5) / scale - 0.5 if grid == "center" else Y / scale
-        q = (torch.floor(Y / scale) + d).clamp(0, m - 1)
-        return torch.exp(-((q - pos) ** 2) / (2 * sigma_space**2))
-
-    num = torch.zeros(1, 1, H, W)
-    den = torch.zeros(1, 1, H, W)
-    for dy in range(-lo, hi + 1):
-        wy = space(h, h, dy).view(1, 1, H, 1)
-        ys = slice((dy + lo) * scale, (dy + lo) * scale + H)
-        for dx in range(-lo, hi + 1):
-            wx = space(w, w, dx).view(1, 1, 1, W)
-            xs = slice((dx + lo) * scale, (dx + lo) * scale + W)
-            dq = dq_all[:, :, ys, xs]
-            wgt = (cq_all[:, :, ys, xs] - g).square_().sum(1, keepdim=True).clamp_max_(60.0).neg_().exp_()
-            wgt = wgt.mul_(wy * wx).mul_(dq > 0)
-            num.addcmul_(wgt, dq)
-            den.add_(wgt)
-    ok = den > 1e-12
-    out = torch.where(ok, num / den.clamp_min(1e-12), upsample_torch(dl, scale, "nearest", grid))
+    rgb = torch.from_numpy(np.ascontiguousarray(rgb_hr, dtype=np.float32)).permute(2, 0, 1)[None]
+    out = joint_bilateral_upsample_torch(dl, rgb, scale, grid, radius, sigma_space, sigma_range)
     return out[0, 0].numpy().astype(np.float32)
 
 

@@ -135,7 +135,8 @@ def run_bench(weights: str = "default", size: tuple[int, int] = (640, 480), back
         lr_d = np.ascontiguousarray(frame.depth_true[s // 2 :: s, s // 2 :: s][: h // s, : w // s])
         module = rep.modules[sr_key(s)]
         if isinstance(module, GuidedSR):
-            inputs = guided_inputs(rgb[..., : (h // s) * s, : (w // s) * s], torch.from_numpy(lr_d)[None, None], s)
+            inputs = guided_inputs(rgb[..., : (h // s) * s, : (w // s) * s], torch.from_numpy(lr_d)[None, None], s,
+                                   base=module.base)
         else:
             lr_rgb = frame.rgb[::s, ::s][: h // s, : w // s]
             inputs = (to_rgbd(torch.from_numpy(lr_rgb.astype(np.float32)).permute(2, 0, 1)[None],

@@ -208,9 +208,10 @@ class FrameStore:
         return len(self.frames)
 
 
-def guided_sr_example(rgb: np.ndarray, ref: np.ndarray, scale: int, method: str, grid: str):
+def guided_sr_example(rgb: np.ndarray, ref: np.ndarray, scale: int, method: str, grid: str,
+                      base: str = "bicubic"):
     """One guided super-resolution example from a frame: ``(x, mu, lr)`` with ``x, mu`` from
-    :func:`rgbd_repair.models.guided_inputs` ((6,H,W) and (1,1,1)) for the reference's size
+    :func:`rgbd_repair.models.guided_inputs` ((6,H,W) and (1,1,1); ``base`` the network's) for the reference's size
     cropped to what the grid covers, and ``lr`` the low-resolution depth (metres, holes filled
     with the nearest valid value). The reference is down-sampled by ``method`` on ``grid``."""
     from .baselines import nearest_fill
@@ -221,7 +222,7 @@ def guided_sr_example(rgb: np.ndarray, ref: np.ndarray, scale: int, method: str,
         lr = nearest_fill(None, lr)
     H, W = lr.shape[0] * scale, lr.shape[1] * scale
     t_rgb = torch.from_numpy(np.ascontiguousarray(rgb[:H, :W], dtype=np.float32)).permute(2, 0, 1)[None]
-    x, mu = guided_inputs(t_rgb, torch.from_numpy(lr.astype(np.float32))[None, None], scale, grid)
+    x, mu = guided_inputs(t_rgb, torch.from_numpy(lr.astype(np.float32))[None, None], scale, grid, base=base)
     return x[0], mu[0], lr
 
 
@@ -236,7 +237,8 @@ class GuidedSRPairs:
     point-sampled, every s-th pixel, with that probability and drawn from the mix otherwise),
     a depth scaling factor in [0.6, 1.6] (so that no sensor's range is special) and a
     horizontal flip. The low resolution is computed on a crop with a
-    margin of ``4 * scale`` pixels, so that the crop's edge does not change it. ``sample(n)``:
+    margin of ``4 * scale`` pixels, so that the crop's edge does not change it; ``base`` is the
+    network's (:data:`rgbd_repair.models.SR_BASES`). ``sample(n)``:
     ``x`` (6, c, c), ``mu`` (1, 1, 1), ``target`` (1, c, c) metres, ``valid`` (1, c, c)."""
 
     stores: dict[str, FrameStore]
@@ -246,6 +248,7 @@ class GuidedSRPairs:
     seed: int = 0
     corner_point: float = 0.0
     grid: str = "both"
+    base: str = "bicubic"
 
     def __post_init__(self) -> None:
         if self.grid not in SR_TRAIN_GRIDS:
@@ -273,7 +276,7 @@ class GuidedSRPairs:
         ref_c, rgb_c = np.ascontiguousarray(ref_c), np.ascontiguousarray(rgb_c)
         if not (ref_c > 0).any():
             ref_c = np.full_like(ref_c, 1.0)
-        xin, mu, _ = guided_sr_example(rgb_c, ref_c, s, method, grid)
+        xin, mu, _ = guided_sr_example(rgb_c, ref_c, s, method, grid, self.base)
         sl = slice(pad, pad + self.crop)
         target = torch.from_numpy(ref_c[sl, sl])[None]
         return {"x": xin[:, sl, sl].contiguous(), "mu": mu, "target": target, "valid": (target > 0).float()}

@@ -21,10 +21,10 @@ from torch import Tensor, nn
 
 from .ops import (DEFAULT_DEPTH_THRESHOLD, DepthAdaptiveConv2d, JointBilateralFilter, RegionAdaptiveConv2d,
                   depth_adaptive_masks)
-from .sampling import upsample_torch
+from .sampling import joint_bilateral_upsample_torch, upsample_torch
 
 __all__ = ["DEPTH_SCALE_M", "push_pull_fill", "CompletionNet", "Refiner", "SuperResolutionNet", "FastGuidedSR",
-           "GuidedSR", "GuidedCompletion", "guided_inputs", "to_rgbd", "from_rgbd",
+           "GuidedSR", "GuidedCompletion", "guided_inputs", "SR_BASES", "to_rgbd", "from_rgbd",
            "build_model", "count_parameters"]
 
 DEPTH_SCALE_M = 10.0
@@ -282,23 +282,33 @@ class FastGuidedSR(nn.Module):
         return torch.cat([base[:, :3], depth], 1)
 
 
+SR_BASES = ("bicubic", "joint_bilateral")  # what a GuidedSR network corrects (its ``base``)
+
+
 def guided_inputs(rgb_hr: Tensor, depth_lr_m: Tensor, scale: int, grid: str = "center",
-                  mu: Tensor | None = None) -> tuple[Tensor, Tensor]:
+                  mu: Tensor | None = None, base: str = "bicubic") -> tuple[Tensor, Tensor]:
     """The input of :class:`GuidedSR` from colour (B,3,H,W) on 0..255 and low-resolution depth
     (B,1,h,w) in metres without holes, on pixel grid ``grid``. Returns ``(x, mu)``: ``x``
-    (B, 6, s*h, s*w) holds colour / 255, the bicubic and the nearest up-sampled depth at the
-    true positions of that grid in relative units ``(d - mu) / (0.1 mu)``, and a constant
-    ``log2(scale) / 3`` channel; ``mu`` (B,1,1,1) is the mean low-resolution depth (or the one
-    given, e.g. the whole frame's when the frame is processed in tiles). Relative units make
-    the network's corrections the same size on a 1 m table top and a 8 m corridor."""
+    (B, 6, s*h, s*w) holds colour / 255, the base up-sampled depth (``base``: bicubic, or joint
+    bilateral upsampling guided by ``rgb_hr``, :func:`rgbd_repair.sampling.joint_bilateral_upsample_torch`)
+    and the nearest up-sampled depth at the true positions of that grid in relative units
+    ``(d - mu) / (0.1 mu)``, and a constant ``log2(scale) / 3`` channel; ``mu`` (B,1,1,1) is the
+    mean low-resolution depth (or the one given, e.g. the whole frame's when the frame is
+    processed in tiles). Relative units make the network's corrections the same size on a 1 m
+    table top and a 8 m corridor."""
+    if base not in SR_BASES:
+        raise ValueError(f"unknown super-resolution base {base!r}; one of {SR_BASES}")
     if mu is None:
         mu = depth_lr_m.mean(dim=(1, 2, 3), keepdim=True).clamp_min(1e-3)
-    bic = upsample_torch(depth_lr_m, scale, "bicubic", grid)
+    if base == "bicubic":
+        up = upsample_torch(depth_lr_m, scale, "bicubic", grid)
+    else:
+        up = joint_bilateral_upsample_torch(depth_lr_m, rgb_hr, scale, grid)
     near = upsample_torch(depth_lr_m, scale, "nearest", grid)
     unit = 0.1 * mu
-    code = torch.full_like(bic, math.log2(scale) / 3.0)
-    H, W = bic.shape[-2:]
-    return torch.cat([rgb_hr[..., :H, :W] / 255.0, (bic - mu) / unit, (near - mu) / unit, code], 1), mu
+    code = torch.full_like(up, math.log2(scale) / 3.0)
+    H, W = up.shape[-2:]
+    return torch.cat([rgb_hr[..., :H, :W] / 255.0, (up - mu) / unit, (near - mu) / unit, code], 1), mu
 
 
 class GuidedSR(nn.Module):
@@ -307,18 +317,22 @@ class GuidedSR(nn.Module):
 
     ``forward(x, mu) -> depth``: ``x, mu`` from :func:`guided_inputs`, (B, 6, H, W) with any H
     and W (padded to a multiple of 4 inside, cropped back); returns (B, 1, H, W) depth in
-    metres: the bicubic channel plus a learned correction, in the relative units of ``x``. The scale and the grid
+    metres: the base channel (``base``: bicubic, or joint bilateral upsampling, which
+    :func:`guided_inputs` must be given) plus a learned correction, in the relative units of ``x``. The scale and the grid
     enter only through the up-sampled inputs (and the scale channel), so one set of weights
     serves x2, x4 and x8 on both grids. A small UNet: two 3x3 convolutions at full resolution
     on colour and depth, two strided stages to 1/4, ``mid_blocks`` residual 3x3 convolutions
     there, and pixel-shuffle up-sampling added to the skips. The last layer starts at zero, so
-    the untrained network returns bicubic up-sampling.
+    the untrained network returns its base.
     """
 
-    def __init__(self, widths=(16, 32, 64), mid_blocks: int = 3) -> None:
+    def __init__(self, widths=(16, 32, 64), mid_blocks: int = 3, base: str = "bicubic") -> None:
         super().__init__()
+        if base not in SR_BASES:
+            raise ValueError(f"unknown super-resolution base {base!r}; one of {SR_BASES}")
         c0, c1, c2 = widths
-        self.config = dict(widths=list(widths), mid_blocks=mid_blocks)
+        self.base = base
+        self.config = dict(widths=list(widths), mid_blocks=mid_blocks, base=base)
         self.multiple = 4
         self.in0 = nn.Conv2d(6, c0, 3, padding=1)
         self.in1 = nn.Conv2d(c0, c0, 3, padding=1)

@@ -441,7 +441,7 @@ class Repairer:
 
         def run_guided(hr_part: np.ndarray, d_part: np.ndarray) -> np.ndarray:
             x, _ = guided_inputs(torch.from_numpy(_nchw(hr_part)), torch.from_numpy(_nchw(d_part)), s, grid,
-                                 torch.from_numpy(mu))
+                                 torch.from_numpy(mu), base=self.modules[key].base)
             return runner(x.numpy(), mu)[0, 0]
 
         for y0, y1, x0, x1 in tiles:

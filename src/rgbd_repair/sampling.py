@@ -25,12 +25,14 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+import math
+
 import numpy as np
 import torch
 import torch.nn.functional as F
 
 __all__ = ["DOWNSAMPLERS", "GRIDS", "check_grid", "lr_size", "downsample", "upsample",
-           "upsample_torch", "regrid"]
+           "upsample_torch", "joint_bilateral_upsample_torch", "regrid"]
 
 DOWNSAMPLERS = ("nearest", "bilinear", "bicubic")
 GRIDS = ("center", "corner")
@@ -153,6 +155,68 @@ def upsample_torch(x: torch.Tensor, scale: int, mode: str = "bilinear", grid: st
     ry = torch.from_numpy(_matrix(h, h * scale, 1.0 / scale, mode, grid)).to(x.dtype)
     rx = torch.from_numpy(_matrix(w, w * scale, 1.0 / scale, mode, grid)).to(x.dtype)
     return torch.matmul(torch.matmul(ry, x), rx.T)
+
+
+def joint_bilateral_upsample_torch(depth: torch.Tensor, rgb: torch.Tensor, scale: int, grid: str = "corner",
+                                   radius: int = 2, sigma_space: float = 0.5, sigma_range: float = 50.0) -> torch.Tensor:
+    """Joint bilateral upsampling (Kopf et al. 2007) of depth (B, 1, h, w) in metres, 0 =
+    missing, guided by colour (B, 3, >= h*s, >= w*s) on 0..255 -> (B, 1, h*s, w*s).
+
+    Each output pixel ``Y`` averages the low-resolution samples ``q = floor(Y / s) + d`` for
+    ``d`` in ``-radius+1 .. radius`` (per axis, clamped to the frame), weighted by
+    ``exp(-|q - y|^2 / (2 sigma_space^2))`` with ``y`` the pixel's low-resolution coordinate on
+    ``grid`` (``Y/s`` on the corner grid, ``(Y+.5)/s - .5`` on the center grid) and by
+    ``exp(-||I(Y) - I(p_q)||^2 / (2 sigma_range^2))``, the high-resolution colour difference
+    between the pixel and the sample's position ``p_q`` (``q*s``; on the center grid the block's
+    middle pixel ``q*s + s//2``). Missing samples get weight 0; a pixel without any falls back
+    to its nearest sample. The defaults were tuned on NYU-v2 train frames at x4 (sigma_space 0.5,
+    sigma_range 50: 4.84 cm against bilinear's 5.85 cm; sigma_space 1 and 2 were worse than
+    bilinear).
+
+    Computed with shifted slices rather than gathers: the sample ``floor(Y/s) + d`` of every
+    pixel is the nearest-floor up-sampled frame shifted by ``d * s`` pixels (edge-replicated), so
+    each tap is a handful of whole-frame operations (measured at 640x480 output, 2 threads: 26 ms at
+    x2 and 22 ms at x4, against 78 and 83 ms for indexed gathers; the outputs agree within 2e-6 m)."""
+    check_grid(grid)
+    h, w = depth.shape[-2:]
+    H, W = h * scale, w * scale
+    if rgb.shape[-2] < H or rgb.shape[-1] < W:
+        raise ValueError(f"colour {tuple(rgb.shape[-2:])} is smaller than the output {(H, W)}; "
+                         "give the high-resolution colour of the frame")
+    dl = depth.float()
+    rgb = rgb[..., :H, :W].float()
+    lo, hi = radius - 1, radius  # taps d = -lo .. hi
+
+    def floor_up(x: torch.Tensor) -> torch.Tensor:  # value of sample floor(Y/s), padded for the shifts
+        up = x.repeat_interleave(scale, dim=2).repeat_interleave(scale, dim=3)
+        return F.pad(up, (lo * scale, hi * scale, lo * scale, hi * scale), mode="replicate")
+
+    dq_all = floor_up(dl)
+    off = scale // 2 if grid == "center" else 0
+    cq_all = floor_up(rgb[:, :, off::scale, off::scale][:, :, :h, :w].contiguous()) * (1.0 / (math.sqrt(2.0) * sigma_range))
+    g = rgb * (1.0 / (math.sqrt(2.0) * sigma_range))
+
+    def space(n: int, d: int) -> torch.Tensor:  # exp(-|q - y|^2 / 2 sigma^2), q clamped
+        Y = torch.arange(n * scale, dtype=torch.float32, device=depth.device)
+        pos = (Y + 0.5) / scale - 0.5 if grid == "center" else Y / scale
+        q = (torch.floor(Y / scale) + d).clamp(0, n - 1)
+        return torch.exp(-((q - pos) ** 2) / (2 * sigma_space**2))
+
+    num = torch.zeros_like(dl[:, :, :1, :1]).expand(-1, -1, H, W).contiguous()
+    den = torch.zeros_like(num)
+    for dy in range(-lo, hi + 1):
+        wy = space(h, dy).view(1, 1, H, 1)
+        ys = slice((dy + lo) * scale, (dy + lo) * scale + H)
+        for dx in range(-lo, hi + 1):
+            wx = space(w, dx).view(1, 1, 1, W)
+            xs = slice((dx + lo) * scale, (dx + lo) * scale + W)
+            dq = dq_all[:, :, ys, xs]
+            wgt = (cq_all[:, :, ys, xs] - g).square_().sum(1, keepdim=True).clamp_max_(60.0).neg_().exp_()
+            wgt = wgt.mul_(wy * wx).mul_(dq > 0)
+            num.addcmul_(wgt, dq)
+            den.add_(wgt)
+    ok = den > 1e-12
+    return torch.where(ok, num / den.clamp_min(1e-12), upsample_torch(dl, scale, "nearest", grid))
 
 
 def upsample(a: np.ndarray, scale: int, mode: str = "bilinear", grid: str = "corner") -> np.ndarray:

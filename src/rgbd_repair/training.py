@@ -149,7 +149,9 @@ def init_from(model: torch.nn.Module, arch: str, path: str | Path) -> list[str]:
     possibly with fewer layers): every tensor in the file must exist in the model with the same
     shape; the model's parameters the file lacks start at zero, so that an added residual block
     (``x + act(conv(x))``, such as ``GuidedCompletion``'s ``mid`` blocks) starts as the identity
-    and the network computes what the file's did. Returns the names started at zero."""
+    and the network computes what the file's did. A ``GuidedSR`` moved to another ``base``
+    (the up-sampled depth it corrects) has its last layer started at zero instead, so that it
+    starts at its new base exactly. Returns the names started at zero."""
     from .weights import read_metadata
 
     meta = read_metadata(path)
@@ -160,6 +162,8 @@ def init_from(model: torch.nn.Module, arch: str, path: str | Path) -> list[str]:
     if bad:
         raise RgbdError(f"{path}: tensors {bad[:4]} do not fit this network's configuration; "
                         "the model may only add layers to the file's")
+    if getattr(model, "base", None) not in (None, meta["arch_args"].get("base", "bicubic")):
+        src = {k: v for k, v in src.items() if not k.startswith("out.")}
     zeroed = [k for k in own if k not in src]
     model.load_state_dict({**{k: torch.zeros_like(own[k]) for k in zeroed}, **src})
     return zeroed
@@ -236,7 +240,7 @@ class _GuidedValidator:
 
     key = "ratio_to_bicubic"
 
-    def __init__(self, frames, scale: int = 4, grid: str = "both") -> None:
+    def __init__(self, frames, scale: int = 4, grid: str = "both", base: str = "bicubic") -> None:
         self.items, self.scale = [], scale
         for i, f in enumerate(frames):
             rgb, ref = f.load()
@@ -245,7 +249,7 @@ class _GuidedValidator:
             method = SR_GRID_PROTOCOL[g]
             H, W = (h // scale) * scale, (w // scale) * scale
             rgb, ref = rgb[:H, :W], ref[:H, :W]
-            x, mu, lr = guided_sr_example(rgb, ref, scale, method, g)
+            x, mu, lr = guided_sr_example(rgb, ref, scale, method, g, base)
             bic = upsample(lr, scale, "bicubic", g)
             self.items.append((f.source, x[None], mu[None], ref, rmse_cm_cropped(bic, ref)))
 
@@ -452,8 +456,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
     elif guided:
         by_source, val_frames = guided_sr_frames(cfg.data)
         stores = {s: FrameStore(fs, progress and rank == 0) for s, fs in by_source.items()}
-        pairs = GuidedSRPairs(stores, cfg.crop, seed=cfg.seed, corner_point=cfg.corner_point, grid=cfg.sr_grid)
-        validator = _GuidedValidator(val_frames, cfg.scale, cfg.sr_grid) if rank == 0 else None
+        pairs = GuidedSRPairs(stores, cfg.crop, seed=cfg.seed, corner_point=cfg.corner_point, grid=cfg.sr_grid,
+                              base=model.base)
+        validator = _GuidedValidator(val_frames, cfg.scale, cfg.sr_grid, model.base) if rank == 0 else None
     else:
         train_frames, val_frames = training_frames(cfg.data)
         bank = hole_bank(cfg.data) if cfg.task == "completion" else []
