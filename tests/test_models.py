@@ -127,6 +127,8 @@ def test_weight_sets_load_with_their_settings(small_frame):
     assert default.completion_grid((480, 640)) == 2 and default.completion_grid((240, 320)) == 1
     assert default.modules["refiner"].config["window"] == 9
     assert default.scales == [2, 4, 8]
+    # v16: every-s-th-pixel input goes to a network correcting joint bilateral upsampling
+    assert default.modules["sr_x4_corner"].base == "joint_bilateral" and default.modules["sr_x4"].base == "bicubic"
     rep = Repairer.from_pretrained("realtime")
     assert rep.modules["refiner"].config["window"] == 3 and rep.scales == [2, 4]
     # v12: the network samples every 4th pixel of a 640x480 frame itself (completion_scale 1)
@@ -351,6 +353,13 @@ def test_joint_bilateral_base_network_in_the_repairer_and_from_a_bicubic_file(tm
     m[::4, ::4] = True
     np.testing.assert_allclose(got[~m], jbu[~m], rtol=1e-5, atol=1e-5)
     assert np.array_equal(got[m], lr.ravel())
+    torch.nn.init.normal_(net.out.weight, std=0.1)  # trained or not, ONNX Runtime builds the same input
+    ort = Repairer(sr={4: net}, backend="onnxruntime").upsample(small_frame.rgb, lr, 4, grid="corner").depth
+    np.testing.assert_allclose(ort, Repairer(sr={4: net}).upsample(small_frame.rgb, lr, 4, grid="corner").depth, atol=1e-4)
+    import onnx
+
+    props = {p.key: p.value for p in onnx.load_from_string(export_onnx("sr_guided", net)).metadata_props}
+    assert props["base"] == "joint_bilateral"
     save_weights(net, tmp_path / "jbu.safetensors", TrainConfig(task="sr", arch="sr_guided", model=net.config), 0, {})
     assert load_module(tmp_path / "jbu.safetensors").base == "joint_bilateral"
     with pytest.raises(ValueError, match="unknown super-resolution base"):

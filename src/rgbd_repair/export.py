@@ -10,7 +10,8 @@ Graphs (inputs -> outputs, batch 1 or more, any H and W):
 * ``refiner``: ``depth`` (B,1,H,W) metres, ``rgb`` (B,3,H,W) 0..255 -> ``depth``
 * ``sr``: ``rgbd`` (B,4,h,w) normalised, ``base`` (B,4,s*h,s*w) the estimate it corrects
   (``baselines.sr_base``) -> ``rgbd`` (B,4,s*h,s*w)
-* ``sr_guided``: ``x`` (B,6,H,W), ``mu`` (B,1,1,1) from ``models.guided_inputs`` -> ``depth``
+* ``sr_guided``: ``x`` (B,6,H,W), ``mu`` (B,1,1,1) from ``models.guided_inputs`` with the
+  network's ``base`` (bicubic or joint_bilateral, the graph's metadata entry ``base``) -> ``depth``
   (B,1,H,W) metres
 * ``cascade``: ``depth``, ``rgb``, ``base`` (the completion network's initial fill, as above) -> ``depth``
   (completed, measured pixels kept, refined) and, with a super-resolution net, ``rgbd`` at s
@@ -96,6 +97,12 @@ def export_onnx(kind: str, model: nn.Module, path: str | os.PathLike | None = No
         torch.onnx.export(model, args, buf, dynamo=False, input_names=in_names, output_names=out_names,
                           dynamic_axes=axes, opset_version=OPSET)
     data = buf.getvalue()
+    if kind == "sr_guided":  # the graph's input depends on the depth it corrects: say which
+        import onnx
+
+        proto = onnx.load_from_string(data)
+        onnx.helper.set_model_props(proto, {"base": model.base})
+        data = proto.SerializeToString()
     if path is not None:
         from .io import write_bytes_atomic
 
