@@ -154,7 +154,7 @@ def test_guided_sr_pairs_point_sample_the_corner_grid_when_asked(tiny_dataset, m
     stores = {s: data.FrameStore(fs) for s, fs in by_source.items()}
     seen = []
     real = data.guided_sr_example
-    monkeypatch.setattr(data, "guided_sr_example", lambda *a: seen.append(a[3:]) or real(*a))
+    monkeypatch.setattr(data, "guided_sr_example", lambda *a: seen.append(a[3:5]) or real(*a))
     mixed = [data.GuidedSRPairs(stores, crop=16, scales=(2, 4), scale_weights=(0.5, 0.5), seed=1).sample(n) for n in range(40)]
     mixed_ways, seen[:] = list(seen), []
     point = [data.GuidedSRPairs(stores, crop=16, scales=(2, 4), scale_weights=(0.5, 0.5), seed=1, corner_point=1.0).sample(n) for n in range(40)]
