@@ -104,6 +104,27 @@ def test_tiles_give_the_same_output_as_one_pass(guided_weights, small_frame, mon
     np.testing.assert_allclose(tiled, whole, atol=1e-5)
 
 
+def test_tiles_of_a_joint_bilateral_base_network_give_one_pass(small_frame, monkeypatch):
+    """The joint bilateral base is computed per tile: with the tiles' overlap its taps (two
+    low-resolution pixels a side) never reach a tile's edge, so tiles equal one pass."""
+    import rgbd_repair.repairer as rr
+    from rgbd_repair import Repairer
+
+    torch.manual_seed(0)
+    net = GuidedSR(widths=(4, 8, 8), mid_blocks=1, base="joint_bilateral")
+    with torch.no_grad():
+        net.out.weight.normal_(0, 0.05)
+    rep = Repairer(sr={4: net})
+    lr = np.ascontiguousarray(small_frame.depth_true[::4, ::4])
+    whole = rep.upsample(small_frame.rgb, lr, 4, grid="corner").depth
+    monkeypatch.setattr(rr, "SR_TILE", 16)
+    monkeypatch.setattr(rr, "SR_OVERLAP", 8)
+    monkeypatch.setattr(rr, "MIN_OVERLAP_LR", 3)
+    tiled = rep.upsample(small_frame.rgb, lr, 4, grid="corner").depth
+    assert tiled.shape == whole.shape
+    np.testing.assert_allclose(tiled, whole, atol=1e-5)
+
+
 @pytest.mark.parametrize("scale, lr_width", [(2, 47), (4, 24)])
 def test_mirror_averaged_super_resolution(guided_weights, small_frame, monkeypatch, scale, lr_width):
     """``sr_flip_average``: the mean of the network's output and its output on the mirrored
