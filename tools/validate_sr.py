@@ -73,13 +73,15 @@ def main() -> None:
             rgb_c, ref_c = rgb[:h, :w], ref[:h, :w]
             for grid, method in SR_GRID_PROTOCOL.items():  # how each grid's low resolution is made
                 x, mu, lr = guided_sr_example(rgb_c, ref_c, s, method, grid)
-                xs = {"bicubic": x}  # the input of each base the networks correct
+                t_rgb = torch.from_numpy(rgb_c.astype(np.float32)).permute(2, 0, 1)[None]
+                xs = {"bicubic": x}  # the input of each base the networks correct, from the same lr
                 preds = {"bicubic": upsample(lr, s, "bicubic", grid),
                          "joint_bilateral": joint_bilateral_upsample(rgb_c, lr, s, grid)}
                 with torch.no_grad():
                     for name, net in nets.items():
                         if net.base not in xs:
-                            xs[net.base] = guided_sr_example(rgb_c, ref_c, s, method, grid, net.base)[0]
+                            t_lr = torch.from_numpy(lr.astype(np.float32))[None, None]
+                            xs[net.base] = guided_inputs(t_rgb, t_lr, s, grid, mu[None], base=net.base)[0][0]
                         x = xs[net.base]
                         preds[name] = net(x[None], mu[None])[0, 0].clamp_min(0).numpy()
                         if grid == "center" and a.flip:  # the center grid is symmetric under a mirror
@@ -88,7 +90,6 @@ def main() -> None:
                         elif a.flip:  # corner: mirrored, the low-resolution pixels s-1 columns off
                             preds[f"{name}+flip"] = _corner_mirror_average(net, rgb_c, lr, s, mu, preds[name])
                     if grid == "corner" and a.regrid_corner:
-                        t_rgb = torch.from_numpy(rgb_c.astype(np.float32)).permute(2, 0, 1)[None]
                         t_lr = torch.from_numpy(regrid(lr, s, "corner", "center"))[None, None]
                         for name, net in nets.items():
                             xc, muc = guided_inputs(t_rgb, t_lr, s, "center", base=net.base)

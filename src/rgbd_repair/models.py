@@ -285,6 +285,12 @@ class FastGuidedSR(nn.Module):
 SR_BASES = ("bicubic", "joint_bilateral")  # what a GuidedSR network corrects (its ``base``)
 
 
+def _check_base(base: str) -> str:
+    if base not in SR_BASES:
+        raise ValueError(f"unknown super-resolution base {base!r}; one of {SR_BASES}")
+    return base
+
+
 def guided_inputs(rgb_hr: Tensor, depth_lr_m: Tensor, scale: int, grid: str = "center",
                   mu: Tensor | None = None, base: str = "bicubic") -> tuple[Tensor, Tensor]:
     """The input of :class:`GuidedSR` from colour (B,3,H,W) on 0..255 and low-resolution depth
@@ -296,8 +302,7 @@ def guided_inputs(rgb_hr: Tensor, depth_lr_m: Tensor, scale: int, grid: str = "c
     mean low-resolution depth (or the one given, e.g. the whole frame's when the frame is
     processed in tiles). Relative units make the network's corrections the same size on a 1 m
     table top and a 8 m corridor."""
-    if base not in SR_BASES:
-        raise ValueError(f"unknown super-resolution base {base!r}; one of {SR_BASES}")
+    _check_base(base)
     if mu is None:
         mu = depth_lr_m.mean(dim=(1, 2, 3), keepdim=True).clamp_min(1e-3)
     if base == "bicubic":
@@ -328,10 +333,8 @@ class GuidedSR(nn.Module):
 
     def __init__(self, widths=(16, 32, 64), mid_blocks: int = 3, base: str = "bicubic") -> None:
         super().__init__()
-        if base not in SR_BASES:
-            raise ValueError(f"unknown super-resolution base {base!r}; one of {SR_BASES}")
         c0, c1, c2 = widths
-        self.base = base
+        self.base = _check_base(base)
         self.config = dict(widths=list(widths), mid_blocks=mid_blocks, base=base)
         self.multiple = 4
         self.in0 = nn.Conv2d(6, c0, 3, padding=1)

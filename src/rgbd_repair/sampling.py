@@ -23,9 +23,8 @@ valid weight.
 
 from __future__ import annotations
 
-from functools import lru_cache
-
 import math
+from functools import lru_cache
 
 import numpy as np
 import torch
@@ -202,7 +201,7 @@ def joint_bilateral_upsample_torch(depth: torch.Tensor, rgb: torch.Tensor, scale
         q = (torch.floor(Y / scale) + d).clamp(0, n - 1)
         return torch.exp(-((q - pos) ** 2) / (2 * sigma_space**2))
 
-    num = torch.zeros_like(dl[:, :, :1, :1]).expand(-1, -1, H, W).contiguous()
+    num = dl.new_zeros(dl.shape[0], 1, H, W)
     den = torch.zeros_like(num)
     for dy in range(-lo, hi + 1):
         wy = space(h, dy).view(1, 1, H, 1)

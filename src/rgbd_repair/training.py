@@ -162,7 +162,7 @@ def init_from(model: torch.nn.Module, arch: str, path: str | Path) -> list[str]:
     if bad:
         raise RgbdError(f"{path}: tensors {bad[:4]} do not fit this network's configuration; "
                         "the model may only add layers to the file's")
-    if getattr(model, "base", None) not in (None, meta["arch_args"].get("base", "bicubic")):
+    if hasattr(model, "base") and model.base != meta["arch_args"].get("base", "bicubic"):
         src = {k: v for k, v in src.items() if not k.startswith("out.")}
     zeroed = [k for k in own if k not in src]
     model.load_state_dict({**{k: torch.zeros_like(own[k]) for k in zeroed}, **src})
