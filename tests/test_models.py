@@ -129,6 +129,7 @@ def test_weight_sets_load_with_their_settings(small_frame):
     assert default.scales == [2, 4, 8]
     # v16: every-s-th-pixel input goes to a network correcting joint bilateral upsampling
     assert default.modules["sr_x4_corner"].base == "joint_bilateral" and default.modules["sr_x4"].base == "bicubic"
+    assert default.modules["sr_x4_corner"].config["mid_blocks"] == 6  # v17
     rep = Repairer.from_pretrained("realtime")
     assert rep.modules["refiner"].config["window"] == 3 and rep.scales == [2, 4]
     # v12: the network samples every 4th pixel of a 640x480 frame itself (completion_scale 1)
@@ -364,3 +365,44 @@ def test_joint_bilateral_base_network_in_the_repairer_and_from_a_bicubic_file(tm
     assert load_module(tmp_path / "jbu.safetensors").base == "joint_bilateral"
     with pytest.raises(ValueError, match="unknown super-resolution base"):
         build_model("sr_guided", base="bilinear")
+
+
+def test_joint_bilateral_with_bicubic_base_adds_a_channel_that_starts_ignored(tmp_path, small_frame):
+    """Base ``joint_bilateral+bicubic``: the network corrects joint bilateral upsampling and
+    also sees the bicubic depth as a seventh input channel (in the relative units of the others).
+    Started by ``init_from`` from a ``joint_bilateral`` file, the first layer's weights for that
+    channel start at zero and the last layer is kept, so it computes exactly what the file's
+    network did; the Repairer (both backends) and a saved file carry the base."""
+    from rgbd_repair.models import build_model, guided_inputs, sr_input_channels
+    from rgbd_repair.sampling import upsample_torch
+    from rgbd_repair.training import TrainConfig, init_from, save_weights
+    from rgbd_repair.weights import load_module
+
+    assert [sr_input_channels(b) for b in ("bicubic", "joint_bilateral", "joint_bilateral+bicubic")] == [6, 6, 7]
+    rgb = torch.rand(2, 3, 40, 56) * 255
+    lr = torch.rand(2, 1, 10, 14) + 1.0
+    x6, mu = guided_inputs(rgb, lr, 4, "corner", base="joint_bilateral")
+    x7, mu7 = guided_inputs(rgb, lr, 4, "corner", base="joint_bilateral+bicubic")
+    assert x7.shape == (2, 7, 40, 56) and torch.equal(x7[:, :6], x6) and torch.equal(mu, mu7)
+    torch.testing.assert_close(mu * (1 + 0.1 * x7[:, 6:7]), upsample_torch(lr, 4, "bicubic", "corner"))
+    torch.manual_seed(0)
+    jbu = build_model("sr_guided", widths=[8, 8, 8], mid_blocks=1, base="joint_bilateral").eval()
+    for p in jbu.parameters():
+        torch.nn.init.normal_(p, std=0.1)
+    save_weights(jbu, tmp_path / "jbu.safetensors", TrainConfig(task="sr", arch="sr_guided", model=jbu.config), 0, {})
+    net = build_model("sr_guided", widths=[8, 8, 8], mid_blocks=1, base="joint_bilateral+bicubic").eval()
+    assert init_from(net, "sr_guided", tmp_path / "jbu.safetensors") == ["in0.weight"]
+    assert not net.in0.weight[:, 6].any() and torch.equal(net.in0.weight[:, :6], jbu.in0.weight)
+    with torch.no_grad():
+        torch.testing.assert_close(net(x7, mu7), jbu(x6, mu), rtol=0, atol=0)
+    d = small_frame.depth_raw[::4, ::4].copy()
+    d[d == 0] = 1.0
+    torch.nn.init.normal_(net.in0.weight, std=0.1)  # the new channel used
+    got = Repairer(sr={4: net}).upsample(small_frame.rgb, d, 4, grid="corner").depth
+    assert not np.array_equal(got, Repairer(sr={4: jbu}).upsample(small_frame.rgb, d, 4, grid="corner").depth)
+    ort = Repairer(sr={4: net}, backend="onnxruntime").upsample(small_frame.rgb, d, 4, grid="corner").depth
+    np.testing.assert_allclose(ort, got, atol=1e-4)
+    save_weights(net, tmp_path / "both.safetensors", TrainConfig(task="sr", arch="sr_guided", model=net.config), 0, {})
+    assert load_module(tmp_path / "both.safetensors").base == "joint_bilateral+bicubic"
+    with pytest.raises(RgbdError, match="input channels"):  # a file cannot lose channels
+        init_from(build_model("sr_guided", widths=[8, 8, 8], mid_blocks=1), "sr_guided", tmp_path / "both.safetensors")

@@ -10,8 +10,9 @@ Graphs (inputs -> outputs, batch 1 or more, any H and W):
 * ``refiner``: ``depth`` (B,1,H,W) metres, ``rgb`` (B,3,H,W) 0..255 -> ``depth``
 * ``sr``: ``rgbd`` (B,4,h,w) normalised, ``base`` (B,4,s*h,s*w) the estimate it corrects
   (``baselines.sr_base``) -> ``rgbd`` (B,4,s*h,s*w)
-* ``sr_guided``: ``x`` (B,6,H,W), ``mu`` (B,1,1,1) from ``models.guided_inputs`` with the
-  network's ``base`` (bicubic or joint_bilateral, the graph's metadata entry ``base``) -> ``depth``
+* ``sr_guided``: ``x`` (B,6,H,W; 7 channels for base joint_bilateral+bicubic), ``mu`` (B,1,1,1)
+  from ``models.guided_inputs`` with the network's ``base`` (``models.SR_BASES``, the graph's
+  metadata entry ``base``) -> ``depth``
   (B,1,H,W) metres
 * ``cascade``: ``depth``, ``rgb``, ``base`` (the completion network's initial fill, as above) -> ``depth``
   (completed, measured pixels kept, refined) and, with a super-resolution net, ``rgbd`` at s
@@ -31,7 +32,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from .models import to_rgbd
+from .models import sr_input_channels, to_rgbd
 
 __all__ = ["Cascade", "export_onnx", "ort_session", "OPSET"]
 
@@ -70,7 +71,8 @@ def _example(kind: str, model: nn.Module) -> tuple[tuple[Tensor, ...], list[str]
     if kind == "refiner":
         return (d, rgb), ["depth", "rgb"], ["depth_out"]
     if kind == "sr_guided":
-        return (torch.rand(1, 6, 64, 96), torch.full((1, 1, 1, 1), 2.0)), ["x", "mu"], ["depth_out"]
+        x = torch.rand(1, sr_input_channels(model.base), 64, 96)
+        return (x, torch.full((1, 1, 1, 1), 2.0)), ["x", "mu"], ["depth_out"]
     if kind == "sr":
         s = model.scale
         return (torch.rand(1, 4, 16, 24), torch.rand(1, 4, 16 * s, 24 * s)), ["rgbd", "base"], ["rgbd_out"]

@@ -24,7 +24,7 @@ from .ops import (DEFAULT_DEPTH_THRESHOLD, DepthAdaptiveConv2d, JointBilateralFi
 from .sampling import joint_bilateral_upsample_torch, upsample_torch
 
 __all__ = ["DEPTH_SCALE_M", "push_pull_fill", "CompletionNet", "Refiner", "SuperResolutionNet", "FastGuidedSR",
-           "GuidedSR", "GuidedCompletion", "guided_inputs", "SR_BASES", "to_rgbd", "from_rgbd",
+           "GuidedSR", "GuidedCompletion", "guided_inputs", "sr_input_channels", "SR_BASES", "to_rgbd", "from_rgbd",
            "build_model", "count_parameters"]
 
 DEPTH_SCALE_M = 10.0
@@ -282,13 +282,21 @@ class FastGuidedSR(nn.Module):
         return torch.cat([base[:, :3], depth], 1)
 
 
-SR_BASES = ("bicubic", "joint_bilateral")  # what a GuidedSR network corrects (its ``base``)
+# what a GuidedSR network corrects (its ``base``); "joint_bilateral+bicubic" corrects joint
+# bilateral upsampling and also sees the bicubic depth, in a seventh input channel
+SR_BASES = ("bicubic", "joint_bilateral", "joint_bilateral+bicubic")
 
 
 def _check_base(base: str) -> str:
     if base not in SR_BASES:
         raise ValueError(f"unknown super-resolution base {base!r}; one of {SR_BASES}")
     return base
+
+
+def sr_input_channels(base: str) -> int:
+    """How many channels :func:`guided_inputs` gives a network of this ``base``: 6, or 7 when
+    the base also brings the bicubic depth (``"joint_bilateral+bicubic"``)."""
+    return 6 + _check_base(base).count("+")
 
 
 def guided_inputs(rgb_hr: Tensor, depth_lr_m: Tensor, scale: int, grid: str = "center",
@@ -298,29 +306,33 @@ def guided_inputs(rgb_hr: Tensor, depth_lr_m: Tensor, scale: int, grid: str = "c
     (B, 6, s*h, s*w) holds colour / 255, the base up-sampled depth (``base``: bicubic, or joint
     bilateral upsampling guided by ``rgb_hr``, :func:`rgbd_repair.sampling.joint_bilateral_upsample_torch`)
     and the nearest up-sampled depth at the true positions of that grid in relative units
-    ``(d - mu) / (0.1 mu)``, and a constant ``log2(scale) / 3`` channel; ``mu`` (B,1,1,1) is the
+    ``(d - mu) / (0.1 mu)``, and a constant ``log2(scale) / 3`` channel; base
+    ``"joint_bilateral+bicubic"`` adds the bicubic depth as a seventh channel (B, 7, s*h, s*w),
+    so that the network can fall back on it where colour edges mislead the joint bilateral
+    base; ``mu`` (B,1,1,1) is the
     mean low-resolution depth (or the one given, e.g. the whole frame's when the frame is
     processed in tiles). Relative units make the network's corrections the same size on a 1 m
     table top and a 8 m corridor."""
     _check_base(base)
     if mu is None:
         mu = depth_lr_m.mean(dim=(1, 2, 3), keepdim=True).clamp_min(1e-3)
-    if base == "bicubic":
-        up = upsample_torch(depth_lr_m, scale, "bicubic", grid)
-    else:
-        up = joint_bilateral_upsample_torch(depth_lr_m, rgb_hr, scale, grid)
+    bicubic = upsample_torch(depth_lr_m, scale, "bicubic", grid) if "bicubic" in base else None
+    up = bicubic if base == "bicubic" else joint_bilateral_upsample_torch(depth_lr_m, rgb_hr, scale, grid)
     near = upsample_torch(depth_lr_m, scale, "nearest", grid)
     unit = 0.1 * mu
     code = torch.full_like(up, math.log2(scale) / 3.0)
     H, W = up.shape[-2:]
-    return torch.cat([rgb_hr[..., :H, :W] / 255.0, (up - mu) / unit, (near - mu) / unit, code], 1), mu
+    chans = [rgb_hr[..., :H, :W] / 255.0, (up - mu) / unit, (near - mu) / unit, code]
+    if base == "joint_bilateral+bicubic":
+        chans.append((bicubic - mu) / unit)
+    return torch.cat(chans, 1), mu
 
 
 class GuidedSR(nn.Module):
     """Guided depth super-resolution on the full-resolution grid, for any scale and either
     pixel grid (not in the paper; docs/METHOD.md).
 
-    ``forward(x, mu) -> depth``: ``x, mu`` from :func:`guided_inputs`, (B, 6, H, W) with any H
+    ``forward(x, mu) -> depth``: ``x, mu`` from :func:`guided_inputs`, (B, 6 or 7, H, W) with any H
     and W (padded to a multiple of 4 inside, cropped back); returns (B, 1, H, W) depth in
     metres: the base channel (``base``: bicubic, or joint bilateral upsampling, which
     :func:`guided_inputs` must be given) plus a learned correction, in the relative units of ``x``. The scale and the grid
@@ -337,7 +349,7 @@ class GuidedSR(nn.Module):
         self.base = _check_base(base)
         self.config = dict(widths=list(widths), mid_blocks=mid_blocks, base=base)
         self.multiple = 4
-        self.in0 = nn.Conv2d(6, c0, 3, padding=1)
+        self.in0 = nn.Conv2d(sr_input_channels(base), c0, 3, padding=1)
         self.in1 = nn.Conv2d(c0, c0, 3, padding=1)
         self.down1 = nn.Conv2d(c0, c1, 3, stride=2, padding=1)
         self.conv1 = nn.Conv2d(c1, c1, 3, padding=1)

@@ -149,24 +149,34 @@ def init_from(model: torch.nn.Module, arch: str, path: str | Path) -> list[str]:
     possibly with fewer layers): every tensor in the file must exist in the model with the same
     shape; the model's parameters the file lacks start at zero, so that an added residual block
     (``x + act(conv(x))``, such as ``GuidedCompletion``'s ``mid`` blocks) starts as the identity
-    and the network computes what the file's did. A ``GuidedSR`` moved to another ``base``
-    (the up-sampled depth it corrects) has its last layer started at zero instead, so that it
-    starts at its new base exactly. Returns the names started at zero."""
+    and the network computes what the file's did. A ``GuidedSR`` may also gain input channels
+    (base ``"joint_bilateral+bicubic"`` from a ``"joint_bilateral"`` file): the first layer's
+    weights for them start at zero, so the network ignores them at first. A ``GuidedSR`` moved
+    to another corrected base (the up-sampled depth its output is added to) has its last layer
+    started at zero instead, so that it starts at its new base exactly. Returns the names started
+    at zero, entirely or (``in0.weight``) in part."""
     from .weights import read_metadata
 
     meta = read_metadata(path)
     if meta["arch"] != arch:
         raise RgbdError(f"{path}: holds a {meta['arch']} network, not {arch}; give weights of the same architecture")
     src, own = load_file(str(path)), model.state_dict()
+    widened = []
+    if hasattr(model, "base") and "in0.weight" in src and src["in0.weight"].shape[1] < own["in0.weight"].shape[1] \
+            and src["in0.weight"].shape[0] == own["in0.weight"].shape[0]:
+        w = torch.zeros_like(own["in0.weight"])
+        w[:, : src["in0.weight"].shape[1]] = src["in0.weight"]
+        src["in0.weight"], widened = w, ["in0.weight"]
     bad = [k for k, v in src.items() if k not in own or own[k].shape != v.shape]
     if bad:
         raise RgbdError(f"{path}: tensors {bad[:4]} do not fit this network's configuration; "
-                        "the model may only add layers to the file's")
-    if hasattr(model, "base") and model.base != meta["arch_args"].get("base", "bicubic"):
+                        "the model may only add layers (or, for GuidedSR, input channels) to the file's")
+    corrected = lambda base: base.split("+")[0]  # noqa: E731
+    if hasattr(model, "base") and corrected(model.base) != corrected(meta["arch_args"].get("base", "bicubic")):
         src = {k: v for k, v in src.items() if not k.startswith("out.")}
     zeroed = [k for k in own if k not in src]
     model.load_state_dict({**{k: torch.zeros_like(own[k]) for k in zeroed}, **src})
-    return zeroed
+    return widened + zeroed
 
 
 def _lr_at(cfg: TrainConfig, step: int) -> float:
