@@ -128,7 +128,8 @@ def test_weight_sets_load_with_their_settings(small_frame):
     assert default.modules["refiner"].config["window"] == 9
     assert default.scales == [2, 4, 8]
     # v16: every-s-th-pixel input goes to a network correcting joint bilateral upsampling
-    assert default.modules["sr_x4_corner"].base == "joint_bilateral" and default.modules["sr_x4"].base == "bicubic"
+    assert default.modules["sr_x4"].base == "bicubic"
+    assert default.modules["sr_x4_corner"].base == "joint_bilateral+bicubic"  # v18: with a bicubic channel
     assert default.modules["sr_x4_corner"].config["mid_blocks"] == 6  # v17
     rep = Repairer.from_pretrained("realtime")
     assert rep.modules["refiner"].config["window"] == 3 and rep.scales == [2, 4]
