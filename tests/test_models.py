@@ -139,6 +139,7 @@ def test_weight_sets_load_with_their_settings(small_frame):
     assert rep.modules["completion"] is not None
     assert all(type(rep.modules[k]) is GuidedSR for k in ("sr_x2", "sr_x4"))  # GuidedSR-lite, both grids
     assert rep.modules["sr_x4"].config["widths"] == [8, 16, 32]
+    assert rep.modules["sr_x4_corner"].base == "joint_bilateral+bicubic"  # v14
     out = rep.repair(small_frame.rgb, small_frame.depth_raw)
     m = small_frame.depth_raw > 0
     assert np.array_equal(out.depth[m], small_frame.depth_raw[m]) and (out.depth > 0).all()
