@@ -74,13 +74,13 @@ def main() -> None:
             for grid, method in SR_GRID_PROTOCOL.items():  # how each grid's low resolution is made
                 x, mu, lr = guided_sr_example(rgb_c, ref_c, s, method, grid)
                 t_rgb = torch.from_numpy(rgb_c.astype(np.float32)).permute(2, 0, 1)[None]
+                t_lr = torch.from_numpy(lr.astype(np.float32))[None, None]
                 xs = {"bicubic": x}  # the input of each base the networks correct, from the same lr
                 preds = {"bicubic": upsample(lr, s, "bicubic", grid),
                          "joint_bilateral": joint_bilateral_upsample(rgb_c, lr, s, grid)}
                 with torch.no_grad():
                     for name, net in nets.items():
                         if net.base not in xs:
-                            t_lr = torch.from_numpy(lr.astype(np.float32))[None, None]
                             xs[net.base] = guided_inputs(t_rgb, t_lr, s, grid, mu[None], base=net.base)[0][0]
                         x = xs[net.base]
                         preds[name] = net(x[None], mu[None])[0, 0].clamp_min(0).numpy()
@@ -90,9 +90,9 @@ def main() -> None:
                         elif a.flip:  # corner: mirrored, the low-resolution pixels s-1 columns off
                             preds[f"{name}+flip"] = _corner_mirror_average(net, rgb_c, lr, s, mu, preds[name])
                     if grid == "corner" and a.regrid_corner:
-                        t_lr = torch.from_numpy(regrid(lr, s, "corner", "center"))[None, None]
+                        t_lr_center = torch.from_numpy(regrid(lr, s, "corner", "center"))[None, None]
                         for name, net in nets.items():
-                            xc, muc = guided_inputs(t_rgb, t_lr, s, "center", base=net.base)
+                            xc, muc = guided_inputs(t_rgb, t_lr_center, s, "center", base=net.base)
                             preds[f"{name}@center"] = net(xc, muc)[0, 0].clamp_min(0).numpy()
                 for name, p in preds.items():
                     scores.setdefault((s, grid, f.source, name), []).append(rmse_cm_cropped(p, ref_c))

@@ -24,8 +24,8 @@ from .ops import (DEFAULT_DEPTH_THRESHOLD, DepthAdaptiveConv2d, JointBilateralFi
 from .sampling import joint_bilateral_upsample_torch, upsample_torch
 
 __all__ = ["DEPTH_SCALE_M", "push_pull_fill", "CompletionNet", "Refiner", "SuperResolutionNet", "FastGuidedSR",
-           "GuidedSR", "GuidedCompletion", "guided_inputs", "sr_input_channels", "SR_BASES", "to_rgbd", "from_rgbd",
-           "build_model", "count_parameters"]
+           "GuidedSR", "GuidedCompletion", "guided_inputs", "corrected_base", "sr_input_channels", "SR_BASES",
+           "to_rgbd", "from_rgbd", "build_model", "count_parameters"]
 
 DEPTH_SCALE_M = 10.0
 _SLOPE = 0.1
@@ -282,21 +282,28 @@ class FastGuidedSR(nn.Module):
         return torch.cat([base[:, :3], depth], 1)
 
 
-# what a GuidedSR network corrects (its ``base``); "joint_bilateral+bicubic" corrects joint
-# bilateral upsampling and also sees the bicubic depth, in a seventh input channel
-SR_BASES = ("bicubic", "joint_bilateral", "joint_bilateral+bicubic")
+# A GuidedSR network's ``base``: (the up-sampled depth its output is added to, the estimates it
+# also sees as extra input channels). "joint_bilateral+bicubic" corrects joint bilateral
+# upsampling and also sees the bicubic depth, in a seventh input channel.
+SR_BASES = {"bicubic": ("bicubic", ()), "joint_bilateral": ("joint_bilateral", ()),
+            "joint_bilateral+bicubic": ("joint_bilateral", ("bicubic",))}
 
 
 def _check_base(base: str) -> str:
     if base not in SR_BASES:
-        raise ValueError(f"unknown super-resolution base {base!r}; one of {SR_BASES}")
+        raise ValueError(f"unknown super-resolution base {base!r}; one of {tuple(SR_BASES)}")
     return base
 
 
+def corrected_base(base: str) -> str:
+    """The up-sampled depth a GuidedSR network of this ``base`` adds its output to."""
+    return SR_BASES[_check_base(base)][0]
+
+
 def sr_input_channels(base: str) -> int:
-    """How many channels :func:`guided_inputs` gives a network of this ``base``: 6, or 7 when
-    the base also brings the bicubic depth (``"joint_bilateral+bicubic"``)."""
-    return 6 + _check_base(base).count("+")
+    """How many channels :func:`guided_inputs` gives a network of this ``base``: 6, and one
+    more for each extra estimate it sees (7 for ``"joint_bilateral+bicubic"``)."""
+    return 6 + len(SR_BASES[_check_base(base)][1])
 
 
 def guided_inputs(rgb_hr: Tensor, depth_lr_m: Tensor, scale: int, grid: str = "center",
@@ -313,18 +320,20 @@ def guided_inputs(rgb_hr: Tensor, depth_lr_m: Tensor, scale: int, grid: str = "c
     mean low-resolution depth (or the one given, e.g. the whole frame's when the frame is
     processed in tiles). Relative units make the network's corrections the same size on a 1 m
     table top and a 8 m corridor."""
-    _check_base(base)
+    corrected, extra = SR_BASES[_check_base(base)]
     if mu is None:
         mu = depth_lr_m.mean(dim=(1, 2, 3), keepdim=True).clamp_min(1e-3)
-    bicubic = upsample_torch(depth_lr_m, scale, "bicubic", grid) if "bicubic" in base else None
-    up = bicubic if base == "bicubic" else joint_bilateral_upsample_torch(depth_lr_m, rgb_hr, scale, grid)
-    near = upsample_torch(depth_lr_m, scale, "nearest", grid)
     unit = 0.1 * mu
+
+    def estimate(method: str) -> Tensor:  # an up-sampled depth, in relative units
+        up = (upsample_torch(depth_lr_m, scale, method, grid) if method != "joint_bilateral"
+              else joint_bilateral_upsample_torch(depth_lr_m, rgb_hr, scale, grid))
+        return (up - mu) / unit
+
+    up = estimate(corrected)
     code = torch.full_like(up, math.log2(scale) / 3.0)
     H, W = up.shape[-2:]
-    chans = [rgb_hr[..., :H, :W] / 255.0, (up - mu) / unit, (near - mu) / unit, code]
-    if base == "joint_bilateral+bicubic":
-        chans.append((bicubic - mu) / unit)
+    chans = [rgb_hr[..., :H, :W] / 255.0, up, estimate("nearest"), code, *(estimate(m) for m in extra)]
     return torch.cat(chans, 1), mu
 
 

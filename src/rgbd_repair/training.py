@@ -43,7 +43,7 @@ from .holes import HoleGenerator
 from .io import read_depth, read_rgb
 from .repairer import COMPLETION_STEPS, Repairer
 from .metrics import depth_errors, rmse_cm_cropped
-from .models import DEPTH_SCALE_M, build_model, from_rgbd, to_rgbd
+from .models import DEPTH_SCALE_M, build_model, corrected_base, from_rgbd, to_rgbd
 from .sampling import downsample, upsample
 
 __all__ = ["TrainConfig", "load_config", "train", "CompletionValidator"]
@@ -162,17 +162,15 @@ def init_from(model: torch.nn.Module, arch: str, path: str | Path) -> list[str]:
         raise RgbdError(f"{path}: holds a {meta['arch']} network, not {arch}; give weights of the same architecture")
     src, own = load_file(str(path)), model.state_dict()
     widened = []
-    if hasattr(model, "base") and "in0.weight" in src and src["in0.weight"].shape[1] < own["in0.weight"].shape[1] \
-            and src["in0.weight"].shape[0] == own["in0.weight"].shape[0]:
-        w = torch.zeros_like(own["in0.weight"])
-        w[:, : src["in0.weight"].shape[1]] = src["in0.weight"]
-        src["in0.weight"], widened = w, ["in0.weight"]
+    w, mine = src.get("in0.weight"), own.get("in0.weight")
+    if hasattr(model, "base") and w is not None and w.shape[0] == mine.shape[0] and w.shape[1] < mine.shape[1]:
+        src["in0.weight"] = torch.cat([w, w.new_zeros(w.shape[0], mine.shape[1] - w.shape[1], *w.shape[2:])], 1)
+        widened = ["in0.weight"]
     bad = [k for k, v in src.items() if k not in own or own[k].shape != v.shape]
     if bad:
         raise RgbdError(f"{path}: tensors {bad[:4]} do not fit this network's configuration; "
                         "the model may only add layers (or, for GuidedSR, input channels) to the file's")
-    corrected = lambda base: base.split("+")[0]  # noqa: E731
-    if hasattr(model, "base") and corrected(model.base) != corrected(meta["arch_args"].get("base", "bicubic")):
+    if hasattr(model, "base") and corrected_base(model.base) != corrected_base(meta["arch_args"].get("base", "bicubic")):
         src = {k: v for k, v in src.items() if not k.startswith("out.")}
     zeroed = [k for k in own if k not in src]
     model.load_state_dict({**{k: torch.zeros_like(own[k]) for k in zeroed}, **src})
