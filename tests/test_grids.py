@@ -104,16 +104,19 @@ def test_tiles_give_the_same_output_as_one_pass(guided_weights, small_frame, mon
     np.testing.assert_allclose(tiled, whole, atol=1e-5)
 
 
-def test_tiles_of_a_joint_bilateral_base_network_give_one_pass(small_frame, monkeypatch):
-    """The joint bilateral base is computed per tile: with the tiles' overlap its taps (two
-    low-resolution pixels a side) never reach a tile's edge, so tiles equal one pass."""
+@pytest.mark.parametrize("base", ["joint_bilateral", "joint_bilateral_taps+bicubic"])
+def test_tiles_of_a_joint_bilateral_base_network_give_one_pass(small_frame, monkeypatch, base):
+    """The joint bilateral base (and its taps) is computed per tile: with the tiles' overlap its
+    taps (two low-resolution pixels a side) never reach a tile's edge, so tiles equal one pass."""
     import rgbd_repair.repairer as rr
     from rgbd_repair import Repairer
 
     torch.manual_seed(0)
-    net = GuidedSR(widths=(4, 8, 8), mid_blocks=1, base="joint_bilateral")
+    net = GuidedSR(widths=(4, 8, 8), mid_blocks=1, base=base)
     with torch.no_grad():
         net.out.weight.normal_(0, 0.05)
+        if net.pick is not None:
+            net.pick.weight.normal_(0, 0.5)
     rep = Repairer(sr={4: net})
     lr = np.ascontiguousarray(small_frame.depth_true[::4, ::4])
     whole = rep.upsample(small_frame.rgb, lr, 4, grid="corner").depth

@@ -408,3 +408,57 @@ def test_joint_bilateral_with_bicubic_base_adds_a_channel_that_starts_ignored(tm
     assert load_module(tmp_path / "both.safetensors").base == "joint_bilateral+bicubic"
     with pytest.raises(RgbdError, match="input channels"):  # a file cannot lose channels
         init_from(build_model("sr_guided", widths=[8, 8, 8], mid_blocks=1), "sr_guided", tmp_path / "both.safetensors")
+
+
+def test_joint_bilateral_taps_base_starts_as_its_file_and_picks_samples(tmp_path, small_frame):
+    """Base ``joint_bilateral_taps+bicubic``: the input adds joint bilateral upsampling's 16 tap
+    values (relative units) and weights; the ``pick`` head starts at zero, so started by
+    ``init_from`` from a ``joint_bilateral+bicubic`` file the network computes exactly what the
+    file's did; a large logit on one tap makes the start that tap's low-resolution sample;
+    gradients reach the head; the Repairer (both backends) and a saved file carry the base."""
+    from rgbd_repair.models import build_model, guided_inputs, sr_input_channels, sr_seen_channels
+    from rgbd_repair.sampling import joint_bilateral_taps
+    from rgbd_repair.training import TrainConfig, init_from, save_weights
+    from rgbd_repair.weights import load_module
+
+    base = "joint_bilateral_taps+bicubic"
+    assert (sr_seen_channels(base), sr_input_channels(base)) == (7, 39)
+    rgb = torch.rand(2, 3, 40, 56) * 255
+    lr = torch.rand(2, 1, 10, 14) + 1.0
+    x7, mu = guided_inputs(rgb, lr, 4, "corner", base="joint_bilateral+bicubic")
+    x, mu39 = guided_inputs(rgb, lr, 4, "corner", base=base)
+    assert x.shape == (2, 39, 40, 56) and torch.equal(x[:, :7], x7) and torch.equal(mu, mu39)
+    values, weights = joint_bilateral_taps(lr, rgb, 4, "corner")
+    torch.testing.assert_close(mu * (1 + 0.1 * x[:, 7:23]), values)
+    assert torch.equal(x[:, 23:], weights)
+    torch.manual_seed(0)
+    old = build_model("sr_guided", widths=[8, 8, 8], mid_blocks=1, base="joint_bilateral+bicubic").eval()
+    for p in old.parameters():
+        torch.nn.init.normal_(p, std=0.1)
+    save_weights(old, tmp_path / "old.safetensors", TrainConfig(task="sr", arch="sr_guided", model=old.config), 0, {})
+    net = build_model("sr_guided", widths=[8, 8, 8], mid_blocks=1, base=base).eval()
+    assert sorted(init_from(net, "sr_guided", tmp_path / "old.safetensors")) == ["pick.bias", "pick.weight"]
+    with torch.no_grad():
+        torch.testing.assert_close(net(x, mu), old(x7, mu), rtol=0, atol=2e-5)
+        net.out.weight.zero_()
+        net.out.bias.zero_()
+        net.pick.bias[5] = 80.0  # tap 5: d = (0, 0), the sample floor(Y/4), floor(X/4)
+        xs, mus = guided_inputs(torch.full_like(rgb, 128.0), lr, 4, "corner", base=base)  # no tap weighs 0
+        np.testing.assert_allclose(net(xs, mus).numpy(), lr.repeat_interleave(4, 2).repeat_interleave(4, 3).numpy(),
+                                   rtol=1e-5)
+        net.pick.bias.zero_()
+    torch.nn.init.normal_(net.out.weight, std=0.1)
+    loss = (net(x, mu) - 2.0).square().mean()
+    loss.backward()
+    assert net.pick.weight.grad.abs().sum() > 0
+    with torch.no_grad():
+        torch.nn.init.normal_(net.pick.weight, std=0.1)
+    d = small_frame.depth_raw[::4, ::4].copy()
+    d[d == 0] = 1.0
+    got = Repairer(sr={4: net}).upsample(small_frame.rgb, d, 4, grid="corner").depth
+    assert np.isfinite(got).all()
+    ort = Repairer(sr={4: net}, backend="onnxruntime").upsample(small_frame.rgb, d, 4, grid="corner").depth
+    np.testing.assert_allclose(ort, got, atol=1e-4)
+    save_weights(net, tmp_path / "taps.safetensors", TrainConfig(task="sr", arch="sr_guided", model=net.config), 0, {})
+    again = load_module(tmp_path / "taps.safetensors")
+    assert again.base == base and torch.equal(again.pick.weight, net.pick.weight)

@@ -277,3 +277,49 @@ def test_joint_bilateral_upsample_torch_batches_and_checks_colour(grid):
         np.testing.assert_allclose(out[b, 0].numpy(), one, rtol=1e-6, atol=1e-6)
     with pytest.raises(ValueError, match="smaller than the output"):
         joint_bilateral_upsample_torch(torch.from_numpy(d), torch.from_numpy(rgb[..., :19, :]), 4, grid)
+
+
+def _jbu_taps_reference(rgb_hr, depth_lr, s, grid="corner", radius=2, ss=0.5, sr=50.0):
+    """The taps of joint bilateral upsampling pixel by pixel: (values, weights normalised)."""
+    h, w = depth_lr.shape
+    taps = [(dy, dx) for dy in range(-radius + 1, radius + 1) for dx in range(-radius + 1, radius + 1)]
+    vals, wts = np.zeros((len(taps), h * s, w * s)), np.zeros((len(taps), h * s, w * s))
+    rgb = rgb_hr.astype(np.float64)
+    off = s // 2 if grid == "center" else 0
+    lr = (lambda Y: (Y + 0.5) / s - 0.5) if grid == "center" else (lambda Y: Y / s)
+    for Y in range(h * s):
+        for X in range(w * s):
+            for t, (dy, dx) in enumerate(taps):
+                qy, qx = min(max(Y // s + dy, 0), h - 1), min(max(X // s + dx, 0), w - 1)
+                vals[t, Y, X] = depth_lr[qy, qx]
+                if depth_lr[qy, qx] > 0:
+                    c = rgb[min(qy * s + off, h * s - 1), min(qx * s + off, w * s - 1)] - rgb[Y, X]
+                    wts[t, Y, X] = np.exp(-((qy - lr(Y)) ** 2 + (qx - lr(X)) ** 2) / (2 * ss**2) - (c @ c) / (2 * sr**2))
+            den = wts[:, Y, X].sum()
+            wts[:, Y, X] = wts[:, Y, X] / den if den > 1e-12 else 0.0
+    return vals, np.where(wts >= 1e-8, wts, 0.0)
+
+
+@pytest.mark.parametrize("grid", ["corner", "center"])
+@pytest.mark.parametrize("scale,hw", [(2, (5, 7)), (3, (3, 4)), (4, (1, 2))])
+def test_joint_bilateral_taps_match_formula_and_average_to_the_upsampling(scale, hw, grid):
+    """The 16 taps (values and normalised weights) that joint bilateral upsampling averages,
+    against the formula written pixel by pixel; their weighted sum is the upsampling wherever a
+    weight is left (elsewhere the upsampling's nearest fallback), and weights sum to 1 or 0."""
+    from rgbd_repair.sampling import joint_bilateral_taps, joint_bilateral_upsample_torch
+
+    rng = np.random.default_rng(scale + 10)
+    d = rng.uniform(0.5, 4.0, hw).astype(np.float32)
+    d[rng.random(hw) < 0.2] = 0
+    rgb = rng.integers(0, 256, (hw[0] * scale, hw[1] * scale, 3)).astype(np.float32)
+    td, trgb = torch.from_numpy(d)[None, None], torch.from_numpy(rgb).permute(2, 0, 1)[None]
+    v, wt = joint_bilateral_taps(td, trgb, scale, grid)
+    assert v.shape == wt.shape == (1, 16, hw[0] * scale, hw[1] * scale)
+    rv, rw = _jbu_taps_reference(rgb, d, scale, grid)
+    np.testing.assert_array_equal(v[0].numpy(), rv.astype(np.float32))
+    np.testing.assert_allclose(wt[0].numpy(), rw, rtol=1e-4, atol=1e-6)
+    total = wt.sum(1)
+    assert torch.all(((total - 1).abs() < 1e-5) | (total == 0))
+    some = total[:, None] > 0
+    up = joint_bilateral_upsample_torch(td, trgb, scale, grid)
+    torch.testing.assert_close(((v * wt).sum(1, keepdim=True))[some], up[some], rtol=1e-5, atol=1e-5)

@@ -21,10 +21,11 @@ from torch import Tensor, nn
 
 from .ops import (DEFAULT_DEPTH_THRESHOLD, DepthAdaptiveConv2d, JointBilateralFilter, RegionAdaptiveConv2d,
                   depth_adaptive_masks)
-from .sampling import joint_bilateral_upsample_torch, upsample_torch
+from .sampling import joint_bilateral_taps, joint_bilateral_upsample_torch, upsample_torch
 
 __all__ = ["DEPTH_SCALE_M", "push_pull_fill", "CompletionNet", "Refiner", "SuperResolutionNet", "FastGuidedSR",
-           "GuidedSR", "GuidedCompletion", "guided_inputs", "corrected_base", "sr_input_channels", "SR_BASES",
+           "GuidedSR", "GuidedCompletion", "guided_inputs", "corrected_base", "sr_input_channels", "sr_seen_channels",
+           "SR_BASES", "JBU_TAPS",
            "to_rgbd", "from_rgbd", "build_model", "count_parameters"]
 
 DEPTH_SCALE_M = 10.0
@@ -285,8 +286,12 @@ class FastGuidedSR(nn.Module):
 # A GuidedSR network's ``base``: (the up-sampled depth its output is added to, the estimates it
 # also sees as extra input channels). "joint_bilateral+bicubic" corrects joint bilateral
 # upsampling and also sees the bicubic depth, in a seventh input channel.
-SR_BASES = {"bicubic": ("bicubic", ()), "joint_bilateral": ("joint_bilateral", ()),
-            "joint_bilateral+bicubic": ("joint_bilateral", ("bicubic",))}
+# base -> (the up-sampled depth the network corrects, the extra estimates it sees, whether it
+# also gets joint bilateral upsampling's taps to re-weigh: GuidedSR's ``pick`` head)
+SR_BASES = {"bicubic": ("bicubic", (), False), "joint_bilateral": ("joint_bilateral", (), False),
+            "joint_bilateral+bicubic": ("joint_bilateral", ("bicubic",), False),
+            "joint_bilateral_taps+bicubic": ("joint_bilateral", ("bicubic",), True)}
+JBU_TAPS = 16  # joint bilateral upsampling's taps (radius 2: 4 x 4 low-resolution samples)
 
 
 def _check_base(base: str) -> str:
@@ -300,10 +305,17 @@ def corrected_base(base: str) -> str:
     return SR_BASES[_check_base(base)][0]
 
 
-def sr_input_channels(base: str) -> int:
-    """How many channels :func:`guided_inputs` gives a network of this ``base``: 6, and one
-    more for each extra estimate it sees (7 for ``"joint_bilateral+bicubic"``)."""
+def sr_seen_channels(base: str) -> int:
+    """How many of :func:`guided_inputs`'s channels a network of this ``base`` convolves: 6,
+    and one more for each extra estimate it sees (7 for ``"joint_bilateral+bicubic"``)."""
     return 6 + len(SR_BASES[_check_base(base)][1])
+
+
+def sr_input_channels(base: str) -> int:
+    """How many channels :func:`guided_inputs` gives a network of this ``base``: the seen ones
+    (:func:`sr_seen_channels`) and, for a ``_taps`` base, joint bilateral upsampling's 16 tap
+    values and 16 weights (39 for ``"joint_bilateral_taps+bicubic"``)."""
+    return sr_seen_channels(base) + (2 * JBU_TAPS if SR_BASES[base][2] else 0)
 
 
 def guided_inputs(rgb_hr: Tensor, depth_lr_m: Tensor, scale: int, grid: str = "center",
@@ -320,7 +332,7 @@ def guided_inputs(rgb_hr: Tensor, depth_lr_m: Tensor, scale: int, grid: str = "c
     mean low-resolution depth (or the one given, e.g. the whole frame's when the frame is
     processed in tiles). Relative units make the network's corrections the same size on a 1 m
     table top and a 8 m corridor."""
-    corrected, extra = SR_BASES[_check_base(base)]
+    corrected, extra, taps = SR_BASES[_check_base(base)]
     if mu is None:
         mu = depth_lr_m.mean(dim=(1, 2, 3), keepdim=True).clamp_min(1e-3)
     unit = 0.1 * mu
@@ -334,6 +346,9 @@ def guided_inputs(rgb_hr: Tensor, depth_lr_m: Tensor, scale: int, grid: str = "c
     code = torch.full_like(up, math.log2(scale) / 3.0)
     H, W = up.shape[-2:]
     chans = [rgb_hr[..., :H, :W] / 255.0, up, estimate("nearest"), code, *(estimate(m) for m in extra)]
+    if taps:
+        values, weights = joint_bilateral_taps(depth_lr_m, rgb_hr, scale, grid)
+        chans += [(values - mu) / unit, weights]
     return torch.cat(chans, 1), mu
 
 
@@ -350,6 +365,14 @@ class GuidedSR(nn.Module):
     on colour and depth, two strided stages to 1/4, ``mid_blocks`` residual 3x3 convolutions
     there, and pixel-shuffle up-sampling added to the skips. The last layer starts at zero, so
     the untrained network returns its base.
+
+    A ``_taps`` base (docs/METHOD.md, departure 25) adds a ``pick`` head: a 3x3 convolution of
+    the last full-resolution features gives one logit per joint bilateral tap, added to the log
+    of that tap's joint bilateral weight, and the output is the softmax-weighted average of the
+    16 low-resolution samples plus the correction: an adaptive kernel, so that a depth edge is
+    placed by choosing samples, whatever the size of the jump. The head starts at zero, where
+    the average is joint bilateral upsampling itself and the network computes what its
+    ``joint_bilateral+bicubic`` start file does.
     """
 
     def __init__(self, widths=(16, 32, 64), mid_blocks: int = 3, base: str = "bicubic") -> None:
@@ -358,7 +381,8 @@ class GuidedSR(nn.Module):
         self.base = _check_base(base)
         self.config = dict(widths=list(widths), mid_blocks=mid_blocks, base=base)
         self.multiple = 4
-        self.in0 = nn.Conv2d(sr_input_channels(base), c0, 3, padding=1)
+        self.seen = sr_seen_channels(base)
+        self.in0 = nn.Conv2d(self.seen, c0, 3, padding=1)
         self.in1 = nn.Conv2d(c0, c0, 3, padding=1)
         self.down1 = nn.Conv2d(c0, c1, 3, stride=2, padding=1)
         self.conv1 = nn.Conv2d(c1, c1, 3, padding=1)
@@ -371,20 +395,38 @@ class GuidedSR(nn.Module):
         self.out = nn.Conv2d(c0, 1, 3, padding=1)
         nn.init.zeros_(self.out.weight)
         nn.init.zeros_(self.out.bias)
+        self.pick = nn.Conv2d(c0, JBU_TAPS, 3, padding=1) if SR_BASES[base][2] else None
+        if self.pick is not None:
+            nn.init.zeros_(self.pick.weight)
+            nn.init.zeros_(self.pick.bias)
+
+    def _picked(self, x: Tensor, g0: Tensor, h: int, w: int) -> Tensor:
+        """The softmax average of the taps (relative units), logits = pick + log(weight)."""
+        values = x[:, self.seen : self.seen + JBU_TAPS, :h, :w]
+        weights = x[:, self.seen + JBU_TAPS : self.seen + 2 * JBU_TAPS, :h, :w]
+        used = weights > 0  # the taps' weights are 0 or at least 1e-8
+        logit = self.pick(g0)[:, :, :h, :w] + torch.log(weights.clamp_min(1e-8))
+        logit = torch.where(used, logit, torch.full_like(logit, -1e4))
+        # capped at e^-60 below the largest: no denormal floats, slow on x86
+        e = (logit - logit.amax(1, keepdim=True)).clamp_min(-60.0).exp() * used
+        den = e.sum(1, keepdim=True)  # 0 where no tap counts: joint bilateral's nearest fallback
+        avg = (e * values).sum(1, keepdim=True) / den.clamp_min(1e-30)
+        return torch.where(den > 0, avg, x[:, 3:4, :h, :w])
 
     def forward(self, x: Tensor, mu: Tensor) -> Tensor:
         h, w = x.shape[-2:]
         ph, pw = (-h) % self.multiple, (-w) % self.multiple
         x = F.pad(x, (0, pw, 0, ph), mode="replicate")  # unconditional: an exported graph keeps it
         act = lambda t: F.leaky_relu(t, _SLOPE)  # noqa: E731
-        f0 = act(self.in1(act(self.in0(x))))
+        f0 = act(self.in1(act(self.in0(x[:, : self.seen]))))
         f1 = act(self.conv1(act(self.down1(f0))))
         f2 = act(self.down2(f1))
         for conv in self.mid:
             f2 = f2 + act(conv(f2))
         g1 = act(self.dec1(F.pixel_shuffle(self.up2(f2), 2) + f1))
         g0 = act(self.dec0(F.pixel_shuffle(self.up1(g1), 2) + f0))
-        y = x[:, 3:4, :h, :w] + self.out(g0)[:, :, :h, :w]
+        start = x[:, 3:4, :h, :w] if self.pick is None else self._picked(x, g0, h, w)
+        y = start + self.out(g0)[:, :, :h, :w]
         return mu * (1.0 + 0.1 * y)
 
 

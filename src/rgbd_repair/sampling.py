@@ -31,7 +31,7 @@ import torch
 import torch.nn.functional as F
 
 __all__ = ["DOWNSAMPLERS", "GRIDS", "check_grid", "lr_size", "downsample", "upsample",
-           "upsample_torch", "joint_bilateral_upsample_torch", "regrid"]
+           "upsample_torch", "joint_bilateral_upsample_torch", "joint_bilateral_taps", "regrid"]
 
 DOWNSAMPLERS = ("nearest", "bilinear", "bicubic")
 GRIDS = ("center", "corner")
@@ -156,26 +156,14 @@ def upsample_torch(x: torch.Tensor, scale: int, mode: str = "bilinear", grid: st
     return torch.matmul(torch.matmul(ry, x), rx.T)
 
 
-def joint_bilateral_upsample_torch(depth: torch.Tensor, rgb: torch.Tensor, scale: int, grid: str = "corner",
-                                   radius: int = 2, sigma_space: float = 0.5, sigma_range: float = 50.0) -> torch.Tensor:
-    """Joint bilateral upsampling (Kopf et al. 2007) of depth (B, 1, h, w) in metres, 0 =
-    missing, guided by colour (B, 3, >= h*s, >= w*s) on 0..255 -> (B, 1, h*s, w*s).
+JBU_MIN_WEIGHT = 1e-12  # total weight under which joint bilateral upsampling takes the nearest sample
 
-    Each output pixel ``Y`` averages the low-resolution samples ``q = floor(Y / s) + d`` for
-    ``d`` in ``-radius+1 .. radius`` (per axis, clamped to the frame), weighted by
-    ``exp(-|q - y|^2 / (2 sigma_space^2))`` with ``y`` the pixel's low-resolution coordinate on
-    ``grid`` (``Y/s`` on the corner grid, ``(Y+.5)/s - .5`` on the center grid) and by
-    ``exp(-||I(Y) - I(p_q)||^2 / (2 sigma_range^2))``, the high-resolution colour difference
-    between the pixel and the sample's position ``p_q`` (``q*s``; on the center grid the block's
-    middle pixel ``q*s + s//2``). Missing samples get weight 0; a pixel without any falls back
-    to its nearest sample. The defaults were tuned on NYU-v2 train frames at x4 (sigma_space 0.5,
-    sigma_range 50: 4.84 cm against bilinear's 5.85 cm; sigma_space 1 and 2 were worse than
-    bilinear).
 
-    Computed with shifted slices rather than gathers: the sample ``floor(Y/s) + d`` of every
-    pixel is the nearest-floor up-sampled frame shifted by ``d * s`` pixels (edge-replicated), so
-    each tap is a handful of whole-frame operations (measured at 640x480 output, 2 threads: 26 ms at
-    x2 and 22 ms at x4, against 78 and 83 ms for indexed gathers; the outputs agree within 2e-6 m)."""
+def _jbu_taps(depth: torch.Tensor, rgb: torch.Tensor, scale: int, grid: str, radius: int, sigma_space: float,
+              sigma_range: float):
+    """The taps of :func:`joint_bilateral_upsample_torch`, one at a time: ``(sample value,
+    weight)``, each (B, 1, h*s, w*s), for ``d = (dy, dx)`` in row-major order (missing samples
+    weigh 0)."""
     check_grid(grid)
     h, w = depth.shape[-2:]
     H, W = h * scale, w * scale
@@ -201,8 +189,6 @@ def joint_bilateral_upsample_torch(depth: torch.Tensor, rgb: torch.Tensor, scale
         q = (torch.floor(Y / scale) + d).clamp(0, n - 1)
         return torch.exp(-((q - pos) ** 2) / (2 * sigma_space**2))
 
-    num = dl.new_zeros(dl.shape[0], 1, H, W)
-    den = torch.zeros_like(num)
     for dy in range(-lo, hi + 1):
         wy = space(h, dy).view(1, 1, H, 1)
         ys = slice((dy + lo) * scale, (dy + lo) * scale + H)
@@ -211,11 +197,56 @@ def joint_bilateral_upsample_torch(depth: torch.Tensor, rgb: torch.Tensor, scale
             xs = slice((dx + lo) * scale, (dx + lo) * scale + W)
             dq = dq_all[:, :, ys, xs]
             wgt = (cq_all[:, :, ys, xs] - g).square_().sum(1, keepdim=True).clamp_max_(60.0).neg_().exp_()
-            wgt = wgt.mul_(wy * wx).mul_(dq > 0)
-            num.addcmul_(wgt, dq)
-            den.add_(wgt)
-    ok = den > 1e-12
-    return torch.where(ok, num / den.clamp_min(1e-12), upsample_torch(dl, scale, "nearest", grid))
+            yield dq, wgt.mul_(wy * wx).mul_(dq > 0)
+
+
+def joint_bilateral_upsample_torch(depth: torch.Tensor, rgb: torch.Tensor, scale: int, grid: str = "corner",
+                                   radius: int = 2, sigma_space: float = 0.5, sigma_range: float = 50.0) -> torch.Tensor:
+    """Joint bilateral upsampling (Kopf et al. 2007) of depth (B, 1, h, w) in metres, 0 =
+    missing, guided by colour (B, 3, >= h*s, >= w*s) on 0..255 -> (B, 1, h*s, w*s).
+
+    Each output pixel ``Y`` averages the low-resolution samples ``q = floor(Y / s) + d`` for
+    ``d`` in ``-radius+1 .. radius`` (per axis, clamped to the frame), weighted by
+    ``exp(-|q - y|^2 / (2 sigma_space^2))`` with ``y`` the pixel's low-resolution coordinate on
+    ``grid`` (``Y/s`` on the corner grid, ``(Y+.5)/s - .5`` on the center grid) and by
+    ``exp(-||I(Y) - I(p_q)||^2 / (2 sigma_range^2))``, the high-resolution colour difference
+    between the pixel and the sample's position ``p_q`` (``q*s``; on the center grid the block's
+    middle pixel ``q*s + s//2``). Missing samples get weight 0; a pixel without any falls back
+    to its nearest sample. The defaults were tuned on NYU-v2 train frames at x4 (sigma_space 0.5,
+    sigma_range 50: 4.84 cm against bilinear's 5.85 cm; sigma_space 1 and 2 were worse than
+    bilinear).
+
+    Computed with shifted slices rather than gathers: the sample ``floor(Y/s) + d`` of every
+    pixel is the nearest-floor up-sampled frame shifted by ``d * s`` pixels (edge-replicated), so
+    each tap is a handful of whole-frame operations (measured at 640x480 output, 2 threads: 26 ms at
+    x2 and 22 ms at x4, against 78 and 83 ms for indexed gathers; the outputs agree within 2e-6 m)."""
+    num = den = None
+    for dq, wgt in _jbu_taps(depth, rgb, scale, grid, radius, sigma_space, sigma_range):
+        num = wgt * dq if num is None else num.addcmul_(wgt, dq)
+        den = wgt.clone() if den is None else den.add_(wgt)
+    ok = den > JBU_MIN_WEIGHT
+    return torch.where(ok, num / den.clamp_min(JBU_MIN_WEIGHT), upsample_torch(depth.float(), scale, "nearest", grid))
+
+
+def joint_bilateral_taps(depth: torch.Tensor, rgb: torch.Tensor, scale: int, grid: str = "corner",
+                         radius: int = 2, sigma_space: float = 0.5, sigma_range: float = 50.0,
+                         floor: float = 1e-8) -> tuple[torch.Tensor, torch.Tensor]:
+    """The samples and normalised weights that :func:`joint_bilateral_upsample_torch` averages:
+    ``(values, weights)``, each (B, (2 radius)^2, h*s, w*s), values in the depth's units and
+    weights summing to 1 over the taps, so that ``(values * weights).sum(1)`` is the joint
+    bilateral upsampling. Weights below ``floor`` are set to 0 (products of such weights with
+    other small factors would be denormal floats, slow on x86); a pixel whose total weight is
+    below the up-sampling's threshold (where it falls back to the nearest sample) gets all-zero
+    weights."""
+    n = (2 * radius) ** 2
+    v = wt = None
+    for i, (dq, wgt) in enumerate(_jbu_taps(depth, rgb, scale, grid, radius, sigma_space, sigma_range)):
+        if v is None:  # written in place: stacking the taps' copies cost twice as long
+            v, wt = dq.new_empty(dq.shape[0], n, *dq.shape[2:]), wgt.new_empty(wgt.shape[0], n, *wgt.shape[2:])
+        v[:, i : i + 1], wt[:, i : i + 1] = dq, wgt
+    den = wt.sum(1, keepdim=True)
+    wt.mul_(torch.where(den > JBU_MIN_WEIGHT, den.clamp_min(JBU_MIN_WEIGHT).reciprocal(), torch.zeros_like(den)))
+    return v, wt.mul_(wt >= floor)
 
 
 def upsample(a: np.ndarray, scale: int, mode: str = "bilinear", grid: str = "corner") -> np.ndarray:
