@@ -129,7 +129,7 @@ def test_weight_sets_load_with_their_settings(small_frame):
     assert default.scales == [2, 4, 8]
     # v16: every-s-th-pixel input goes to a network correcting joint bilateral upsampling
     assert default.modules["sr_x4"].base == "bicubic"
-    assert default.modules["sr_x4_corner"].base == "joint_bilateral+bicubic"  # v18: with a bicubic channel
+    assert default.modules["sr_x4_corner"].base == "joint_bilateral_taps+bicubic"  # v19: picks joint bilateral taps
     assert default.modules["sr_x4_corner"].config["mid_blocks"] == 6  # v17
     rep = Repairer.from_pretrained("realtime")
     assert rep.modules["refiner"].config["window"] == 3 and rep.scales == [2, 4]
@@ -427,7 +427,9 @@ def test_joint_bilateral_taps_base_starts_as_its_file_and_picks_samples(tmp_path
     lr = torch.rand(2, 1, 10, 14) + 1.0
     x7, mu = guided_inputs(rgb, lr, 4, "corner", base="joint_bilateral+bicubic")
     x, mu39 = guided_inputs(rgb, lr, 4, "corner", base=base)
-    assert x.shape == (2, 39, 40, 56) and torch.equal(x[:, :7], x7) and torch.equal(mu, mu39)
+    assert x.shape == (2, 39, 40, 56) and torch.equal(mu, mu39)
+    # the joint bilateral channel comes from the taps there: the same up to the order of the sums
+    torch.testing.assert_close(x[:, :7], x7, rtol=0, atol=1e-4)
     values, weights = joint_bilateral_taps(lr, rgb, 4, "corner")
     torch.testing.assert_close(mu * (1 + 0.1 * x[:, 7:23]), values)
     assert torch.equal(x[:, 23:], weights)

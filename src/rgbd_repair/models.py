@@ -284,10 +284,9 @@ class FastGuidedSR(nn.Module):
 
 
 # A GuidedSR network's ``base``: (the up-sampled depth its output is added to, the estimates it
-# also sees as extra input channels). "joint_bilateral+bicubic" corrects joint bilateral
+# also sees as extra input channels, whether it also gets joint bilateral upsampling's taps to
+# re-weigh with its ``pick`` head). "joint_bilateral+bicubic" corrects joint bilateral
 # upsampling and also sees the bicubic depth, in a seventh input channel.
-# base -> (the up-sampled depth the network corrects, the extra estimates it sees, whether it
-# also gets joint bilateral upsampling's taps to re-weigh: GuidedSR's ``pick`` head)
 SR_BASES = {"bicubic": ("bicubic", (), False), "joint_bilateral": ("joint_bilateral", (), False),
             "joint_bilateral+bicubic": ("joint_bilateral", ("bicubic",), False),
             "joint_bilateral_taps+bicubic": ("joint_bilateral", ("bicubic",), True)}
@@ -342,14 +341,29 @@ def guided_inputs(rgb_hr: Tensor, depth_lr_m: Tensor, scale: int, grid: str = "c
               else joint_bilateral_upsample_torch(depth_lr_m, rgb_hr, scale, grid))
         return (up - mu) / unit
 
-    up = estimate(corrected)
-    code = torch.full_like(up, math.log2(scale) / 3.0)
-    H, W = up.shape[-2:]
-    chans = [rgb_hr[..., :H, :W] / 255.0, up, estimate("nearest"), code, *(estimate(m) for m in extra)]
-    if taps:
-        values, weights = joint_bilateral_taps(depth_lr_m, rgb_hr, scale, grid)
-        chans += [(values - mu) / unit, weights]
-    return torch.cat(chans, 1), mu
+    if not taps:
+        up = estimate(corrected)
+        code = torch.full_like(up, math.log2(scale) / 3.0)
+        H, W = up.shape[-2:]
+        chans = [rgb_hr[..., :H, :W] / 255.0, up, estimate("nearest"), code, *(estimate(m) for m in extra)]
+        return torch.cat(chans, 1), mu
+    # the taps are written into the input itself and give the joint bilateral depth too (one tap
+    # loop, no copies of 32 channels: 640x480 inputs in about half the time)
+    H, W = depth_lr_m.shape[-2] * scale, depth_lr_m.shape[-1] * scale
+    seen = sr_seen_channels(base)
+    x = depth_lr_m.new_empty(depth_lr_m.shape[0], seen + 2 * JBU_TAPS, H, W)
+    values, weights = x[:, seen : seen + JBU_TAPS], x[:, seen + JBU_TAPS :]
+    joint_bilateral_taps(depth_lr_m, rgb_hr, scale, grid, out=(values, weights))
+    nearest = upsample_torch(depth_lr_m, scale, "nearest", grid)
+    jbu = torch.where(weights.sum(1, keepdim=True) > 0, (values * weights).sum(1, keepdim=True), nearest)
+    values.sub_(mu).div_(unit)
+    x[:, :3] = rgb_hr[..., :H, :W] / 255.0
+    x[:, 3:4] = (jbu - mu) / unit
+    x[:, 4:5] = (nearest - mu) / unit
+    x[:, 5:6] = math.log2(scale) / 3.0
+    for i, m in enumerate(extra):
+        x[:, 6 + i : 7 + i] = estimate(m)
+    return x, mu
 
 
 class GuidedSR(nn.Module):
@@ -402,30 +416,30 @@ class GuidedSR(nn.Module):
 
     def _picked(self, x: Tensor, g0: Tensor, h: int, w: int) -> Tensor:
         """The softmax average of the taps (relative units), logits = pick + log(weight)."""
-        values = x[:, self.seen : self.seen + JBU_TAPS, :h, :w]
-        weights = x[:, self.seen + JBU_TAPS : self.seen + 2 * JBU_TAPS, :h, :w]
-        used = weights > 0  # the taps' weights are 0 or at least 1e-8
-        logit = self.pick(g0)[:, :, :h, :w] + torch.log(weights.clamp_min(1e-8))
-        logit = torch.where(used, logit, torch.full_like(logit, -1e4))
-        # capped at e^-60 below the largest: no denormal floats, slow on x86
-        e = (logit - logit.amax(1, keepdim=True)).clamp_min(-60.0).exp() * used
-        den = e.sum(1, keepdim=True)  # 0 where no tap counts: joint bilateral's nearest fallback
-        avg = (e * values).sum(1, keepdim=True) / den.clamp_min(1e-30)
-        return torch.where(den > 0, avg, x[:, 3:4, :h, :w])
+        values = x[:, self.seen : self.seen + JBU_TAPS]
+        weights = x[:, self.seen + JBU_TAPS : self.seen + 2 * JBU_TAPS]
+        # a weight of 0 (the taps' weights are 0 or at least 1e-8) gets log 1e-30: e^-51 or less
+        # of the largest, nothing; capped at e^-60 below the largest: no denormal floats
+        logit = self.pick(g0)[:, :, :h, :w] + torch.log(weights.clamp_min(1e-30))
+        e = (logit - logit.amax(1, keepdim=True)).clamp_min(-60.0).exp()
+        avg = (e * values).sum(1, keepdim=True) / e.sum(1, keepdim=True)
+        # where no tap has weight, joint bilateral's nearest fallback (its channel) stays
+        return torch.where(weights.amax(1, keepdim=True) > 0, avg, x[:, 3:4])
 
     def forward(self, x: Tensor, mu: Tensor) -> Tensor:
         h, w = x.shape[-2:]
         ph, pw = (-h) % self.multiple, (-w) % self.multiple
-        x = F.pad(x, (0, pw, 0, ph), mode="replicate")  # unconditional: an exported graph keeps it
+        # unconditional: an exported graph keeps it; the taps (read at h x w) are not copied
+        xs = F.pad(x[:, : self.seen], (0, pw, 0, ph), mode="replicate")
         act = lambda t: F.leaky_relu(t, _SLOPE)  # noqa: E731
-        f0 = act(self.in1(act(self.in0(x[:, : self.seen]))))
+        f0 = act(self.in1(act(self.in0(xs))))
         f1 = act(self.conv1(act(self.down1(f0))))
         f2 = act(self.down2(f1))
         for conv in self.mid:
             f2 = f2 + act(conv(f2))
         g1 = act(self.dec1(F.pixel_shuffle(self.up2(f2), 2) + f1))
         g0 = act(self.dec0(F.pixel_shuffle(self.up1(g1), 2) + f0))
-        start = x[:, 3:4, :h, :w] if self.pick is None else self._picked(x, g0, h, w)
+        start = x[:, 3:4] if self.pick is None else self._picked(x, g0, h, w)
         y = start + self.out(g0)[:, :, :h, :w]
         return mu * (1.0 + 0.1 * y)
 

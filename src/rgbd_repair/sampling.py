@@ -230,16 +230,17 @@ def joint_bilateral_upsample_torch(depth: torch.Tensor, rgb: torch.Tensor, scale
 
 def joint_bilateral_taps(depth: torch.Tensor, rgb: torch.Tensor, scale: int, grid: str = "corner",
                          radius: int = 2, sigma_space: float = 0.5, sigma_range: float = 50.0,
-                         floor: float = 1e-8) -> tuple[torch.Tensor, torch.Tensor]:
+                         floor: float = 1e-8, out: tuple[torch.Tensor, torch.Tensor] | None = None
+                         ) -> tuple[torch.Tensor, torch.Tensor]:
     """The samples and normalised weights that :func:`joint_bilateral_upsample_torch` averages:
     ``(values, weights)``, each (B, (2 radius)^2, h*s, w*s), values in the depth's units and
     weights summing to 1 over the taps, so that ``(values * weights).sum(1)`` is the joint
     bilateral upsampling. Weights below ``floor`` are set to 0 (products of such weights with
     other small factors would be denormal floats, slow on x86); a pixel whose total weight is
     below the up-sampling's threshold (where it falls back to the nearest sample) gets all-zero
-    weights."""
+    weights. ``out``: two tensors of those shapes (views into a larger input, say) to write into."""
     n = (2 * radius) ** 2
-    v = wt = None
+    v, wt = out if out is not None else (None, None)
     for i, (dq, wgt) in enumerate(_jbu_taps(depth, rgb, scale, grid, radius, sigma_space, sigma_range)):
         if v is None:  # written in place: stacking the taps' copies cost twice as long
             v, wt = dq.new_empty(dq.shape[0], n, *dq.shape[2:]), wgt.new_empty(wgt.shape[0], n, *wgt.shape[2:])
