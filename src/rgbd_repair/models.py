@@ -21,11 +21,11 @@ from torch import Tensor, nn
 
 from .ops import (DEFAULT_DEPTH_THRESHOLD, DepthAdaptiveConv2d, JointBilateralFilter, RegionAdaptiveConv2d,
                   depth_adaptive_masks)
-from .sampling import joint_bilateral_taps, joint_bilateral_upsample_torch, upsample_torch
+from .sampling import JBU_TAPS, joint_bilateral_taps, joint_bilateral_upsample_torch, upsample_torch
 
 __all__ = ["DEPTH_SCALE_M", "push_pull_fill", "CompletionNet", "Refiner", "SuperResolutionNet", "FastGuidedSR",
            "GuidedSR", "GuidedCompletion", "guided_inputs", "corrected_base", "sr_input_channels", "sr_seen_channels",
-           "SR_BASES", "JBU_TAPS",
+           "SR_BASES",
            "to_rgbd", "from_rgbd", "build_model", "count_parameters"]
 
 DEPTH_SCALE_M = 10.0
@@ -290,7 +290,6 @@ class FastGuidedSR(nn.Module):
 SR_BASES = {"bicubic": ("bicubic", (), False), "joint_bilateral": ("joint_bilateral", (), False),
             "joint_bilateral+bicubic": ("joint_bilateral", ("bicubic",), False),
             "joint_bilateral_taps+bicubic": ("joint_bilateral", ("bicubic",), True)}
-JBU_TAPS = 16  # joint bilateral upsampling's taps (radius 2: 4 x 4 low-resolution samples)
 
 
 def _check_base(base: str) -> str:
@@ -341,28 +340,23 @@ def guided_inputs(rgb_hr: Tensor, depth_lr_m: Tensor, scale: int, grid: str = "c
               else joint_bilateral_upsample_torch(depth_lr_m, rgb_hr, scale, grid))
         return (up - mu) / unit
 
-    if not taps:
-        up = estimate(corrected)
-        code = torch.full_like(up, math.log2(scale) / 3.0)
-        H, W = up.shape[-2:]
-        chans = [rgb_hr[..., :H, :W] / 255.0, up, estimate("nearest"), code, *(estimate(m) for m in extra)]
-        return torch.cat(chans, 1), mu
-    # the taps are written into the input itself and give the joint bilateral depth too (one tap
-    # loop, no copies of 32 channels: 640x480 inputs in about half the time)
-    H, W = depth_lr_m.shape[-2] * scale, depth_lr_m.shape[-1] * scale
-    seen = sr_seen_channels(base)
-    x = depth_lr_m.new_empty(depth_lr_m.shape[0], seen + 2 * JBU_TAPS, H, W)
-    values, weights = x[:, seen : seen + JBU_TAPS], x[:, seen + JBU_TAPS :]
-    joint_bilateral_taps(depth_lr_m, rgb_hr, scale, grid, out=(values, weights))
     nearest = upsample_torch(depth_lr_m, scale, "nearest", grid)
-    jbu = torch.where(weights.sum(1, keepdim=True) > 0, (values * weights).sum(1, keepdim=True), nearest)
-    values.sub_(mu).div_(unit)
-    x[:, :3] = rgb_hr[..., :H, :W] / 255.0
-    x[:, 3:4] = (jbu - mu) / unit
-    x[:, 4:5] = (nearest - mu) / unit
-    x[:, 5:6] = math.log2(scale) / 3.0
-    for i, m in enumerate(extra):
-        x[:, 6 + i : 7 + i] = estimate(m)
+    H, W = nearest.shape[-2:]
+    if taps:  # written into the input itself (no copies of 32 channels); they give the JBU depth too
+        seen = sr_seen_channels(base)
+        x = depth_lr_m.new_empty(depth_lr_m.shape[0], seen + 2 * JBU_TAPS, H, W)
+        values, weights = x[:, seen : seen + JBU_TAPS], x[:, seen + JBU_TAPS :]
+        joint_bilateral_taps(depth_lr_m, rgb_hr, scale, grid, out=(values, weights))
+        jbu = torch.where(weights.sum(1, keepdim=True) > 0, (values * weights).sum(1, keepdim=True), nearest)
+        values.sub_(mu).div_(unit)
+        up = (jbu - mu) / unit
+    else:
+        up = estimate(corrected)
+    code = torch.full_like(up, math.log2(scale) / 3.0)
+    chans = torch.cat([rgb_hr[..., :H, :W] / 255.0, up, (nearest - mu) / unit, code, *(estimate(m) for m in extra)], 1)
+    if not taps:
+        return chans, mu
+    x[:, :seen] = chans
     return x, mu
 
 

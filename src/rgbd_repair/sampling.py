@@ -31,7 +31,7 @@ import torch
 import torch.nn.functional as F
 
 __all__ = ["DOWNSAMPLERS", "GRIDS", "check_grid", "lr_size", "downsample", "upsample",
-           "upsample_torch", "joint_bilateral_upsample_torch", "joint_bilateral_taps", "regrid"]
+           "upsample_torch", "joint_bilateral_upsample_torch", "joint_bilateral_taps", "JBU_TAPS", "regrid"]
 
 DOWNSAMPLERS = ("nearest", "bilinear", "bicubic")
 GRIDS = ("center", "corner")
@@ -157,6 +157,7 @@ def upsample_torch(x: torch.Tensor, scale: int, mode: str = "bilinear", grid: st
 
 
 JBU_MIN_WEIGHT = 1e-12  # total weight under which joint bilateral upsampling takes the nearest sample
+JBU_TAPS = 16  # samples joint bilateral upsampling averages at its default radius 2: (2 radius)^2
 
 
 def _jbu_taps(depth: torch.Tensor, rgb: torch.Tensor, scale: int, grid: str, radius: int, sigma_space: float,
