@@ -77,18 +77,19 @@ def test_guided_sr_overfits_one_batch():
     assert _fall(net, lambda: (net(x, mu) - ref).abs().mean(), 300) > 10
 
 
-@pytest.mark.parametrize("base", ["joint_bilateral", "joint_bilateral_taps+bicubic"])
-def test_guided_sr_on_joint_bilateral_base_overfits_one_batch(base):
+@pytest.mark.parametrize("base, fine_blocks", [("joint_bilateral", 0), ("joint_bilateral_taps+bicubic", 0),
+                                               ("joint_bilateral_taps+bicubic", 2)])
+def test_guided_sr_on_joint_bilateral_base_overfits_one_batch(base, fine_blocks):
     """GuidedSR correcting joint bilateral upsampling (``base`` ``joint_bilateral``, or
-    re-weighing its taps with the ``pick`` head) on every-4th-pixel input: it starts at that
-    upsampling and learns from there."""
+    re-weighing its taps with the ``pick`` head, with or without full-resolution ``fine``
+    blocks) on every-4th-pixel input: it starts at that upsampling and learns from there."""
     from rgbd_repair.sampling import joint_bilateral_upsample_torch
 
     f, rgb, ref = _frame(64, 48)
     lr = torch.from_numpy(np.ascontiguousarray(f.depth_true[::4, ::4]))[None, None]
     x, mu = guided_inputs(rgb, lr, 4, "corner", base=base)
     torch.manual_seed(0)
-    net = GuidedSR(base=base)
+    net = GuidedSR(base=base, fine_blocks=fine_blocks)
     torch.testing.assert_close(net(x, mu), joint_bilateral_upsample_torch(lr, rgb, 4, "corner"), rtol=1e-5, atol=1e-5)
     assert _fall(net, lambda: (net(x, mu) - ref).abs().mean(), 300) > 10
 

@@ -464,3 +464,45 @@ def test_joint_bilateral_taps_base_starts_as_its_file_and_picks_samples(tmp_path
     save_weights(net, tmp_path / "taps.safetensors", TrainConfig(task="sr", arch="sr_guided", model=net.config), 0, {})
     again = load_module(tmp_path / "taps.safetensors")
     assert again.base == base and torch.equal(again.pick.weight, net.pick.weight)
+
+
+def test_fine_blocks_start_as_their_file_and_learn(tmp_path, small_frame):
+    """``fine_blocks``: full-resolution residual blocks whose last convolution starts at zero.
+    Started by ``init_from`` from a file without them, the network computes exactly what the
+    file's did, and the blocks keep their own first convolution (all-zero blocks would get no
+    gradient): after one step both convolutions of each block have moved. The configuration
+    survives save/load, and the ONNX Runtime backend agrees with torch."""
+    from rgbd_repair.models import build_model, guided_inputs
+    from rgbd_repair.training import TrainConfig, init_from, save_weights
+    from rgbd_repair.weights import load_module
+
+    base = "joint_bilateral_taps+bicubic"
+    rgb = torch.rand(2, 3, 40, 56) * 255
+    lr = torch.rand(2, 1, 10, 14) + 1.0
+    x, mu = guided_inputs(rgb, lr, 4, "corner", base=base)
+    torch.manual_seed(0)
+    old = build_model("sr_guided", widths=[8, 8, 8], mid_blocks=1, base=base).eval()
+    for p in old.parameters():
+        torch.nn.init.normal_(p, std=0.1)
+    save_weights(old, tmp_path / "old.safetensors", TrainConfig(task="sr", arch="sr_guided", model=old.config), 0, {})
+    net = build_model("sr_guided", widths=[8, 8, 8], mid_blocks=1, base=base, fine_blocks=2)
+    first = [b[0].weight.detach().clone() for b in net.fine]
+    assert init_from(net, "sr_guided", tmp_path / "old.safetensors") == []
+    assert all(torch.equal(b[0].weight, w) and w.abs().sum() > 0 for b, w in zip(net.fine, first))
+    net.eval()
+    with torch.no_grad():
+        torch.testing.assert_close(net(x, mu), old(x, mu), rtol=0, atol=1e-6)
+    opt = torch.optim.Adam(net.parameters(), 1e-3)
+    for _ in range(2):  # the first step moves the last convolutions, the second the first ones
+        opt.zero_grad()
+        (net(x, mu) - 2.0).square().mean().backward()
+        opt.step()
+    assert all(not torch.equal(b[0].weight, w) and b[2].weight.abs().sum() > 0 for b, w in zip(net.fine, first))
+    save_weights(net, tmp_path / "fine.safetensors", TrainConfig(task="sr", arch="sr_guided", model=net.config), 0, {})
+    again = load_module(tmp_path / "fine.safetensors")
+    assert again.config["fine_blocks"] == 2 and torch.equal(again.fine[1][2].weight, net.fine[1][2].weight)
+    d = small_frame.depth_raw[::4, ::4].copy()
+    d[d == 0] = 1.0
+    got = Repairer(sr={4: again}).upsample(small_frame.rgb, d, 4, grid="corner").depth
+    ort = Repairer(sr={4: again}, backend="onnxruntime").upsample(small_frame.rgb, d, 4, grid="corner").depth
+    np.testing.assert_allclose(ort, got, atol=1e-4)

@@ -372,7 +372,9 @@ class GuidedSR(nn.Module):
     serves x2, x4 and x8 on both grids. A small UNet: two 3x3 convolutions at full resolution
     on colour and depth, two strided stages to 1/4, ``mid_blocks`` residual 3x3 convolutions
     there, and pixel-shuffle up-sampling added to the skips. The last layer starts at zero, so
-    the untrained network returns its base.
+    the untrained network returns its base. ``fine_blocks`` > 0 adds that many residual blocks
+    at full resolution after the decoder (a 3x3 convolution to twice the first width, leaky
+    ReLU, a 3x3 convolution back, started at zero), for the pixel-level placement of edges.
 
     A ``_taps`` base (docs/METHOD.md, departure 25) adds a ``pick`` head: a 3x3 convolution of
     the last full-resolution features gives one logit per joint bilateral tap, added to the log
@@ -383,12 +385,15 @@ class GuidedSR(nn.Module):
     ``joint_bilateral+bicubic`` start file does.
     """
 
-    def __init__(self, widths=(16, 32, 64), mid_blocks: int = 3, base: str = "bicubic") -> None:
+    def __init__(self, widths=(16, 32, 64), mid_blocks: int = 3, base: str = "bicubic", fine_blocks: int = 0) -> None:
         super().__init__()
         c0, c1, c2 = widths
         self.base = _check_base(base)
         self.config = dict(widths=list(widths), mid_blocks=mid_blocks, base=base)
+        if fine_blocks:  # only when used, so that older files' configuration reads the same
+            self.config["fine_blocks"] = fine_blocks
         self.multiple = 4
+        self.init_kept = ("fine.",)  # see rgbd_repair.training.init_from
         self.seen = sr_seen_channels(base)
         self.in0 = nn.Conv2d(self.seen, c0, 3, padding=1)
         self.in1 = nn.Conv2d(c0, c0, 3, padding=1)
@@ -400,6 +405,12 @@ class GuidedSR(nn.Module):
         self.dec1 = nn.Conv2d(c1, c1, 3, padding=1)
         self.up1 = nn.Conv2d(c1, 4 * c0, 1)
         self.dec0 = nn.Conv2d(c0, c0, 3, padding=1)
+        # full-resolution residual blocks (3x3 to 2 c0 channels and back), the second conv at zero
+        self.fine = nn.ModuleList(nn.Sequential(nn.Conv2d(c0, 2 * c0, 3, padding=1), nn.LeakyReLU(_SLOPE),
+                                                nn.Conv2d(2 * c0, c0, 3, padding=1)) for _ in range(fine_blocks))
+        for block in self.fine:
+            nn.init.zeros_(block[2].weight)
+            nn.init.zeros_(block[2].bias)
         self.out = nn.Conv2d(c0, 1, 3, padding=1)
         nn.init.zeros_(self.out.weight)
         nn.init.zeros_(self.out.bias)
@@ -433,6 +444,8 @@ class GuidedSR(nn.Module):
             f2 = f2 + act(conv(f2))
         g1 = act(self.dec1(F.pixel_shuffle(self.up2(f2), 2) + f1))
         g0 = act(self.dec0(F.pixel_shuffle(self.up1(g1), 2) + f0))
+        for block in self.fine:
+            g0 = g0 + block(g0)
         start = x[:, 3:4] if self.pick is None else self._picked(x, g0, h, w)
         y = start + self.out(g0)[:, :, :h, :w]
         return mu * (1.0 + 0.1 * y)

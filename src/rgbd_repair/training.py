@@ -153,7 +153,9 @@ def init_from(model: torch.nn.Module, arch: str, path: str | Path) -> list[str]:
     (base ``"joint_bilateral+bicubic"`` from a ``"joint_bilateral"`` file): the first layer's
     weights for them start at zero, so the network ignores them at first. A ``GuidedSR`` moved
     to another corrected base (the up-sampled depth its output is added to) has its last layer
-    started at zero instead, so that it starts at its new base exactly. Returns the names started
+    started at zero instead, so that it starts at its new base exactly. Blocks named by the
+    model's ``init_kept`` prefixes (``GuidedSR``'s full-resolution ``fine`` blocks, whose last
+    convolution starts at zero) keep the model's own initialisation. Returns the names started
     at zero, entirely or (``in0.weight``) in part."""
     from .weights import read_metadata
 
@@ -172,8 +174,11 @@ def init_from(model: torch.nn.Module, arch: str, path: str | Path) -> list[str]:
                         "the model may only add layers (or, for GuidedSR, input channels) to the file's")
     if hasattr(model, "base") and corrected_base(model.base) != corrected_base(meta["arch_args"].get("base", "bicubic")):
         src = {k: v for k, v in src.items() if not k.startswith("out.")}
-    zeroed = [k for k in own if k not in src]
-    model.load_state_dict({**{k: torch.zeros_like(own[k]) for k in zeroed}, **src})
+    # blocks whose last layer the model itself starts at zero keep their own initialisation (all
+    # at zero, no gradient would reach them); the rest of what the file lacks starts at zero
+    kept = tuple(getattr(model, "init_kept", ()))
+    zeroed = [k for k in own if k not in src and not k.startswith(kept)]
+    model.load_state_dict({**own, **{k: torch.zeros_like(own[k]) for k in zeroed}, **src})
     return widened + zeroed
 
 
