@@ -301,6 +301,13 @@ def test_flip_average_runs_the_mirrored_frame_and_keeps_measured_pixels(random_w
     assert np.array_equal(kept.depth[m], depth[m]) and (kept.depth > 0).all()
 
 
+def _save_sr(net, path) -> None:
+    """Save a GuidedSR as a training run does (its configuration in the file's metadata)."""
+    from rgbd_repair.training import TrainConfig, save_weights
+
+    save_weights(net, path, TrainConfig(task="sr", arch="sr_guided", model=net.config), 0, {})
+
+
 def test_a_corner_grid_network_serves_corner_input_only(tmp_path, small_frame):
     """A weight folder with a GuidedSR for both grids and one trained on the corner grid only
     (``sr_grid`` ``corner`` in its config): corner-grid input goes to the second, center-grid
@@ -338,7 +345,7 @@ def test_joint_bilateral_base_network_in_the_repairer_and_from_a_bicubic_file(tm
     at zero, so it too starts at its new base; saved and loaded, it keeps its base."""
     from rgbd_repair.baselines import joint_bilateral_upsample
     from rgbd_repair.models import build_model
-    from rgbd_repair.training import TrainConfig, init_from, save_weights
+    from rgbd_repair.training import init_from
     from rgbd_repair.weights import load_module
 
     lr = small_frame.depth_raw[::4, ::4].copy()
@@ -347,7 +354,7 @@ def test_joint_bilateral_base_network_in_the_repairer_and_from_a_bicubic_file(tm
     torch.manual_seed(0)
     bic = build_model("sr_guided", widths=[8, 8, 8], mid_blocks=1)
     torch.nn.init.normal_(bic.out.weight, std=0.1)
-    save_weights(bic, tmp_path / "bic.safetensors", TrainConfig(task="sr", arch="sr_guided", model=bic.config), 0, {})
+    _save_sr(bic, tmp_path / "bic.safetensors")
     net = build_model("sr_guided", widths=[8, 8, 8], mid_blocks=1, base="joint_bilateral")
     assert sorted(init_from(net, "sr_guided", tmp_path / "bic.safetensors")) == ["out.bias", "out.weight"]
     assert torch.equal(net.in0.weight, bic.in0.weight) and not net.out.weight.any()
@@ -363,7 +370,7 @@ def test_joint_bilateral_base_network_in_the_repairer_and_from_a_bicubic_file(tm
 
     props = {p.key: p.value for p in onnx.load_from_string(export_onnx("sr_guided", net)).metadata_props}
     assert props["base"] == "joint_bilateral"
-    save_weights(net, tmp_path / "jbu.safetensors", TrainConfig(task="sr", arch="sr_guided", model=net.config), 0, {})
+    _save_sr(net, tmp_path / "jbu.safetensors")
     assert load_module(tmp_path / "jbu.safetensors").base == "joint_bilateral"
     with pytest.raises(ValueError, match="unknown super-resolution base"):
         build_model("sr_guided", base="bilinear")
@@ -377,7 +384,7 @@ def test_joint_bilateral_with_bicubic_base_adds_a_channel_that_starts_ignored(tm
     network did; the Repairer (both backends) and a saved file carry the base."""
     from rgbd_repair.models import build_model, guided_inputs, sr_input_channels
     from rgbd_repair.sampling import upsample_torch
-    from rgbd_repair.training import TrainConfig, init_from, save_weights
+    from rgbd_repair.training import init_from
     from rgbd_repair.weights import load_module
 
     assert [sr_input_channels(b) for b in ("bicubic", "joint_bilateral", "joint_bilateral+bicubic")] == [6, 6, 7]
@@ -391,7 +398,7 @@ def test_joint_bilateral_with_bicubic_base_adds_a_channel_that_starts_ignored(tm
     jbu = build_model("sr_guided", widths=[8, 8, 8], mid_blocks=1, base="joint_bilateral").eval()
     for p in jbu.parameters():
         torch.nn.init.normal_(p, std=0.1)
-    save_weights(jbu, tmp_path / "jbu.safetensors", TrainConfig(task="sr", arch="sr_guided", model=jbu.config), 0, {})
+    _save_sr(jbu, tmp_path / "jbu.safetensors")
     net = build_model("sr_guided", widths=[8, 8, 8], mid_blocks=1, base="joint_bilateral+bicubic").eval()
     assert init_from(net, "sr_guided", tmp_path / "jbu.safetensors") == ["in0.weight"]
     assert not net.in0.weight[:, 6].any() and torch.equal(net.in0.weight[:, :6], jbu.in0.weight)
@@ -404,7 +411,7 @@ def test_joint_bilateral_with_bicubic_base_adds_a_channel_that_starts_ignored(tm
     assert not np.array_equal(got, Repairer(sr={4: jbu}).upsample(small_frame.rgb, d, 4, grid="corner").depth)
     ort = Repairer(sr={4: net}, backend="onnxruntime").upsample(small_frame.rgb, d, 4, grid="corner").depth
     np.testing.assert_allclose(ort, got, atol=1e-4)
-    save_weights(net, tmp_path / "both.safetensors", TrainConfig(task="sr", arch="sr_guided", model=net.config), 0, {})
+    _save_sr(net, tmp_path / "both.safetensors")
     assert load_module(tmp_path / "both.safetensors").base == "joint_bilateral+bicubic"
     with pytest.raises(RgbdError, match="input channels"):  # a file cannot lose channels
         init_from(build_model("sr_guided", widths=[8, 8, 8], mid_blocks=1), "sr_guided", tmp_path / "both.safetensors")
@@ -418,7 +425,7 @@ def test_joint_bilateral_taps_base_starts_as_its_file_and_picks_samples(tmp_path
     gradients reach the head; the Repairer (both backends) and a saved file carry the base."""
     from rgbd_repair.models import build_model, guided_inputs, sr_input_channels, sr_seen_channels
     from rgbd_repair.sampling import joint_bilateral_taps
-    from rgbd_repair.training import TrainConfig, init_from, save_weights
+    from rgbd_repair.training import init_from
     from rgbd_repair.weights import load_module
 
     base = "joint_bilateral_taps+bicubic"
@@ -437,7 +444,7 @@ def test_joint_bilateral_taps_base_starts_as_its_file_and_picks_samples(tmp_path
     old = build_model("sr_guided", widths=[8, 8, 8], mid_blocks=1, base="joint_bilateral+bicubic").eval()
     for p in old.parameters():
         torch.nn.init.normal_(p, std=0.1)
-    save_weights(old, tmp_path / "old.safetensors", TrainConfig(task="sr", arch="sr_guided", model=old.config), 0, {})
+    _save_sr(old, tmp_path / "old.safetensors")
     net = build_model("sr_guided", widths=[8, 8, 8], mid_blocks=1, base=base).eval()
     assert sorted(init_from(net, "sr_guided", tmp_path / "old.safetensors")) == ["pick.bias", "pick.weight"]
     with torch.no_grad():
@@ -461,7 +468,7 @@ def test_joint_bilateral_taps_base_starts_as_its_file_and_picks_samples(tmp_path
     assert np.isfinite(got).all()
     ort = Repairer(sr={4: net}, backend="onnxruntime").upsample(small_frame.rgb, d, 4, grid="corner").depth
     np.testing.assert_allclose(ort, got, atol=1e-4)
-    save_weights(net, tmp_path / "taps.safetensors", TrainConfig(task="sr", arch="sr_guided", model=net.config), 0, {})
+    _save_sr(net, tmp_path / "taps.safetensors")
     again = load_module(tmp_path / "taps.safetensors")
     assert again.base == base and torch.equal(again.pick.weight, net.pick.weight)
 
@@ -473,7 +480,7 @@ def test_fine_blocks_start_as_their_file_and_learn(tmp_path, small_frame):
     gradient): after one step both convolutions of each block have moved. The configuration
     survives save/load, and the ONNX Runtime backend agrees with torch."""
     from rgbd_repair.models import build_model, guided_inputs
-    from rgbd_repair.training import TrainConfig, init_from, save_weights
+    from rgbd_repair.training import init_from
     from rgbd_repair.weights import load_module
 
     base = "joint_bilateral_taps+bicubic"
@@ -484,7 +491,7 @@ def test_fine_blocks_start_as_their_file_and_learn(tmp_path, small_frame):
     old = build_model("sr_guided", widths=[8, 8, 8], mid_blocks=1, base=base).eval()
     for p in old.parameters():
         torch.nn.init.normal_(p, std=0.1)
-    save_weights(old, tmp_path / "old.safetensors", TrainConfig(task="sr", arch="sr_guided", model=old.config), 0, {})
+    _save_sr(old, tmp_path / "old.safetensors")
     net = build_model("sr_guided", widths=[8, 8, 8], mid_blocks=1, base=base, fine_blocks=2)
     first = [b[0].weight.detach().clone() for b in net.fine]
     assert init_from(net, "sr_guided", tmp_path / "old.safetensors") == []
@@ -498,7 +505,7 @@ def test_fine_blocks_start_as_their_file_and_learn(tmp_path, small_frame):
         (net(x, mu) - 2.0).square().mean().backward()
         opt.step()
     assert all(not torch.equal(b[0].weight, w) and b[2].weight.abs().sum() > 0 for b, w in zip(net.fine, first))
-    save_weights(net, tmp_path / "fine.safetensors", TrainConfig(task="sr", arch="sr_guided", model=net.config), 0, {})
+    _save_sr(net, tmp_path / "fine.safetensors")
     again = load_module(tmp_path / "fine.safetensors")
     assert again.config["fine_blocks"] == 2 and torch.equal(again.fine[1][2].weight, net.fine[1][2].weight)
     d = small_frame.depth_raw[::4, ::4].copy()

@@ -32,6 +32,13 @@ DEPTH_SCALE_M = 10.0
 _SLOPE = 0.1
 
 
+def _zero_init(*layers: nn.Module) -> None:
+    """Start layers at zero (weight and bias), so that what they feed starts where it was."""
+    for m in layers:
+        nn.init.zeros_(m.weight)
+        nn.init.zeros_(m.bias)
+
+
 def to_rgbd(rgb: Tensor, depth_m: Tensor) -> Tensor:
     """(B,3,H,W) colour on 0..255 and (B,1,H,W) metres -> (B,4,H,W) normalised RGB-D."""
     return torch.cat([rgb / 255.0, depth_m / DEPTH_SCALE_M], dim=1)
@@ -220,8 +227,7 @@ class SuperResolutionNet(nn.Module):
         self.shuffle = nn.PixelShuffle(scale)
         self.out = nn.Conv2d(up // (scale * scale), 4, 1)
         if residual:  # start exactly at the interpolation
-            nn.init.zeros_(self.out.weight)
-            nn.init.zeros_(self.out.bias)
+            _zero_init(self.out)
 
     def forward(self, rgbd: Tensor, base: Tensor | None = None) -> Tensor:
         masks = depth_adaptive_masks(rgbd[:, 3:4], 3, self.threshold)
@@ -266,8 +272,7 @@ class FastGuidedSR(nn.Module):
             cin = channels
         self.body = nn.ModuleList(convs)
         self.out = nn.Conv2d(cin, scale * scale, 3, padding=1)
-        nn.init.zeros_(self.out.weight)
-        nn.init.zeros_(self.out.bias)
+        _zero_init(self.out)
         self.unshuffle, self.shuffle = nn.PixelUnshuffle(scale), nn.PixelShuffle(scale)
 
     def forward(self, rgbd: Tensor, base: Tensor | None = None) -> Tensor:
@@ -385,6 +390,8 @@ class GuidedSR(nn.Module):
     ``joint_bilateral+bicubic`` start file does.
     """
 
+    init_kept = ("fine.",)  # parameters rgbd_repair.training.init_from leaves at their own start
+
     def __init__(self, widths=(16, 32, 64), mid_blocks: int = 3, base: str = "bicubic", fine_blocks: int = 0) -> None:
         super().__init__()
         c0, c1, c2 = widths
@@ -393,7 +400,6 @@ class GuidedSR(nn.Module):
         if fine_blocks:  # only when used, so that older files' configuration reads the same
             self.config["fine_blocks"] = fine_blocks
         self.multiple = 4
-        self.init_kept = ("fine.",)  # see rgbd_repair.training.init_from
         self.seen = sr_seen_channels(base)
         self.in0 = nn.Conv2d(self.seen, c0, 3, padding=1)
         self.in1 = nn.Conv2d(c0, c0, 3, padding=1)
@@ -408,16 +414,11 @@ class GuidedSR(nn.Module):
         # full-resolution residual blocks (3x3 to 2 c0 channels and back), the second conv at zero
         self.fine = nn.ModuleList(nn.Sequential(nn.Conv2d(c0, 2 * c0, 3, padding=1), nn.LeakyReLU(_SLOPE),
                                                 nn.Conv2d(2 * c0, c0, 3, padding=1)) for _ in range(fine_blocks))
-        for block in self.fine:
-            nn.init.zeros_(block[2].weight)
-            nn.init.zeros_(block[2].bias)
         self.out = nn.Conv2d(c0, 1, 3, padding=1)
-        nn.init.zeros_(self.out.weight)
-        nn.init.zeros_(self.out.bias)
         self.pick = nn.Conv2d(c0, JBU_TAPS, 3, padding=1) if SR_BASES[base][2] else None
+        _zero_init(self.out, *(block[2] for block in self.fine))
         if self.pick is not None:
-            nn.init.zeros_(self.pick.weight)
-            nn.init.zeros_(self.pick.bias)
+            _zero_init(self.pick)
 
     def _picked(self, x: Tensor, g0: Tensor, h: int, w: int) -> Tensor:
         """The softmax average of the taps (relative units), logits = pick + log(weight)."""
@@ -507,9 +508,7 @@ class GuidedCompletion(nn.Module):
             self.stem = nn.Conv2d(5, widths[0], step, stride=step)
             self.head = nn.ConvTranspose2d(widths[0], 1, step, stride=step)
             zero += [self.stem, self.head]
-        for m in zero:
-            nn.init.zeros_(m.weight)
-            nn.init.zeros_(m.bias)
+        _zero_init(*zero)
 
     def trunk(self) -> "GuidedCompletion":
         """The network without ``stem`` and ``head``: a ``step`` 1 network of the same weights,
