@@ -270,6 +270,8 @@ def test_validation_on_a_coarse_grid_scores_the_network_as_the_repairer_runs_it(
     full, coarse = (CompletionValidator(val, donors, completion_scale=s) for s in (1, 4))
     a, b = full(net, "cpu"), coarse(net, "cpu")
     assert net.training and a[CompletionValidator.key] != b[CompletionValidator.key]
+    # the validator's Repairer runs a copy: the training network keeps its own weight layout
+    assert all(p.is_contiguous() for p in net.parameters())
     rep = Repairer(net, completion_scale=4, completion_reference=None)
     manual = coarse.score(lambda d, m, rgb, base: rep.complete(
         rgb[0].permute(1, 2, 0).numpy().astype(np.uint8), d[0, 0].numpy()).depth)

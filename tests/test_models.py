@@ -301,6 +301,38 @@ def test_flip_average_runs_the_mirrored_frame_and_keeps_measured_pixels(random_w
     assert np.array_equal(kept.depth[m], depth[m]) and (kept.depth > 0).all()
 
 
+def test_torch_runner_lays_weights_out_channels_last_and_matches_the_module(random_weights, small_frame):
+    """The PyTorch runner converts a network's convolution weights to channels-last (faster
+    oneDNN convolutions) without changing its output beyond float rounding, and returns a
+    C-contiguous array."""
+    import copy
+
+    rep = Repairer.from_pretrained(random_weights)
+    net = rep.modules["completion"]
+    plain = copy.deepcopy(net).eval()
+    depth = small_frame.depth_raw
+    m = (depth > 0).astype(np.float32)
+    arrays = [a[None, None].astype(np.float32) for a in (depth * m, m, initial_fill(depth, net.fill))]
+    got = rep._runner("completion")(*arrays)
+    convs = [p for p in net.parameters() if p.ndim == 4]
+    assert convs and all(p.is_contiguous(memory_format=torch.channels_last) for p in convs)
+    assert not all(p.is_contiguous() for p in convs)  # the layout really changed
+    with torch.no_grad():
+        want = plain(*(torch.from_numpy(a) for a in arrays)).numpy()
+    assert got.flags.c_contiguous and np.allclose(got, want, atol=1e-5)
+
+
+def test_refiner_is_not_run_where_every_pixel_is_kept(random_weights, small_frame):
+    """A frame without holes: the refiner's output would be discarded (measured pixels are
+    kept), so it is not computed; the depth comes back unchanged."""
+    rep = Repairer.from_pretrained(random_weights)
+    rep._runners["refiner"] = lambda *a: pytest.fail("the refiner ran on a frame with nothing to refine")
+    dense = small_frame.depth_true
+    assert (dense > 0).all()
+    for out in (rep.repair(small_frame.rgb, dense), rep.refine(small_frame.rgb, dense)):
+        assert np.array_equal(out.depth, dense) and not out.filled.any()
+
+
 def _save_sr(net, path) -> None:
     """Save a GuidedSR as a training run does (its configuration in the file's metadata)."""
     from rgbd_repair.training import TrainConfig, save_weights

@@ -56,13 +56,16 @@ class RepairResult:
 
 class _TorchRunner:
     def __init__(self, module: nn.Module, device: str) -> None:
-        self.module = module.to(device).eval()
+        # channels-last convolution weights: oneDNN then keeps the activations in its own layout
+        # instead of re-ordering them at every layer (the shipped networks at 640x480: 15-36 %
+        # faster here, outputs within 2e-6 m; docs/RESULTS.md). The module is converted in place.
+        self.module = module.to(device).eval().to(memory_format=torch.channels_last)
         self.device = device
 
     def __call__(self, *arrays: np.ndarray) -> np.ndarray:
         with torch.inference_mode():
             out = self.module(*(torch.from_numpy(np.ascontiguousarray(a)).to(self.device) for a in arrays))
-        return out.cpu().numpy()
+        return out.cpu().contiguous().numpy()
 
 
 class _OrtRunner:
@@ -351,6 +354,8 @@ class Repairer:
         return out.astype(np.float32, copy=False), ~mask
 
     def _refine(self, rgb: np.ndarray, depth: np.ndarray, keep: np.ndarray | None) -> np.ndarray:
+        if keep is not None and keep.all():  # every pixel kept: the filter's output would be discarded
+            return depth.copy()
         out = self._runner("refiner")(_nchw(depth), _nchw(rgb))[0, 0].astype(np.float32)
         return np.where(keep, depth, out) if keep is not None else out
 

@@ -18,6 +18,7 @@ gradients (gloo on CPU, NCCL on GPU). Rank 0 validates, logs and saves.
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
@@ -306,7 +307,8 @@ class CompletionValidator:
     def __call__(self, model, device) -> dict[str, float]:
         model.eval()
         if self.completion_scale > 1 or getattr(model, "step", 1) > 1:  # (a step net reads its grid's fill)
-            rep = Repairer(model, device=str(device), completion_scale=self.completion_scale,
+            # a copy: the Repairer's runner re-lays the weights out in place for inference
+            rep = Repairer(copy.deepcopy(model), device=str(device), completion_scale=self.completion_scale,
                            completion_reference=None)  # that grid whatever the frame's size
             res = self.score(lambda d, m, rgb, b: rep.complete(
                 rgb[0].permute(1, 2, 0).numpy().round().astype(np.uint8), d[0, 0].numpy()).depth)
