@@ -168,6 +168,36 @@ def test_guided_sr_pairs_point_sample_the_corner_grid_when_asked(tiny_dataset, m
         TrainConfig(task="sr", arch="sr_fast", corner_point=0.5).resolved()
 
 
+def test_guided_sr_pairs_with_colour_jitter_change_only_the_colour(tiny_dataset, monkeypatch):
+    """``jitter``: the colour of each sample as another camera could have taken it, drawn from
+    its own stream, so the frame, crop, scale, grid and depth stay those of the plain sample;
+    deterministic; ``augment`` in the training config turns it on for sr_guided."""
+    import rgbd_repair.data as data
+
+    by_source, _ = data.guided_sr_frames(tiny_dataset)
+    stores = {s: data.FrameStore(fs) for s, fs in by_source.items()}
+    kw = dict(crop=16, scales=(2, 4), scale_weights=(0.5, 0.5), seed=3)  # the bicubic base: depth ignores colour
+    seen = []
+    real = data.guided_sr_example
+    monkeypatch.setattr(data, "guided_sr_example", lambda *a, **k: seen.append(a[0].copy()) or real(*a, **k))
+    plain = [data.GuidedSRPairs(stores, **kw).sample(n) for n in range(8)]
+    colour_plain, seen[:] = list(seen), []
+    jit = [data.GuidedSRPairs(stores, jitter=True, **kw).sample(n) for n in range(8)]
+    colour_jit, seen[:] = list(seen), []
+    again = [data.GuidedSRPairs(stores, jitter=True, **kw).sample(n) for n in range(8)]
+    changed = 0
+    for a, b, c, ca, cb in zip(plain, jit, again, colour_plain, colour_jit):
+        assert torch.equal(a["target"], b["target"]) and torch.equal(b["x"], c["x"])
+        assert ca.shape == cb.shape and cb.dtype == np.float32 and 0 <= cb.min() and cb.max() <= 255
+        changed += not np.allclose(ca.astype(np.float32), cb)
+        m = (cb.shape[0] - 16) // 2  # the crop's margin (4 * scale), around what the sample keeps
+        assert torch.equal(a["x"][3:], b["x"][3:]) and torch.allclose(
+            b["x"][:3] * 255, torch.from_numpy(cb[m : m + 16, m : m + 16]).permute(2, 0, 1), atol=1e-3)
+    assert changed == len(plain)  # every sample's colour was changed
+    cfg = TrainConfig(task="sr", arch="sr_guided", augment=True).resolved()
+    assert cfg.augment
+
+
 def test_guided_sr_pairs_and_validation_on_one_grid(tiny_dataset):
     """A network for one pixel grid: every training sample and every validation frame on it,
     the rest of each sample (frame, crop, scale) as in the mix."""

@@ -236,7 +236,9 @@ class GuidedSRPairs:
     time, else nearest or bilinear; with ``corner_point`` > 0, a corner-grid sample is
     point-sampled, every s-th pixel, with that probability and drawn from the mix otherwise),
     a depth scaling factor in [0.6, 1.6] (so that no sensor's range is special) and a
-    horizontal flip. The low resolution is computed on a crop with a
+    horizontal flip; with ``jitter``, the colour as another camera could have taken it
+    (:func:`photometric_jitter`, drawn from its own stream: the rest of the sample stays the
+    same). The low resolution is computed on a crop with a
     margin of ``4 * scale`` pixels, so that the crop's edge does not change it; ``base`` is the
     network's (:data:`rgbd_repair.models.SR_BASES`). ``sample(n)``:
     ``x`` (6, c, c), ``mu`` (1, 1, 1), ``target`` (1, c, c) metres, ``valid`` (1, c, c)."""
@@ -249,6 +251,7 @@ class GuidedSRPairs:
     corner_point: float = 0.0
     grid: str = "both"
     base: str = "bicubic"
+    jitter: bool = False
 
     def __post_init__(self) -> None:
         if self.grid not in SR_TRAIN_GRIDS:
@@ -274,6 +277,8 @@ class GuidedSRPairs:
         if rng.random() < 0.5:
             ref_c, rgb_c = ref_c[:, ::-1], rgb_c[:, ::-1]
         ref_c, rgb_c = np.ascontiguousarray(ref_c), np.ascontiguousarray(rgb_c)
+        if self.jitter:
+            rgb_c = photometric_jitter(rgb_c, np.random.default_rng([self.seed, n, 5]))
         if not (ref_c > 0).any():
             ref_c = np.full_like(ref_c, 1.0)
         xin, mu, _ = guided_sr_example(rgb_c, ref_c, s, method, grid, self.base)

@@ -81,7 +81,7 @@ class TrainConfig:
     max_minutes: float = 0.0        # 0: no limit; else stop (and save) after this wall time
     ema: float = 0.0                # > 0: validate and save an exponential moving average of the weights (decay)
     grids: dict = field(default_factory=dict)  # completion_guided: {sampling step: probability}; {}: the pairs' default
-    augment: bool = False           # completion_guided: border bands and colour jitter (GuidedCompletionPairs)
+    augment: bool = False           # completion_guided: border bands and colour jitter; sr_guided: colour jitter
     corner_point: float = 0.0       # sr_guided: probability a corner-grid sample is every s-th pixel; 0: the mix (1/4)
     sr_grid: str = "both"           # sr_guided: the pixel grid trained and validated on: both, center or corner
     val_completion_scale: int = 1   # completion_guided: validate through the Repairer on every n-th pixel (realtime: 4)
@@ -97,8 +97,8 @@ class TrainConfig:
             raise RgbdError(f"architecture {c.arch!r} does not do {c.task}; use one of {TASK_ARCHS[c.task]}")
         if c.grids and c.arch != "completion_guided":
             raise RgbdError(f"grids (sampling steps a training step) are for completion_guided, not {c.arch}; remove it")
-        if c.augment and c.arch != "completion_guided":
-            raise RgbdError(f"augment is for completion_guided, not {c.arch}; remove it")
+        if c.augment and c.arch not in ("completion_guided", "sr_guided"):
+            raise RgbdError(f"augment is for completion_guided and sr_guided, not {c.arch}; remove it")
         if c.corner_point and c.arch != "sr_guided":
             raise RgbdError(f"corner_point is for sr_guided, not {c.arch}; remove it")
         if c.sr_grid != "both" and c.arch != "sr_guided":
@@ -472,7 +472,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         by_source, val_frames = guided_sr_frames(cfg.data)
         stores = {s: FrameStore(fs, progress and rank == 0) for s, fs in by_source.items()}
         pairs = GuidedSRPairs(stores, cfg.crop, seed=cfg.seed, corner_point=cfg.corner_point, grid=cfg.sr_grid,
-                              base=model.base)
+                              base=model.base, jitter=cfg.augment)
         validator = _GuidedValidator(val_frames, cfg.scale, cfg.sr_grid, model.base) if rank == 0 else None
     else:
         train_frames, val_frames = training_frames(cfg.data)
