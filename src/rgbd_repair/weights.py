@@ -6,7 +6,9 @@ given, serves every-N-th-pixel input and ``sr_x<N>`` the center grid, else ``sr_
 architecture and its arguments (config and weights travel together, as in
 segmentation_models_pytorch), so a file also loads on its own by path. The registry
 (``weights/registry.json``) adds what a user needs to choose: the training data, recipe, steps,
-wall time, validation metrics, file sizes and sha256 sums, which :func:`load_state` checks.
+wall time, validation metrics, file sizes and sha256 sums, which :func:`load_module` checks, and
+each file's ``source``: the config and step it came from and the chain of runs that retrains it
+from scratch (as timm's ``pretrained_cfg`` declares a checkpoint beside the file).
 
 Nothing is downloaded. A name that is not in the registry is an error that lists what is.
 """
@@ -55,6 +57,9 @@ class WeightFile:
     sha256: str
     size_bytes: int
     metrics: dict = field(default_factory=dict)
+    # where the file came from: the ``config`` and ``step`` of the run that wrote it (``run``, its
+    # folder under runs/) and the ``chain`` of runs from scratch (each: config, run, step, init)
+    source: dict = field(default_factory=dict)
 
     @property
     def path(self) -> Path:
