@@ -23,7 +23,7 @@ import torch
 
 from .sampling import joint_bilateral_upsample_torch, upsample
 
-__all__ = ["COMPLETION_BASELINES", "SR_BASELINES", "nearest_fill", "push_pull", "inpaint_telea", "inpaint_ns",
+__all__ = ["COMPLETION_BASELINES", "SR_BASELINES", "nearest_fill", "nearest_fill_distance", "push_pull", "inpaint_telea", "inpaint_ns",
            "ip_basic_fill", "colorization_fill", "initial_fill", "realsense_fill", "joint_bilateral_upsample", "sr_base",
            "guided_filter_upsample"]
 
@@ -33,11 +33,17 @@ __all__ = ["COMPLETION_BASELINES", "SR_BASELINES", "nearest_fill", "push_pull", 
 
 def nearest_fill(rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
     """Each missing pixel takes the value of the nearest valid pixel (Euclidean)."""
+    return nearest_fill_distance(depth)[0]
+
+
+def nearest_fill_distance(depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(fill, distance)``: :func:`nearest_fill` and each pixel's Euclidean distance in pixels
+    to the nearest valid one (0 where measured; 0 everywhere when nothing is)."""
     valid = depth > 0
     if valid.all() or not valid.any():
-        return depth.copy()
-    _, (iy, ix) = ndi.distance_transform_edt(~valid, return_indices=True)
-    return depth[iy, ix].astype(np.float32)
+        return depth.copy(), np.zeros(depth.shape, np.float32)
+    dist, (iy, ix) = ndi.distance_transform_edt(~valid, return_indices=True)
+    return depth[iy, ix].astype(np.float32), dist.astype(np.float32)
 
 
 def _inpaint(depth: np.ndarray, flag: int, radius: int = 5) -> np.ndarray:

@@ -16,13 +16,14 @@ import torch
 
 from .baselines import initial_fill, sr_base
 from .errors import RgbdError
-from .holes import HoleGenerator, fit_mask, grow_hole_map
+from .holes import HoleGenerator, border_touching_holes, fit_mask, grow_hole_map, own_band_holes
 from .io import Frame, read_depth, read_index, read_rgb
 from .sampling import DOWNSAMPLERS, downsample
 
 __all__ = ["VAL_FRAMES", "training_frames", "hole_bank", "CompletionPairs", "SRPairs", "collate", "FrameStore",
            "guided_sr_frames", "GuidedSRPairs", "completion_frames", "completion_donors", "completion_holes",
-           "border_band_holes", "photometric_jitter", "GuidedCompletionPairs"]
+           "border_band_holes", "photometric_jitter", "GuidedCompletionPairs", "COMPLETION_TRAIN",
+           "COMPLETION_FOLDS", "fold_of", "border_sample_holes", "edge_crop"]
 
 VAL_FRAMES = 40
 REFERENCE_SOURCE = "nyuv2"        # dense (hole-filled) references
@@ -299,14 +300,35 @@ COMPLETION_VAL = {"nyuv2": (VAL_FRAMES, "last"), "rgbdd": (25, "last"), "7scenes
                   "realsense_d435": (16, "last")}
 OWN_HOLES_MIN = 0.005  # a frame with at least this fraction missing is scored on its own holes
 
+# the unseen-frame yardstick's folds, by camera kind (SPEC "Generalisation"): a fold network
+# trains on the train splits outside one fold (``holdout`` in a config) and scores that fold
+COMPLETION_FOLDS = {
+    "structured_light": ("nyuv2", "7scenes_redkitchen", "tum_fr1_xyz", "sun3d", "redwood"),  # Kinect v1, Xtion, PrimeSense
+    "tof_stereo": ("rgbdd", "realsense_d435", "middlebury"),  # time of flight, active stereo, structured-light stereo
+}
 
-def completion_frames(data_dir: str | Path) -> tuple[dict[str, list[Frame]], list[Frame]]:
+
+def fold_of(source: str) -> str:
+    """The :data:`COMPLETION_FOLDS` fold a source belongs to."""
+    for fold, sources in COMPLETION_FOLDS.items():
+        if source in sources:
+            return fold
+    raise RgbdError(f"source {source!r} is in no completion fold; add it to COMPLETION_FOLDS")
+
+
+def completion_frames(data_dir: str | Path, holdout: str = "") -> tuple[dict[str, list[Frame]], list[Frame]]:
     """``(train frames by source, validation frames)`` for :class:`GuidedCompletionPairs`
     (``COMPLETION_TRAIN``; ``COMPLETION_VAL`` holds out 121 frames of 4 sources, at most a
-    quarter of a source). Sources absent from the index are left out; only train splits are read."""
+    quarter of a source). Sources absent from the index are left out; only train splits are read.
+    ``holdout`` names a :data:`COMPLETION_FOLDS` fold whose sources are neither trained nor
+    validated on (a fold network of the unseen-frame yardstick)."""
+    if holdout and holdout not in COMPLETION_FOLDS:
+        raise RgbdError(f"unknown holdout fold {holdout!r}; one of {', '.join(COMPLETION_FOLDS)}")
     train: dict[str, list[Frame]] = {}
     val: list[Frame] = []
     for s, (n, where) in COMPLETION_VAL.items():
+        if holdout and s in COMPLETION_FOLDS[holdout]:
+            continue
         fs = read_index(data_dir, source=s, split="train")
         if len(fs) < 4:
             continue
@@ -364,14 +386,40 @@ def photometric_jitter(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.clip(x, 0.0, 255.0).astype(np.float32)
 
 
-def completion_holes(ref: np.ndarray, rng: np.random.Generator, donors: list[np.ndarray], factor: int = 8) -> np.ndarray:
+def completion_holes(ref: np.ndarray, rng: np.random.Generator, donors: list[np.ndarray], factor: int = 8,
+                     max_shift_cells: int = 3) -> np.ndarray:
     """The pixels to hide in a frame, by the evaluation protocol (:func:`rgbd_repair.holes.
     evaluation_holes` with ``factor``): its own hole map grown, or, for a frame without holes,
     a donor's (resized to the frame)."""
     own = ref <= 0
     if own.mean() < OWN_HOLES_MIN:
         own = fit_mask(donors[int(rng.integers(len(donors)))], ref.shape)
-    return grow_hole_map(own, rng, factor=factor, dilations=int(rng.integers(1, 3)), max_shift_cells=3) & (ref > 0)
+    return grow_hole_map(own, rng, factor=factor, dilations=int(rng.integers(1, 3)),
+                         max_shift_cells=max_shift_cells) & (ref > 0)
+
+
+def border_sample_holes(ref: np.ndarray, rng: np.random.Generator, s: int = 1) -> np.ndarray:
+    """Holes against a frame's real edges, as the unseen-frame yardstick draws them on every
+    ``s``-th pixel: half the time the frame's own border bands widened inward
+    (:func:`rgbd_repair.holes.own_band_holes`), else a band on every edge
+    (:func:`rgbd_repair.holes.border_touching_holes`), 8-48 full-resolution pixels deep."""
+    lo, hi = max(8 // s, 2), max(48 // s, 4)
+    if rng.random() < 0.5:
+        return own_band_holes(ref <= 0, rng, lo, hi)
+    return border_touching_holes(ref.shape, rng, lo, hi)
+
+
+def edge_crop(rng: np.random.Generator, h: int, w: int, c: int) -> tuple[int, int]:
+    """A ``c`` x ``c`` crop of an ``h`` x ``w`` frame against at least one of its real edges
+    (a corner a third of the time)."""
+    ys, xs = (0, h - c), (0, w - c)
+    y, x = int(rng.integers(0, h - c + 1)), int(rng.integers(0, w - c + 1))
+    pick = int(rng.integers(3))
+    if pick in (0, 2):
+        y = ys[int(rng.integers(2))]
+    if pick in (1, 2):
+        x = xs[int(rng.integers(2))]
+    return y, x
 
 
 @dataclass
@@ -387,7 +435,11 @@ class GuidedCompletionPairs:
     ``holes`` (real hole maps grown, shadow bands, dark surfaces, far range, blobs); then a crop
     and its horizontal flip. With ``augment``, a quarter of the crops also lose a band along one
     or two of their edges (:func:`border_band_holes`) and the colour is jittered
-    (:func:`photometric_jitter`), for sensors and cameras not in training. ``sample(n, s)``:
+    (:func:`photometric_jitter`), for sensors and cameras not in training. With probability
+    ``border`` a sample is a *border sample* (drawn from its own stream): the grown holes shift
+    up to 8 cells instead of 3, holes against the frame's real edges are added
+    (:func:`border_sample_holes`) and the crop lies against a real edge (:func:`edge_crop`), so the
+    network learns the frame's edge, with its sensor bands, and not only a crop's. ``sample(n, s)``:
     ``depth`` (1,c,c) metres (0 = missing), ``mask``, ``rgb`` (3,c,c) 0..255, ``base`` (1,c,c)
     the nearest-valid-pixel fill of the crop (metres), ``target`` (1,c,c) metres and ``scored``
     (1,c,c): hidden pixels with a measured reference."""
@@ -400,6 +452,7 @@ class GuidedCompletionPairs:
     seed: int = 0
     augment: bool = False
     fill_step: int = 1  # > 1: ``base`` is the fill of the crop's every fill_step-th pixel (a GuidedCompletion with that step)
+    border: float = 0.0  # the probability of a border sample (see the class)
 
     def __post_init__(self) -> None:
         self.min_side = min(min(d.shape) for st in self.stores.values() for d in st.depth)
@@ -435,16 +488,23 @@ class GuidedCompletionPairs:
         if s > 1:
             oy, ox = (int(v) for v in rng.integers(0, s, 2))
             rgb, ref = rgb[oy::s, ox::s], ref[oy::s, ox::s]
+        # a border sample draws from its own stream: the rest stays the plain sampler's
+        edge = np.random.default_rng([self.seed, n, s, 3]) if self.border else None
+        edge = edge if edge is not None and edge.random() < self.border else None
         if (ref <= 0).mean() >= OWN_HOLES_MIN:
-            hidden = completion_holes(ref, rng, self.donors, 8 // s)
+            hidden = completion_holes(ref, rng, self.donors, 8 // s, 8 if edge is not None else 3)
             if rng.random() < 0.5:
                 hidden |= self.holes(ref, rgb, rng)
         else:
             hidden = self.holes(ref, rgb, rng)
+        if edge is not None:
+            hidden |= border_sample_holes(ref, edge, s)
         hidden &= ref > 0
         h, w = ref.shape
         for _ in range(8):  # a crop with something measured and something to score
             y, x = int(rng.integers(0, h - c + 1)), int(rng.integers(0, w - c + 1))
+            if edge is not None:
+                y, x = edge_crop(edge, h, w, c)
             known = (ref[y : y + c, x : x + c] > 0) & ~hidden[y : y + c, x : x + c]
             if known.mean() > 0.05 and hidden[y : y + c, x : x + c].mean() > 0.01:
                 break

@@ -17,7 +17,8 @@ import cv2
 import numpy as np
 
 __all__ = ["fit_mask", "grow_hole_map", "shadow_band_holes", "dark_glossy_holes", "far_range_holes", "blob_holes",
-           "HoleGenerator", "evaluation_holes"]
+           "HoleGenerator", "evaluation_holes", "HOLE_VARIANTS", "own_border_bands", "edge_band",
+           "border_touching_holes", "own_band_holes", "large_holes", "variant_holes"]
 
 _K3 = np.ones((3, 3), np.uint8)
 
@@ -141,3 +142,106 @@ def evaluation_holes(real_holes: np.ndarray, rng: np.random.Generator) -> np.nda
     """The SPEC's evaluation protocol: the frame's own hole map shrunk 8x (nearest), shifted by
     a few cells, dilated once or twice and grown back."""
     return grow_hole_map(real_holes, rng, factor=8, dilations=int(rng.integers(1, 3)), max_shift_cells=3)
+
+
+# ----------------------------------------------------------------------------- the unseen-frame yardstick
+
+# hole geometries of the unseen-frame yardstick (SPEC "Generalisation"), beyond what training draws
+HOLE_VARIANTS = ("protocol", "shift8", "border", "bands", "large")
+
+
+def own_border_bands(real_holes: np.ndarray, min_fraction: float = 0.6, max_width: int = 96) -> dict[int, int]:
+    """The width in pixels of a frame's own invalid band along each edge (0 top, 1 bottom, 2 left,
+    3 right): the leading rows / columns with at least ``min_fraction`` missing (a registered
+    Kinect's or Xtion's frame, the D435's left band), at most ``max_width``; edges without one left out."""
+    h = real_holes
+    lines = {0: h.mean(1), 1: h.mean(1)[::-1], 2: h.mean(0), 3: h.mean(0)[::-1]}
+    bands = {}
+    for edge, frac in lines.items():
+        k = 0
+        while k < min(max_width, frac.size) and frac[k] >= min_fraction:
+            k += 1
+        if k:
+            bands[edge] = k
+    return bands
+
+
+def edge_band(shape: tuple[int, int], edge: int, start: int, width: int, span: tuple[float, float] = (0.0, 1.0)) -> np.ndarray:
+    """A band ``width`` pixels wide, ``start`` pixels in from ``edge`` (0 top, 1 bottom, 2 left,
+    3 right), over the fraction ``span`` of that edge's length."""
+    h, w = shape
+    m = np.zeros(shape, bool)
+    n = h if edge >= 2 else w
+    a, b = int(span[0] * n), max(int(span[0] * n) + 1, int(span[1] * n))
+    lo, hi = start, start + width
+    if edge == 0:
+        m[lo:hi, a:b] = True
+    elif edge == 1:
+        m[max(h - hi, 0) : h - lo, a:b] = True
+    elif edge == 2:
+        m[a:b, lo:hi] = True
+    else:
+        m[a:b, max(w - hi, 0) : w - lo] = True
+    return m
+
+
+def border_touching_holes(shape: tuple[int, int], rng: np.random.Generator, min_width: int = 8,
+                          max_width: int = 48) -> np.ndarray:
+    """A hole against every image edge: on each of the four edges a band ``min_width`` to
+    ``max_width`` pixels deep over 30-100 % of the edge's length, at a random place along it."""
+    m = np.zeros(shape, bool)
+    for edge in range(4):
+        length = rng.uniform(0.3, 1.0)
+        a = rng.uniform(0.0, 1.0 - length)
+        m |= edge_band(shape, edge, 0, int(rng.integers(min_width, max_width + 1)), (a, a + length))
+    return m
+
+
+def own_band_holes(real_holes: np.ndarray, rng: np.random.Generator, min_width: int = 8, max_width: int = 48) -> np.ndarray:
+    """The frame's own border bands widened inward by ``min_width`` to ``max_width`` pixels (the
+    hidden pixels touch the sensor's invalid band, as on a registered Kinect v1, SUN3D or Redwood
+    frame); a frame without a band gets one on a random edge, against the edge itself."""
+    bands = own_border_bands(real_holes) or {int(rng.integers(4)): 0}
+    m = np.zeros(real_holes.shape, bool)
+    for edge, k in bands.items():
+        m |= edge_band(real_holes.shape, edge, k, int(rng.integers(min_width, max_width + 1)))
+    return m
+
+
+def large_holes(real_holes: np.ndarray, rng: np.random.Generator, lo: float = 0.3, hi: float = 0.7,
+                factor: int = 8) -> np.ndarray:
+    """The frame's hole map shrunk ``factor`` x, shifted up to 8 cells and dilated until it covers
+    a fraction of the frame drawn from ``lo`` .. ``hi`` (at most 12 dilations), grown back."""
+    target = rng.uniform(lo, hi)
+    h, w = real_holes.shape
+    small = cv2.resize(real_holes.astype(np.uint8), (max(1, w // factor), max(1, h // factor)),
+                       interpolation=cv2.INTER_NEAREST)
+    if not small.any():
+        small[small.shape[0] // 2, small.shape[1] // 2] = 1
+    sy, sx = rng.integers(-8, 9, size=2)
+    small = np.roll(small, (int(sy), int(sx)), axis=(0, 1))
+    for _ in range(12):
+        if small.mean() >= target:
+            break
+        small = cv2.dilate(small, _K3)
+    return cv2.resize(small, (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
+
+
+def variant_holes(variant: str, real_holes: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The pixels to hide for one hole geometry of the yardstick (``HOLE_VARIANTS``): ``protocol``
+    the SPEC's (:func:`evaluation_holes`, shifts up to 3 cells), ``shift8`` the same with shifts up
+    to 8 cells, ``border`` that plus a hole against every edge (:func:`border_touching_holes`),
+    ``bands`` the frame's own border bands widened (:func:`own_band_holes`) plus the protocol's
+    holes, ``large`` 30-70 % of the frame (:func:`large_holes`)."""
+    if variant not in HOLE_VARIANTS:
+        raise ValueError(f"unknown hole variant {variant!r}; one of {', '.join(HOLE_VARIANTS)}")
+    if variant == "protocol":
+        return evaluation_holes(real_holes, rng)
+    if variant == "large":
+        return large_holes(real_holes, rng)
+    shifted = grow_hole_map(real_holes, rng, factor=8, dilations=int(rng.integers(1, 3)), max_shift_cells=8)
+    if variant == "shift8":
+        return shifted
+    if variant == "border":
+        return shifted | border_touching_holes(real_holes.shape, rng)
+    return evaluation_holes(real_holes, rng) | own_band_holes(real_holes, rng)

@@ -17,7 +17,8 @@ import numpy as np
 from .io import MIDDLEBURY_FOCAL_BASELINE_MM
 
 __all__ = ["depth_errors", "region_errors", "normalised_mae", "psnr", "rmse_cm_cropped",
-           "middlebury_disparity_rmse", "summarise", "METRICS"]
+           "middlebury_disparity_rmse", "summarise", "METRICS",
+           "BORDER_BAND_PX", "DEPTH_EDGE_PX", "border_band", "depth_edges", "near"]
 
 METRICS = ("rmse", "mae", "rel", "delta1", "delta2", "delta3")
 
@@ -92,3 +93,46 @@ def summarise(values: list[float]) -> dict[str, float]:
     if v.size == 0:
         return {"mean": float("nan"), "max": float("nan"), "min": float("nan")}
     return {"mean": float(v.mean()), "max": float(v.max()), "min": float(v.min())}
+
+
+BORDER_BAND_PX = 48   # the yardstick's border band: pixels within this distance of an image edge
+DEPTH_EDGE_PX = 16    # and its depth-edge zone: pixels within this distance of a depth discontinuity
+
+
+def border_band(shape: tuple[int, int], width: int = BORDER_BAND_PX) -> np.ndarray:
+    """True within ``width`` pixels of an image edge."""
+    m = np.ones(shape, bool)
+    m[width:-width, width:-width] = False
+    return m
+
+
+def depth_edges(depth: np.ndarray, min_jump_m: float = 0.1, rel_jump: float = 0.05) -> np.ndarray:
+    """Both sides of a depth discontinuity of ``depth`` (metres, 0 = missing): 4-neighbours,
+    both measured, whose depths differ by more than ``max(min_jump_m, rel_jump * depth)`` (a
+    table's edge against the floor, a cubicle wall against the corridor behind it). The edges of
+    missing regions are not counted: every hole would be one."""
+    d = depth.astype(np.float32)
+    valid = d > 0
+    edge = np.zeros(d.shape, bool)
+    for axis in (0, 1):
+        a, b = (d[:-1], d[1:]) if axis == 0 else (d[:, :-1], d[:, 1:])
+        va, vb = (valid[:-1], valid[1:]) if axis == 0 else (valid[:, :-1], valid[:, 1:])
+        jump = np.abs(a - b) > np.maximum(min_jump_m, rel_jump * np.minimum(a, b))
+        e = va & vb & jump
+        if axis == 0:
+            edge[:-1] |= e
+            edge[1:] |= e
+        else:
+            edge[:, :-1] |= e
+            edge[:, 1:] |= e
+    return edge
+
+
+def near(mask: np.ndarray, radius: int) -> np.ndarray:
+    """True within ``radius`` pixels (Euclidean) of a True pixel of ``mask``."""
+    import cv2
+
+    if not mask.any():
+        return np.zeros(mask.shape, bool)
+    dist = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)
+    return dist <= radius

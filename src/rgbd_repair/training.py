@@ -36,20 +36,21 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from .baselines import initial_fill, sr_base
-from .data import (SR_GRID_PROTOCOL, SR_TRAIN_GRIDS, CompletionPairs, FrameStore, GuidedCompletionPairs, GuidedSRPairs, SRPairs,
+from .data import (OWN_HOLES_MIN, SR_GRID_PROTOCOL, SR_TRAIN_GRIDS, CompletionPairs, FrameStore, GuidedCompletionPairs, GuidedSRPairs, SRPairs,
                    collate, completion_donors, completion_frames, completion_holes, guided_sr_example,
                    guided_sr_frames, hole_bank, training_frames)
 from .errors import RgbdError
-from .holes import HoleGenerator
+from .holes import HOLE_VARIANTS, HoleGenerator, fit_mask, variant_holes
 from .io import read_depth, read_rgb
 from .repairer import COMPLETION_STEPS, Repairer
-from .metrics import depth_errors, rmse_cm_cropped
+from .metrics import border_band, depth_errors, rmse_cm_cropped
 from .models import DEPTH_SCALE_M, build_model, corrected_base, from_rgbd, to_rgbd
 from .sampling import downsample, upsample
 
 __all__ = ["TrainConfig", "load_config", "train", "CompletionValidator"]
 
-TASK_ARCHS = {"completion": ("completion", "completion_guided"), "sr": ("sr", "sr_fast", "sr_guided")}  # the first is the task's default
+TASK_ARCHS = {"completion": ("completion", "completion_guided"), "sr": ("sr", "sr_fast", "sr_guided"),
+              "error": ("error_head",)}  # the first is the task's default
 
 
 @dataclass
@@ -82,10 +83,14 @@ class TrainConfig:
     ema: float = 0.0                # > 0: validate and save an exponential moving average of the weights (decay)
     grids: dict = field(default_factory=dict)  # completion_guided: {sampling step: probability}; {}: the pairs' default
     augment: bool = False           # completion_guided: border bands and colour jitter; sr_guided: colour jitter
+    border: float = 0.0             # completion_guided: the probability of a border sample (GuidedCompletionPairs)
+    holdout: str = ""               # completion_guided: a fold of data.COMPLETION_FOLDS neither trained nor validated on
+    val_variants: list = field(default_factory=list)  # completion_guided: yardstick hole geometries added to validation
     corner_point: float = 0.0       # sr_guided: probability a corner-grid sample is every s-th pixel; 0: the mix (1/4)
     sr_grid: str = "both"           # sr_guided: the pixel grid trained and validated on: both, center or corner
     val_completion_scale: int = 1   # completion_guided: validate through the Repairer on every n-th pixel (realtime: 4)
     init: str = ""                  # a .safetensors file of the same architecture to start from (see init_from)
+    completion: str = ""            # task error: the completion network (.safetensors) whose errors the head learns
     model: dict = field(default_factory=dict)
 
     def resolved(self) -> "TrainConfig":
@@ -95,9 +100,20 @@ class TrainConfig:
         c.arch = c.arch or TASK_ARCHS[c.task][0]
         if c.arch not in TASK_ARCHS[c.task]:
             raise RgbdError(f"architecture {c.arch!r} does not do {c.task}; use one of {TASK_ARCHS[c.task]}")
-        if c.grids and c.arch != "completion_guided":
+        if c.grids and c.arch not in ("completion_guided", "error_head"):
             raise RgbdError(f"grids (sampling steps a training step) are for completion_guided, not {c.arch}; remove it")
-        if c.augment and c.arch not in ("completion_guided", "sr_guided"):
+        completion_like = ("completion_guided", "error_head")
+        if (c.border or c.holdout or c.val_variants) and c.arch not in completion_like:
+            raise RgbdError(f"border, holdout and val_variants are for completion_guided, not {c.arch}; remove them")
+        if c.task == "error" and not c.completion:
+            raise RgbdError("task error needs the completion network whose errors it learns: set completion "
+                            "to its .safetensors file")
+        if not 0.0 <= c.border <= 1.0:
+            raise RgbdError(f"border is a probability, got {c.border}; give 0..1")
+        if set(c.val_variants) - set(HOLE_VARIANTS):
+            raise RgbdError(f"unknown val_variants {sorted(set(c.val_variants) - set(HOLE_VARIANTS))}; "
+                            f"use {', '.join(HOLE_VARIANTS)}")
+        if c.augment and c.arch not in ("completion_guided", "sr_guided", "error_head"):
             raise RgbdError(f"augment is for completion_guided and sr_guided, not {c.arch}; remove it")
         if c.corner_point and c.arch != "sr_guided":
             raise RgbdError(f"corner_point is for sr_guided, not {c.arch}; remove it")
@@ -291,17 +307,26 @@ class CompletionValidator:
 
     key = "ratio_to_telea"
 
-    def __init__(self, frames, donors, seed: int = 1, completion_scale: int = 1) -> None:
+    def __init__(self, frames, donors, seed: int = 1, completion_scale: int = 1, variants=()) -> None:
         self.completion_scale = completion_scale
         self.items = []
+        t = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
         for i, f in enumerate(frames):
             rgb, ref = f.load()
-            hidden = completion_holes(ref, np.random.default_rng([seed, i]), donors)
-            raw = np.where(hidden, 0, ref).astype(np.float32)
-            telea = float(np.sqrt(np.mean((initial_fill(raw)[hidden] - ref[hidden]) ** 2)))
-            t = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
-            self.items.append((f.source, t(raw)[None, None], t(raw > 0)[None, None], t(rgb).permute(2, 0, 1)[None],
-                               t(initial_fill(raw, "nearest"))[None, None], ref, hidden, telea))
+            cases = [(f.source, completion_holes(ref, np.random.default_rng([seed, i]), donors))]
+            if variants:  # the yardstick's hole geometries, each scored as a source of its own
+                own = ref <= 0
+                if own.mean() < OWN_HOLES_MIN:
+                    own = fit_mask(donors[int(np.random.default_rng([seed, i, 99]).integers(len(donors)))], ref.shape)
+                cases += [(f"{f.source}@{v}", variant_holes(v, own, np.random.default_rng([seed, i, 100 + k])) & (ref > 0))
+                          for k, v in enumerate(variants)]
+            band = border_band(ref.shape)
+            for key, hidden in cases:
+                raw = np.where(hidden, 0, ref).astype(np.float32)
+                telea = initial_fill(raw)
+                self.items.append((key, t(raw)[None, None], t(raw > 0)[None, None], t(rgb).permute(2, 0, 1)[None],
+                                   t(initial_fill(raw, "nearest"))[None, None], ref, hidden,
+                                   _rmse(telea, ref, hidden), hidden & band, _rmse(telea, ref, hidden & band)))
 
     @torch.no_grad()
     def __call__(self, model, device) -> dict[str, float]:
@@ -323,10 +348,108 @@ class CompletionValidator:
         in, ``base`` the nearest fill; an (H, W) array out), e.g. a :class:`rgbd_repair.Repairer`
         at another completion scale."""
         per: dict[str, list[tuple[float, float]]] = {}
-        for source, d, m, rgb, base, ref, hidden, telea in self.items:
+        border = []
+        for source, d, m, rgb, base, ref, hidden, telea, edge, telea_edge in self.items:
             pred = fn(d, m, rgb, base)
-            per.setdefault(source, []).append((float(np.sqrt(np.mean((pred[hidden] - ref[hidden]) ** 2))), telea))
-        return _ratio_table(per, "m", "telea")
+            per.setdefault(source, []).append((_rmse(pred, ref, hidden), telea))
+            if edge.sum() >= BORDER_MIN_PIXELS:
+                border.append((_rmse(pred, ref, edge), telea_edge))
+        res = _ratio_table(per, "m", "telea")
+        if border:  # hidden pixels near the image edge, over every frame and hole geometry
+            res["border_ratio_to_telea"] = float(np.mean([a for a, _ in border]) / np.mean([b for _, b in border]))
+        return res
+
+
+BORDER_MIN_PIXELS = 50  # a validation case enters the border score with at least this many hidden pixels there
+
+
+def error_head_inputs(depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(nearest, distance)`` of a (B,1,H,W) depth batch: the nearest-valid-pixel fill and each
+    pixel's distance to a measured one (:func:`rgbd_repair.baselines.nearest_fill_distance`)."""
+    from .baselines import nearest_fill_distance
+
+    pairs = [nearest_fill_distance(d[0].cpu().numpy()) for d in depth]
+    near = torch.from_numpy(np.stack([a for a, _ in pairs]))[:, None].to(depth.device)
+    dist = torch.from_numpy(np.stack([b for _, b in pairs]))[:, None].to(depth.device)
+    return near, dist
+
+
+def error_head_loss(head, frozen, b: dict[str, torch.Tensor]) -> torch.Tensor:
+    """The error head's loss on a completion batch: the squared difference between its two
+    predictions and the absolute errors of the frozen network's fill and of the nearest fill,
+    on the hidden measured pixels, in the network's relative units (``0.1 mu``): the mean of
+    the absolute error is what a squared loss learns."""
+    from .models import _mean_measured
+
+    with torch.no_grad():
+        fill = frozen(b["depth"], b["mask"], b["rgb"], b["base"])
+        fill = torch.where(b["mask"] > 0, b["depth"], fill)
+        near, dist = error_head_inputs(b["depth"])
+        err = torch.cat([(fill - b["target"]).abs(), (near - b["target"]).abs()], 1)
+        unit = 0.1 * _mean_measured(b["depth"], b["mask"])
+    pred = head(b["rgb"], b["mask"], fill, near, dist)
+    return masked_loss((pred - err) / unit, b["scored"].expand_as(err), "l2")
+
+
+ERROR_BOUNDS_M = (0.01, 0.02, 0.05, 0.1, 0.2)  # the bounds the confidence's calibration is read at
+
+
+def error_calibration(pred: np.ndarray, err: np.ndarray, bounds=ERROR_BOUNDS_M) -> dict[str, float]:
+    """For each bound B (metres): ``kept_<cm>`` the fraction of fills whose predicted error is
+    at most B, and ``within_<cm>`` the fraction of those whose true absolute error is at most B."""
+    res = {}
+    for bnd in bounds:
+        kept = pred <= bnd
+        cm = f"{100 * bnd:g}cm"
+        res[f"kept_{cm}"] = float(kept.mean()) if pred.size else float("nan")
+        res[f"within_{cm}"] = float((err[kept] <= bnd).mean()) if kept.any() else float("nan")
+    return res
+
+
+class ErrorValidator:
+    """Validation of an :class:`rgbd_repair.models.ErrorHead` on guided completion's validation
+    frames (the holes of :class:`CompletionValidator`, and ``variants``), the frozen network's
+    fill computed once: ``error_rel_mae`` (the key) the mean over cases of the mean absolute
+    difference between predicted and true error over the mean true error, on the hidden pixels;
+    the calibration (:func:`error_calibration`) over every hidden pixel; and ``fallback_ratio``,
+    the mean over cases of the hidden-pixel RMSE when each pixel takes the fill (network's or
+    nearest) of lower predicted error, over the network's."""
+
+    key = "error_rel_mae"
+
+    def __init__(self, frames, donors, frozen, seed: int = 1, variants=()) -> None:
+        base = CompletionValidator(frames, donors, seed=seed, variants=variants)
+        rep = Repairer(copy.deepcopy(frozen), completion_reference=None)  # the fill as the Repairer makes it
+        self.items = []
+        for key, d, m, rgb, _, ref, hidden, *_ in base.items:
+            img = rgb[0].permute(1, 2, 0).numpy().round().astype(np.uint8)
+            fill = torch.from_numpy(rep.complete(img, d[0, 0].numpy()).depth)[None, None]
+            near, dist = error_head_inputs(d)
+            self.items.append((key, rgb, m, fill, near, dist, ref, hidden))
+
+    @torch.no_grad()
+    def __call__(self, model, device) -> dict[str, float]:
+        model.eval()
+        rel, ratio, preds, errs = [], [], [], []
+        for key, rgb, m, fill, near, dist, ref, hidden in self.items:
+            p = model(rgb.to(device), m.to(device), fill.to(device), near.to(device), dist.to(device))[0].cpu().numpy()
+            f, n = fill[0, 0].numpy(), near[0, 0].numpy()
+            e = np.abs(f - ref)[hidden]
+            if not e.size:
+                continue
+            rel.append(float(np.mean(np.abs(p[0][hidden] - e)) / max(np.mean(e), 1e-6)))
+            chosen = np.where(p[1] < p[0], n, f)
+            ratio.append(_rmse(chosen, ref, hidden) / max(_rmse(f, ref, hidden), 1e-9))
+            preds.append(p[0][hidden])
+            errs.append(e)
+        model.train()
+        res = {"error_rel_mae": float(np.mean(rel)), "fallback_ratio": float(np.mean(ratio))}
+        res.update(error_calibration(np.concatenate(preds), np.concatenate(errs)))
+        return res
+
+
+def _rmse(pred: np.ndarray, ref: np.ndarray, region: np.ndarray) -> float:
+    return float(np.sqrt(np.mean((pred[region] - ref[region]) ** 2))) if region.any() else float("nan")
 
 
 def grad_norms(model: torch.nn.Module) -> dict[str, float]:
@@ -460,14 +583,30 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
     ddp = DistributedDataParallel(model) if world > 1 else model
 
     guided = cfg.arch == "sr_guided"
-    if cfg.arch == "completion_guided":
-        by_source, val_frames = completion_frames(cfg.data)
+    frozen = None
+    if cfg.arch == "error_head":
+        from .weights import load_module
+
+        frozen = load_module(cfg.completion, device=str(device))
+        for p in frozen.parameters():
+            p.requires_grad_(False)
+        by_source, val_frames = completion_frames(cfg.data, cfg.holdout)
+        stores = {s: FrameStore(fs, progress and rank == 0) for s, fs in by_source.items()}
+        donors = completion_donors(stores)
+        pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, cfg.crop, seed=cfg.seed,
+                                      augment=cfg.augment, fill_step=int(getattr(frozen, "step", 1)),
+                                      border=cfg.border, grids=cfg.grids or {1: 1.0})
+        validator = ErrorValidator(val_frames, donors, frozen, variants=tuple(cfg.val_variants)) if rank == 0 else None
+    elif cfg.arch == "completion_guided":
+        by_source, val_frames = completion_frames(cfg.data, cfg.holdout)
         stores = {s: FrameStore(fs, progress and rank == 0) for s, fs in by_source.items()}
         donors = completion_donors(stores)
         grids = {"grids": cfg.grids} if cfg.grids else {}  # else the pairs' default
         pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, cfg.crop, seed=cfg.seed,
-                                      augment=cfg.augment, fill_step=int(cfg.model.get("step", 1)), **grids)
-        validator = CompletionValidator(val_frames, donors, completion_scale=cfg.val_completion_scale) if rank == 0 else None
+                                      augment=cfg.augment, fill_step=int(cfg.model.get("step", 1)),
+                                      border=cfg.border, **grids)
+        validator = CompletionValidator(val_frames, donors, completion_scale=cfg.val_completion_scale,
+                                        variants=tuple(cfg.val_variants)) if rank == 0 else None
     elif guided:
         by_source, val_frames = guided_sr_frames(cfg.data)
         stores = {s: FrameStore(fs, progress and rank == 0) for s, fs in by_source.items()}
@@ -514,7 +653,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         for g in opt.param_groups:
             g["lr"] = lr
         t_data = time.perf_counter()
-        if cfg.arch == "completion_guided":
+        if cfg.arch in ("completion_guided", "error_head"):
             g = pairs.grid(step)
             n = pairs.batch_at(g, cfg.batch)
             first = step * cfg.batch * pairs.MAX_BATCH_FACTOR
@@ -533,6 +672,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
             # the start (~1e-9) are below Adam's epsilon and those layers barely move
             diff = ddp(b["depth"], b["mask"], b["rgb"], b["base"]) - b["target"]
             loss = masked_loss(diff, b["scored"], cfg.loss_norm)
+        elif cfg.arch == "error_head":
+            loss = error_head_loss(ddp, frozen, b)
         elif guided:
             diff = (ddp(b["x"], b["mu"]) - b["target"]) / DEPTH_SCALE_M
             loss = masked_loss(diff, b["valid"], cfg.loss_norm)

@@ -1,0 +1,92 @@
+"""The error head (a confidence for every filled pixel): its inputs, gradients, a small batch
+overfitted, training end to end on the generated stand-in dataset, and the calibration table."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from rgbd_repair.baselines import nearest_fill, nearest_fill_distance
+from rgbd_repair.models import ErrorHead, GuidedCompletion
+from rgbd_repair.training import TrainConfig, error_calibration, error_head_loss, save_weights, train
+
+
+def test_nearest_fill_distance_matches_the_formula():
+    d = np.zeros((5, 7), np.float32)
+    d[2, 3] = 2.0
+    d[0, 0] = 1.0
+    fill, dist = nearest_fill_distance(d)
+    assert np.array_equal(fill, nearest_fill(None, d))
+    ys, xs = np.mgrid[:5, :7]
+    ref = np.minimum(np.hypot(ys - 2, xs - 3), np.hypot(ys, xs))
+    assert np.allclose(dist, ref, atol=1e-6) and dist[2, 3] == 0
+    assert not nearest_fill_distance(np.zeros((3, 3), np.float32))[1].any()
+
+
+def test_error_head_shapes_units_and_gradients():
+    torch.manual_seed(0)
+    head = ErrorHead()
+    for h, w in ((37, 53), (64, 64), (9, 130)):
+        rgb = torch.rand(2, 3, h, w) * 255
+        mask = (torch.rand(2, 1, h, w) > 0.3).float()
+        fill = 1 + torch.rand(2, 1, h, w)
+        out = head(rgb, mask, fill, fill, torch.rand(2, 1, h, w) * 30)
+        assert out.shape == (2, 2, h, w) and (out > 0).all()
+    # an error in the network's relative units: the same frame 3x farther has a 3x larger error
+    x = [torch.rand(1, 3, 32, 48) * 255, torch.ones(1, 1, 32, 48), 1 + torch.rand(1, 1, 32, 48)]
+    near = x[2].clone()
+    a = head(*x, near, torch.zeros(1, 1, 32, 48))
+    b = head(x[0], x[1], 3 * x[2], 3 * near, torch.zeros(1, 1, 32, 48))
+    assert torch.allclose(3 * a, b, rtol=1e-4)
+    a.sum().backward()
+    assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in head.parameters())
+
+
+def test_error_head_overfits_a_small_batch():
+    torch.manual_seed(0)
+    frozen = GuidedCompletion(widths=(8, 8, 8, 8, 8), mid_blocks=0).eval()
+    g = torch.Generator().manual_seed(1)
+    depth = 1 + torch.rand(4, 1, 48, 48, generator=g)
+    mask = (torch.rand(4, 1, 48, 48, generator=g) > 0.4).float()
+    b = {"depth": depth * mask, "mask": mask, "rgb": torch.rand(4, 3, 48, 48, generator=g) * 255,
+         "target": depth, "scored": 1 - mask}
+    from rgbd_repair.training import error_head_inputs
+
+    b["base"] = error_head_inputs(b["depth"])[0]
+    head = ErrorHead()
+    opt = torch.optim.Adam(head.parameters(), 3e-3)
+    first = None
+    for _ in range(150):
+        loss = error_head_loss(head, frozen, b)
+        first = first if first is not None else loss.item()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert loss.item() < 0.3 * first
+
+
+def test_calibration_table():
+    pred = np.array([0.005, 0.01, 0.04, 0.2])
+    err = np.array([0.002, 0.03, 0.08, 0.5])
+    c = error_calibration(pred, err, (0.01, 0.05))
+    assert c["kept_1cm"] == 0.5 and c["within_1cm"] == 0.5
+    assert c["kept_5cm"] == 0.75 and c["within_5cm"] == pytest.approx(2 / 3)
+
+
+def test_train_error_head_end_to_end(tiny_dataset, tmp_path):
+    torch.manual_seed(0)
+    net = GuidedCompletion(widths=(8, 8, 8, 8, 8), mid_blocks=0, step=2)
+    comp = tmp_path / "completion.safetensors"
+    save_weights(net, comp, TrainConfig(task="completion", arch="completion_guided", model=net.config), 0, {})
+    cfg = TrainConfig(task="error", arch="error_head", completion=str(comp), data=str(tiny_dataset),
+                      out=str(tmp_path / "run"), steps=3, batch=2, crop=32, lr=1e-3, val_every=3, ckpt_every=3,
+                      log_every=1, border=0.5, augment=True)
+    res = train(cfg, progress=False)
+    assert {"error_rel_mae", "fallback_ratio", "kept_5cm", "within_5cm"} <= set(res)
+    assert 0 < res["fallback_ratio"] <= 1.5
+    log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log if r["kind"] == "val"] == [0, 3]
+    from rgbd_repair.weights import load_module
+
+    assert isinstance(load_module(tmp_path / "run" / "best.safetensors"), ErrorHead)
