@@ -219,6 +219,10 @@ def _out_suffix(args) -> str:
 
 def cmd_frames(args) -> int:
     """repair / complete / refine / upsample, on one frame or a folder."""
+    if getattr(args, "input", None):  # a recording or a sequence folder (rgbd_repair.recordings)
+        from .recordings import run_repair_command
+
+        return run_repair_command(args)
     if args.command in ("upsample",) and not args.scale:
         raise RgbdError("upsample needs --scale (2, 4 or 8)")
     folder = args.rgb_dir or args.depth_dir or args.associations
@@ -540,6 +544,8 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--depth-dir", help="folder mode: depth images")
         sp.add_argument("--out-dir", help="folder mode: output folder")
         sp.add_argument("--associations", help="folder mode: TUM-style association file (ts rgb ts depth)")
+        if name == "repair":
+            _recording_opts(sp)
         camera_opts(sp)
         sp.add_argument("--out-format", help="output depth format (default: the input's)")
         if name in ("repair", "upsample"):
@@ -635,6 +641,18 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--json", action="store_true", help="print JSON instead of the table")
     sp.set_defaults(func=cmd_bench)
     return p
+
+
+def _recording_opts(sp, fuse: bool = False) -> None:
+    """--input and its topic options (rgbd_repair.recordings), --rerun."""
+    sp.add_argument("--input", required=fuse, metavar="RECORDING",
+                    help="a RealSense .db3/.bag, a ROS 1 .bag, a ROS 2 bag (folder, .db3, .mcap) or a TUM / "
+                         "7-Scenes folder with poses (told apart by content); see docs/RECORDINGS.md")
+    sp.add_argument("--depth-topic", help="bags: the depth sensor_msgs/Image topic (default: the one in 16UC1/32FC1)")
+    sp.add_argument("--rgb-topic", help="bags: the colour sensor_msgs/Image topic (default: the one in rgb8/bgr8)")
+    sp.add_argument("--info-topic", help="bags: the sensor_msgs/CameraInfo topic (default: the one beside the depth)")
+    sp.add_argument("--rerun", metavar="FILE.rrd", help="also log colour, raw and repaired depth and the camera "
+                                                       "to a Rerun recording (needs the 'viewer' extra)")
 
 
 def main(argv: list[str] | None = None) -> int:

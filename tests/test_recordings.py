@@ -1,0 +1,416 @@
+"""Recordings and sequences, end to end: small bags built from rendered frames with the real
+libraries' writers (the RealSense SDK's recorder of a software device; rosbags' ROS 1, ROS 2
+sqlite3 and MCAP writers; a ROS 1 bag in the SDK's topic layout), read back through the same
+code and command line a user runs."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rgbd_repair.geometry import Intrinsics
+from rgbd_repair.synthetic import demo_frame
+
+pytest.importorskip("rosbags", reason="the 'recordings' extra (rosbags) is not installed")
+
+W, H, N = 64, 48, 4
+STAMP0 = 1_700_000_000.0
+
+
+def run(*args):
+    """The command line in a subprocess, as a user runs it."""
+    p = subprocess.run([sys.executable, "-m", "rgbd_repair.cli", *map(str, args)], capture_output=True, text=True,
+                       timeout=300)
+    return p.returncode, p.stdout, p.stderr
+
+
+@pytest.fixture()
+def cli(capsys):
+    """The command line's main() in this process (the same code without a second torch start-up)."""
+    from rgbd_repair.cli import main
+
+    def call(*args):
+        capsys.readouterr()
+        rc = main([str(a) for a in args])
+        out, err = capsys.readouterr()
+        return rc, out, err
+    return call
+
+
+def one_line_error(rc, err, pattern):
+    assert rc == 2, err
+    lines = [ln for ln in err.strip().splitlines() if ln.strip() and not ln.startswith("\r")]
+    lines = [ln for ln in lines if ln.startswith("error: ") or "Traceback" in ln or "Error" in ln]
+    assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert pattern in lines[0], lines[0]
+
+
+@pytest.fixture(scope="module")
+def frames():
+    """N rendered 64x48 frames (the same room, colour shifted a little), depth in metres with holes."""
+    out = []
+    for i in range(N):
+        f = demo_frame(W, H, seed=i)
+        out.append((np.roll(f.rgb, i, axis=1), np.roll(f.depth_raw, i, axis=1), f.intrinsics))
+    return out
+
+
+@pytest.fixture(scope="module")
+def weights(random_weights):
+    return random_weights
+
+
+def _stamp(ts, t):
+    Time = ts.types["builtin_interfaces/msg/Time"]
+    return Time(sec=int(t), nanosec=int(round((t - int(t)) * 1e9)))
+
+
+def _header(ts, t, frame_id, ros1):
+    Header = ts.types["std_msgs/msg/Header"]
+    return Header(seq=0, stamp=_stamp(ts, t), frame_id=frame_id) if ros1 else Header(stamp=_stamp(ts, t), frame_id=frame_id)
+
+
+def _image(ts, t, arr, encoding, frame_id, ros1):
+    Image = ts.types["sensor_msgs/msg/Image"]
+    h, w = arr.shape[:2]
+    data = np.frombuffer(np.ascontiguousarray(arr).tobytes(), np.uint8)
+    return Image(header=_header(ts, t, frame_id, ros1), height=h, width=w, encoding=encoding, is_bigendian=0,
+                 step=data.size // h, data=data)
+
+
+def _info(ts, t, K: Intrinsics, w, h, frame_id, ros1):
+    Info = ts.types["sensor_msgs/msg/CameraInfo"]
+    RoI = ts.types["sensor_msgs/msg/RegionOfInterest"]
+    k = np.array([K.fx, 0, K.cx, 0, K.fy, K.cy, 0, 0, 1], np.float64)
+    p = np.array([K.fx, 0, K.cx, 0, 0, K.fy, K.cy, 0, 0, 0, 1, 0], np.float64)
+    kw = dict(header=_header(ts, t, frame_id, ros1), height=h, width=w, distortion_model="plumb_bob",
+              binning_x=0, binning_y=0, roi=RoI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
+    names = ("D", "K", "R", "P") if ros1 else ("d", "k", "r", "p")
+    kw.update(dict(zip(names, (np.zeros(5), k, np.eye(3).reshape(-1), p))))
+    return Info(**kw)
+
+
+def write_ros_bag(path: Path, frames, storage: str, encoding: str = "16UC1", extra_depth: bool = False,
+                  colour_offset: float = 0.004, damage_at: int | None = None):
+    """A camera driver's bag: /camera/depth/image_raw (16UC1 mm or 32FC1 m), /camera/color/image_raw
+    (rgb8; stamped colour_offset s after the depth), both CameraInfo topics, a /chatter topic; with
+    extra_depth a second depth topic (so the choice needs --depth-topic); damage_at: that frame's depth
+    message holds half its pixel bytes (a damaged recording)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    ros1 = storage == "ros1"
+    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    if ros1:
+        from rosbags.rosbag1 import Writer
+
+        writer = Writer(path)
+    else:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3)
+    ser = ts.serialize_ros1 if ros1 else ts.serialize_cdr
+    with writer:
+        img, info, s = "sensor_msgs/msg/Image", "sensor_msgs/msg/CameraInfo", "std_msgs/msg/String"
+        c = {t: writer.add_connection(t, m, typestore=ts) for t, m in (
+            ("/camera/depth/image_raw", img), ("/camera/depth/camera_info", info), ("/camera/color/image_raw", img),
+            ("/camera/color/camera_info", info), ("/chatter", s))}
+        if extra_depth:
+            c["/camera/ir_depth/image_raw"] = writer.add_connection("/camera/ir_depth/image_raw", img, typestore=ts)
+        String = ts.types[s]
+        for i, (rgb, depth, K) in enumerate(frames):
+            t = STAMP0 + i / 30.0
+            ns = int(round(t * 1e9))
+            d = np.rint(depth * 1000).astype("<u2") if encoding == "16UC1" else \
+                np.where(depth > 0, depth, np.nan).astype("<f4")
+            dmsg = _image(ts, t, d, encoding, "depth", ros1)
+            if i == damage_at:
+                dmsg.data = dmsg.data[: dmsg.data.size // 2]
+            for topic, msg, tt in (("/camera/depth/camera_info", _info(ts, t, K, W, H, "depth", ros1), t),
+                                   ("/camera/depth/image_raw", dmsg, t),
+                                   ("/camera/color/camera_info", _info(ts, t, K, W, H, "color", ros1), t),
+                                   ("/camera/color/image_raw", _image(ts, t + colour_offset, rgb, "rgb8", "color", ros1),
+                                    t + colour_offset),
+                                   ("/chatter", String(data=f"hello {i}"), t)):
+                writer.write(c[topic], int(round(tt * 1e9)), ser(msg, type(msg).__msgtype__))
+            if extra_depth:
+                writer.write(c["/camera/ir_depth/image_raw"], ns,
+                             ser(_image(ts, t, d, encoding, "ir", ros1), img))
+    return path
+
+
+def read_bag(path: Path):
+    """{topic: [deserialised messages]} through rosbags' own reader."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    out = {}
+    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as r:
+        for conn, t, raw in r.messages():
+            out.setdefault(conn.topic, []).append(r.deserialize(raw, conn.msgtype))
+    return out
+
+
+def _depth_of(msg):
+    from rgbd_repair.recordings import image_to_array
+
+    return image_to_array(msg)
+
+
+# ----------------------------------------------------------------------------- ROS bags
+
+
+@pytest.mark.parametrize("storage,encoding,name", [("ros1", "16UC1", "in.bag"), ("sqlite3", "16UC1", "in"),
+                                                   ("mcap", "32FC1", "in"), ("sqlite3", "32FC1", "in")])
+def test_ros_bag_repair_writes_a_bag_of_the_same_kind(tmp_path, frames, weights, storage, encoding, name, cli):
+    bag = write_ros_bag(tmp_path / name, frames, storage, encoding)
+    out = tmp_path / ("out.bag" if storage == "ros1" else "out")
+    rc, stdout, err = (run if storage == "ros1" else cli)("repair", "--input", bag, "--out", out, "--weights", weights, "--quiet")
+    assert rc == 0, err
+    assert f"wrote {N} repaired frames" in stdout
+    got, src = read_bag(out), read_bag(bag)
+    for topic, msgs in src.items():  # every input message copied
+        assert len(got[topic]) == len(msgs), topic
+    rep = got["/camera/depth/image_raw_repaired"]
+    assert len(rep) == N
+    for i, (msg, (rgb, depth, _)) in enumerate(zip(rep, frames)):
+        assert msg.encoding == encoding and (msg.width, msg.height) == (W, H)
+        assert msg.header.stamp.sec == int(STAMP0)
+        d = _depth_of(msg)
+        if encoding == "16UC1":
+            raw = np.rint(depth * 1000).astype(np.uint16)
+            assert d.dtype == np.uint16 and np.array_equal(d[raw > 0], raw[raw > 0])  # measured pixels kept (mm)
+            assert (d > 0).all()
+        else:
+            assert d.dtype == np.float32 and np.allclose(d[depth > 0], depth[depth > 0])  # metres
+            assert np.isfinite(d).all() and (d > 0).all()
+
+
+def test_ros_bag_frames_api_pairs_by_stamp(tmp_path, frames):
+    from rgbd_repair.recordings import open_recording
+
+    bag = write_ros_bag(tmp_path / "b", frames, "sqlite3")
+    rec = open_recording(bag)
+    assert (rec.kind, rec.storage) == ("ros2", "sqlite3")
+    got = list(rec)
+    assert len(got) == N
+    for i, f in enumerate(got):
+        assert f.rgb.dtype == np.uint8 and f.rgb.shape == (H, W, 3) and np.array_equal(f.rgb, frames[i][0])
+        assert f.depth.dtype == np.float32 and np.allclose(f.depth, frames[i][1], atol=6e-4)
+        assert abs(f.timestamp - (STAMP0 + i / 30.0)) < 1e-6 and f.pose is None
+        assert f.intrinsics.fx == pytest.approx(frames[i][2].fx)
+
+
+def test_bag_told_by_content_not_extension(tmp_path, frames):
+    from rgbd_repair.recordings import detect_kind
+
+    bag = write_ros_bag(tmp_path / "x.bag", frames[:2], "ros1")
+    renamed = tmp_path / "recording.dat"
+    bag.rename(renamed)
+    assert detect_kind(renamed) == ("ros1", "ros1")
+    m = write_ros_bag(tmp_path / "m", frames[:2], "mcap")
+    f = next(m.glob("*.mcap"))
+    odd = tmp_path / "capture.bin"
+    f.rename(odd)
+    assert detect_kind(odd) == ("ros2", "mcap")
+    from rgbd_repair.recordings import open_recording
+
+    assert len(list(open_recording(odd))) == 2 and len(list(open_recording(renamed))) == 2
+
+
+def test_several_depth_topics_need_a_choice(tmp_path, frames, weights, cli):
+    bag = write_ros_bag(tmp_path / "b.bag", frames[:2], "ros1", extra_depth=True)
+    rc, _, err = cli("repair", "--input", bag, "--out", tmp_path / "o.bag", "--weights", weights, "--quiet")
+    one_line_error(rc, err, "--depth-topic")
+    rc, out, err = cli("repair", "--input", bag, "--out", tmp_path / "o.bag", "--weights", weights, "--quiet",
+                       "--depth-topic", "/camera/ir_depth/image_raw")
+    assert rc == 0, err
+    assert len(read_bag(tmp_path / "o.bag")["/camera/ir_depth/image_raw_repaired"]) == 2
+
+
+def test_png_folder_output_and_truncated_bag(tmp_path, frames, weights, cli):
+    bag = write_ros_bag(tmp_path / "b", frames, "sqlite3")
+    rc, out, err = cli("repair", "--input", bag, "--out", f"{tmp_path / 'pngs'}/", "--weights", weights, "--quiet")
+    assert rc == 0, err
+    from rgbd_repair.io import read_depth_raw
+
+    pngs = sorted((tmp_path / "pngs" / "depth").glob("*.png"))
+    assert len(pngs) == N and read_depth_raw(pngs[0]).dtype == np.uint16
+    assert (tmp_path / "pngs" / "associations.txt").read_text().count("\n") == N
+    # a truncated copy (the end of the database cut off): one line, exit 2
+    db = next(bag.glob("*.db3"))
+    cut = tmp_path / "cut.db3"
+    cut.write_bytes(db.read_bytes()[: int(db.stat().st_size * 0.6)])
+    rc, out, err = cli("repair", "--input", cut, "--out", f"{tmp_path / 'cut_pngs'}/", "--weights", weights, "--quiet")
+    one_line_error(rc, err, "truncated or damaged")
+    # a bag damaged in its third frame: the two frames before the fault are written (a bag closed with them)
+    bad = write_ros_bag(tmp_path / "bad.bag", frames, "ros1", damage_at=2)
+    for out in (f"{tmp_path / 'bad_pngs'}/", tmp_path / "bad_out.bag"):
+        rc, _, err = cli("repair", "--input", bad, "--out", out, "--weights", weights, "--quiet")
+        one_line_error(rc, err, "the 2 frames before it were written")
+    assert len(list((tmp_path / "bad_pngs" / "depth").glob("*.png"))) == 2
+    assert len(read_bag(tmp_path / "bad_out.bag")["/camera/depth/image_raw_repaired"]) == 2
+    junk = tmp_path / "junk.bag"
+    junk.write_bytes(b"#ROSBAG V2.0\n" + b"\x00" * 100)
+    rc, _, err = cli("repair", "--input", junk, "--out", tmp_path / "j.bag", "--weights", weights, "--quiet")
+    one_line_error(rc, err, "not a readable bag")
+
+
+# ----------------------------------------------------------------------------- RealSense
+
+
+def _rs_layout_ros1_bag(path: Path, frames, colour_shift_px: float = 2.0):
+    """A RealSense recording as SDKs before 2.55 wrote it (ROS 1 .bag in the SDK's topic layout):
+    /device_0/sensor_0/Depth_0/image/data (mono16), .../info/camera_info, the Depth Units option,
+    /device_0/sensor_1/Color_0/image/data (rgb8) and its camera_info; the colour camera's principal
+    point colour_shift_px to the right of the depth camera's (so depth needs aligning)."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    ser = ts.serialize_ros1
+    F32, U32 = ts.types["std_msgs/msg/Float32"], ts.types["std_msgs/msg/UInt32"]
+    Tr, V3, Q = (ts.types[f"geometry_msgs/msg/{n}"] for n in ("Transform", "Vector3", "Quaternion"))
+    d0, c0 = "/device_0/sensor_0/Depth_0", "/device_0/sensor_1/Color_0"
+    with Writer(path) as w:
+        c = {t: w.add_connection(t, m, typestore=ts) for t, m in (
+            ("/file_version", "std_msgs/msg/UInt32"), ("/device_0/sensor_0/option/Depth Units/value", "std_msgs/msg/Float32"),
+            (f"{d0}/info/camera_info", "sensor_msgs/msg/CameraInfo"), (f"{c0}/info/camera_info", "sensor_msgs/msg/CameraInfo"),
+            (f"{d0}/tf/0", "geometry_msgs/msg/Transform"), (f"{c0}/tf/0", "geometry_msgs/msg/Transform"),
+            (f"{d0}/image/data", "sensor_msgs/msg/Image"), (f"{c0}/image/data", "sensor_msgs/msg/Image"))}
+        K = frames[0][2]
+        Kc = Intrinsics(K.fx, K.fy, K.cx + colour_shift_px, K.cy, W, H)
+        t0 = int(STAMP0 * 1e9)
+        ident = Tr(translation=V3(x=0.0, y=0.0, z=0.0), rotation=Q(x=0.0, y=0.0, z=0.0, w=1.0))
+        for topic, msg in (("/file_version", U32(data=2)), ("/device_0/sensor_0/option/Depth Units/value", F32(data=0.001)),
+                           (f"{d0}/info/camera_info", _info(ts, STAMP0, K, W, H, "depth", True)),
+                           (f"{c0}/info/camera_info", _info(ts, STAMP0, Kc, W, H, "color", True)),
+                           (f"{d0}/tf/0", ident), (f"{c0}/tf/0", ident)):
+            w.write(c[topic], t0, ser(msg, type(msg).__msgtype__))
+        for i, (rgb, depth, _) in enumerate(frames):
+            t = STAMP0 + i / 30.0
+            w.write(c[f"{d0}/image/data"], int(t * 1e9),
+                    ser(_image(ts, t, np.rint(depth * 1000).astype("<u2"), "mono16", "depth", True), "sensor_msgs/msg/Image"))
+            w.write(c[f"{c0}/image/data"], int(t * 1e9),
+                    ser(_image(ts, t, rgb, "rgb8", "color", True), "sensor_msgs/msg/Image"))
+    return path
+
+
+def test_realsense_sdk_recording_plays_back_aligned(tmp_path, frames, weights, cli):
+    pytest.importorskip("pyrealsense2", reason="the 'recordings' extra (pyrealsense2) is not installed")
+    from rgbd_repair.recordings import RealSenseWriter, open_recording
+
+    K = frames[0][2]
+    Kc = Intrinsics(K.fx, K.fy, K.cx + 2.0, K.cy, W, H)
+    path = tmp_path / "cam.db3"
+    wr = RealSenseWriter(path, Kc, depth_intrinsics=K)  # the SDK's recorder of a software device
+    for i, (rgb, depth, _) in enumerate(frames):
+        wr.write(rgb, depth, 10.0 + i / 30.0)
+    wr.close()
+    rec = open_recording(path)
+    assert rec.kind == "realsense"
+    got = list(rec)
+    assert rec.backend == "pyrealsense2"
+    assert N - 1 <= len(got) <= N  # the SDK's playback may drop the first frame
+    first = N - len(got)
+    for f in got:
+        i = first + f.index
+        rgb, depth, _ = frames[i]
+        assert np.array_equal(f.rgb, rgb)
+        assert f.intrinsics.cx == pytest.approx(Kc.cx) and f.depth.dtype == np.float32
+        # aligned to the colour: 2 px to the right, in metres
+        ref, a = depth[:, 4:-4], f.depth[:, 6:-2]
+        both = (ref > 0) & (a > 0)
+        assert both.mean() > 0.6 and np.median(np.abs(ref[both] - a[both])) < 2e-3
+    # CLI: a RealSense recording out (read back by the SDK), and 16-bit PNGs
+    rc, out, err = cli("repair", "--input", path, "--out", tmp_path / "rep.db3", "--weights", weights, "--quiet")
+    assert rc == 0, err
+    back = list(open_recording(tmp_path / "rep.db3"))
+    assert len(back) >= len(got) - 1 and all((f.depth > 0).all() for f in back)
+    rc, out, err = cli("repair", "--input", path, "--out", f"{tmp_path / 'pngs'}/", "--weights", weights, "--quiet")
+    assert rc == 0, err
+    assert len(list((tmp_path / "pngs" / "depth").glob("*.png"))) == len(got)
+    rc, _, err = cli("repair", "--input", path, "--out", tmp_path / "rep.bag", "--weights", weights, "--quiet")
+    one_line_error(rc, err, ".db3")
+
+
+def test_old_realsense_bag_in_the_sdk_layout(tmp_path, frames, weights, cli):
+    pytest.importorskip("pyrealsense2", reason="the 'recordings' extra (pyrealsense2) is not installed")
+    from rgbd_repair.recordings import open_recording
+
+    path = _rs_layout_ros1_bag(tmp_path / "old.bag", frames)
+    rec = open_recording(path)
+    assert (rec.kind, rec.storage) == ("realsense", "ros1")
+    got = list(rec)
+    assert len(got) == N and rec.backend in ("pyrealsense2", "rosbags")
+    for f, (rgb, depth, K) in zip(got, frames):
+        assert np.array_equal(f.rgb, rgb) and f.intrinsics.cx == pytest.approx(K.cx + 2.0)
+        ref, a = depth[:, 4:-4], f.depth[:, 6:-2]
+        both = (ref > 0) & (a > 0)
+        assert both.mean() > 0.6 and np.abs(ref[both] - a[both]).max() < 1e-6
+    rc, out, err = cli("repair", "--input", path, "--out", f"{tmp_path / 'pngs'}/", "--weights", weights, "--quiet")
+    assert rc == 0, err
+    assert f"wrote {N} repaired frames of realsense" in out
+
+
+# ----------------------------------------------------------------------------- folders with poses
+
+
+def _tum_folder(root: Path, frames, with_assoc: bool = True):
+    from rgbd_repair.io import write_depth, write_rgb
+
+    (root / "rgb").mkdir(parents=True)
+    (root / "depth").mkdir()
+    lines, traj = [], ["# timestamp tx ty tz qx qy qz qw"]
+    for i, (rgb, depth, _) in enumerate(frames):
+        t = STAMP0 + i / 30.0
+        write_rgb(root / "rgb" / f"{t:.6f}.png", rgb)
+        write_depth(root / "depth" / f"{t:.6f}.png", depth, "uint16_tum_5000")
+        lines.append(f"{t:.6f} rgb/{t:.6f}.png {t:.6f} depth/{t:.6f}.png")
+        # a trajectory sample 5 ms off each frame (qz: a small turn about z), and one far from every frame
+        a = 0.1 * i
+        traj.append(f"{t + 0.005:.6f} {0.1 * i} 0 0 0 0 {np.sin(a / 2):.9f} {np.cos(a / 2):.9f}")
+    traj.append(f"{STAMP0 + 100:.6f} 9 9 9 0 0 0 1")
+    if with_assoc:
+        (root / "associations.txt").write_text("\n".join(lines) + "\n")
+    (root / "groundtruth.txt").write_text("\n".join(traj) + "\n")
+    return root
+
+
+def test_tum_and_7scenes_folders_with_poses(tmp_path, frames, weights, cli):
+    from rgbd_repair.io import write_depth, write_rgb
+    from rgbd_repair.recordings import open_recording
+
+    for assoc in (True, False):
+        root = _tum_folder(tmp_path / f"tum{assoc}", frames, assoc)
+        rec = open_recording(root)
+        got = list(rec)
+        assert rec.kind == "tum" and len(got) == N
+        for i, f in enumerate(got):
+            assert f.pose is not None and f.pose[0, 3] == pytest.approx(0.1 * i)
+            a = 0.1 * i
+            assert f.pose[:3, :3] == pytest.approx(np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0],
+                                                             [0, 0, 1]]), abs=1e-6)
+            assert np.allclose(f.depth, frames[i][1], atol=2e-4)
+            assert f.intrinsics.fx == pytest.approx(517.3 * W / 640)  # TUM's calibration, scaled to the frame
+    seven = tmp_path / "7s"
+    seven.mkdir()
+    for i, (rgb, depth, _) in enumerate(frames):
+        write_rgb(seven / f"frame-{i:06d}.color.png", rgb)
+        write_depth(seven / f"frame-{i:06d}.depth.png", depth, "uint16_mm")
+        T = np.eye(4)
+        T[2, 3] = 0.05 * i
+        np.savetxt(seven / f"frame-{i:06d}.pose.txt", T)
+    got = list(open_recording(seven))
+    assert len(got) == N and all(f.pose[2, 3] == pytest.approx(0.05 * i) for i, f in enumerate(got))
+    # repaired into a folder that reads back as a TUM folder with its poses and depth format
+    rc, out, err = cli("repair", "--input", tmp_path / "tumTrue", "--out", f"{tmp_path / 'rep'}/", "--weights", weights,
+                       "--quiet")
+    assert rc == 0, err
+    back = list(open_recording(tmp_path / "rep"))
+    assert len(back) == N and back[2].pose[0, 3] == pytest.approx(0.2, abs=1e-5) and all((f.depth > 0).all() for f in back)
+    rc, _, err = cli("repair", "--input", seven, "--out", tmp_path / "x.bag", "--weights", weights, "--quiet")
+    one_line_error(rc, err, "end --out with /")
