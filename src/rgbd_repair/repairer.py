@@ -1,4 +1,10 @@
-"""The repair cascade on NumPy frames: completion -> refinement -> super-resolution.
+"""The repair cascade on NumPy frames: complete -> keep measured -> refine -> super-resolve.
+
+Each network is called through one interface (:mod:`rgbd_repair.stages`): a completion network
+takes the full-resolution frame and returns its fill, a super-resolution network the low
+resolution and returns the up-sampled depth; which grid a network runs on, its trunk, its
+inputs, its mirrored average and its tiles are its own business there. This module orchestrates:
+it checks the frames, keeps the measured pixels, and runs the stages in order.
 
 >>> from rgbd_repair import Repairer
 >>> rep = Repairer.from_pretrained("default")
@@ -18,11 +24,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from .baselines import initial_fill, sr_base
 from .errors import RgbdError
 from .export import ort_session
-from .models import GuidedSR, Refiner, from_rgbd, guided_inputs, to_rgbd
-from .sampling import check_grid, downsample, regrid, upsample
+from .models import GuidedSR, Refiner
+from .sampling import check_grid, downsample, upsample
+from .stages import COMPLETION_REFERENCE, COMPLETION_STEPS, Completion, SuperResolution, completion_step
+from .stages import nchw as _nchw
 from .weights import parse_sr_key, sr_key
 
 __all__ = ["RepairResult", "Repairer"]
@@ -136,34 +143,6 @@ def drop_outliers(depth: np.ndarray, max_size: int | None = None, max_jump: floa
     cleaned = logd.copy()
     cv2.filterSpeckles(cleaned, 0, size, int(round(1000.0 * np.log1p(max_jump))))
     return valid & (cleaned == 0)
-
-
-COMPLETION_REFERENCE = (480, 640)
-COMPLETION_STEPS = (1, 2, 4, 8)  # the grids a completion network can run on (``completion_scale``)
-
-
-def completion_step(shape: tuple[int, int], completion_scale: int,
-                    reference: tuple[int, int] | None = COMPLETION_REFERENCE) -> int:
-    """The pixel step a frame of ``shape`` (h, w) is completed on: ``completion_scale`` for a
-    frame of ``reference``'s size or larger; for a smaller one, half the step for each halving
-    of its side (the geometric mean of both sides, the halvings rounded), at least 1, so that a
-    320x240 frame keeps the grid density of a 640x480 one (``realtime``: every 2nd pixel, not
-    an 80x60 grid of every 4th) and never costs more than it. ``reference`` None:
-    ``completion_scale`` whatever the size."""
-    if reference is None:
-        return completion_scale
-    ratio = (shape[0] * shape[1]) / float(reference[0] * reference[1])
-    if ratio >= 1.0:
-        return completion_scale
-    halvings = int(round(-0.5 * np.log2(max(ratio, 1e-12))))
-    return max(1, completion_scale >> halvings)
-
-
-def _nchw(a: np.ndarray) -> np.ndarray:
-    """(1, C, H, W) float32, one copy at most (the runners only read their inputs)."""
-    if a.ndim == 2:
-        return np.ascontiguousarray(a, dtype=np.float32)[None, None]
-    return np.ascontiguousarray(a.transpose(2, 0, 1), dtype=np.float32)[None]
 
 
 class Repairer:
@@ -282,8 +261,12 @@ class Repairer:
         key = sr_key(scale, grid)
         return key if key in self.modules else sr_key(scale)
 
-    def _runner(self, key: str):
+    def _runner(self, key: str, make=None):
+        """The runner of module ``key`` (built once; ``make()`` builds a module not yet held,
+        such as a completion network's trunk)."""
         if key not in self._runners:
+            if key not in self.modules and make is not None:
+                self.modules[key] = make()
             module = self.modules.get(key)
             if module is None:
                 what = "completion" if key == "completion" else f"super-resolution x{key[4:]}"
@@ -306,8 +289,11 @@ class Repairer:
         has one (:class:`rgbd_repair.models.GuidedCompletion` with ``step`` > 1 takes the
         full-resolution frame and samples that grid itself; on a smaller frame, whose grid is
         finer, its trunk runs alone on that grid)."""
-        step = getattr(self.modules["completion"], "step", 1)
-        return completion_step(shape, step if step > 1 else self.completion_scale, self.completion_reference)
+        return self._completion().grid(shape)
+
+    def _completion(self) -> Completion:
+        return Completion(self.modules["completion"], self._runner, self.completion_scale,
+                          self.completion_reference, self.flip_average)
 
     # ------------------------------------------------------------------ stages
     def _complete(self, depth: np.ndarray, keep_measured: bool, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -317,39 +303,9 @@ class Repairer:
         mask = depth > 0
         if mask.all():
             return depth.copy(), np.zeros_like(mask)
-        key = "completion"
-        if self.modules.get(key) is None:
-            self._runner(key)  # the clear error for weights without a completion network
-        s = self.completion_grid(depth.shape)
-        step = getattr(self.modules[key], "step", 1)  # > 1: the network samples its own grid
-        if step > 1 and s == step:
-            s = 1  # it takes the full-resolution frame
-        elif step > 1:  # a smaller frame: its trunk alone on the finer grid (departure 21)
-            key = "completion_trunk"
-            if key not in self.modules:
-                self.modules[key] = self.modules["completion"].trunk()
-            step = 1
-        runner = self._runner(key)
-        net = self.modules[key]  # its inputs: the colour or not, and which initial fill
-        if s > 1 and not (depth[::s, ::s] > 0).any():
-            s = 1  # the coarse grid holds no measured pixel: complete at full resolution
-        grid = depth[::s, ::s]
-        gm = grid > 0
-        seen = depth[::step, ::step] if step > 1 else grid  # the grid the network reads its fill on
-        colour = (_nchw(rgb[::s, ::s]),) if net.takes_rgb else ()
-        inputs = (_nchw(grid * gm), _nchw(gm), *colour, _nchw(initial_fill(seen, net.fill)))
-        pred = runner(*inputs)[0, 0]
-        if self.flip_average:  # the mirrored frame's estimate, mirrored back, averaged in
-            mirrored = runner(*(np.ascontiguousarray(a[..., ::-1]) for a in inputs))[0, 0]
-            pred = 0.5 * (pred + mirrored[:, ::-1])
-        if s > 1:
-            pred = upsample(np.where(gm, grid, pred), s, "bilinear")[: depth.shape[0], : depth.shape[1]]
-        # a filled pixel is never closer than 0.9 x the 1st percentile of the measured depth (of
-        # the grid the network saw: 2 ms less at 640x480 on every 4th pixel): a percentile, not
-        # the minimum, so that a few spurious near readings do not pull it down
-        pts = seen[seen > 0]
-        floor = 0.9 * float(np.percentile(pts if pts.size else depth[mask], 1))
-        pred = np.maximum(pred, np.float32(floor)).astype(np.float32, copy=False)
+        if self.modules.get("completion") is None:
+            self._runner("completion")  # the clear error for weights without a completion network
+        pred = self._completion()(depth, rgb).depth
         out = np.where(mask, depth, pred) if keep_measured else pred
         return out.astype(np.float32, copy=False), ~mask
 
@@ -412,75 +368,22 @@ class Repairer:
 
     def _sr(self, rgb_lr: np.ndarray, depth_lr: np.ndarray, scale: int, rgb_hr: np.ndarray | None,
             keep: np.ndarray | None, grid: str) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """Super-resolve in tiles of ``SR_TILE`` output pixels (each with ``SR_OVERLAP`` of
-        context, discarded), so that memory stays bounded whatever the output size; returns
-        (depth metres, uint8 colour, mask of output pixels holding a kept measured value). The
-        colour is ``rgb_hr`` where given, else the network's (paper network) or the bicubic
-        up-sampled colour (GuidedSR). Corner-grid input goes to the set's corner-grid network
-        where it has one (``sr_x4_corner``, :func:`rgbd_repair.weights.sr_key`). A network
-        trained on the corner grid only (``sr``, ``sr_fast``) gets center-grid input resampled
-        onto the corner grid first (:func:`regrid`)."""
-        s = scale
-        key = self.sr_module_key(s, grid)
-        runner = self._runner(key)
-        guided = isinstance(self.modules[key], GuidedSR)
-        h, w = depth_lr.shape
-        net_grid = grid if guided else "corner"
-        d_in = depth_lr if grid == net_grid else regrid(depth_lr, s, grid, net_grid)
-        colour_from_net = rgb_hr is None and not guided
-        if rgb_hr is None and guided:
-            rgb_hr = np.clip(np.rint(upsample(rgb_lr.astype(np.float32), s, "bicubic", grid)), 0, 255).astype(np.uint8)
-        mu = np.full((1, 1, 1, 1), max(float(d_in.mean()), 1e-3), np.float32)
-        depth = np.zeros((h * s, w * s), np.float32)
-        colour = np.zeros((h * s, w * s, 3), np.float32) if colour_from_net else None
-        # tile origins on a multiple of 4 output pixels, so that the strided layers of GuidedSR
-        # see every tile on the same phase as the whole frame (the outputs are then identical)
-        align = max(1, 4 // s)
-        t_lr = -(-max(SR_TILE // s, 2) // align) * align
-        o_lr = -(-max(MIN_OVERLAP_LR, -(-SR_OVERLAP // s) + 2) // align) * align
-        tiles = [(y, min(y + t_lr, h), x, min(x + t_lr, w)) for y in range(0, h, t_lr) for x in range(0, w, t_lr)]
-        if self.progress and len(tiles) > 4:  # a long frame: say how far it is
-            from tqdm import tqdm
-
-            tiles = tqdm(tiles, desc=f"upsample x{s}", unit="tile", leave=False)
-
-        def run_guided(hr_part: np.ndarray, d_part: np.ndarray) -> np.ndarray:
-            x, _ = guided_inputs(torch.from_numpy(_nchw(hr_part)), torch.from_numpy(_nchw(d_part)), s, grid,
-                                 torch.from_numpy(mu), base=self.modules[key].base)
-            return runner(x.numpy(), mu)[0, 0]
-
-        for y0, y1, x0, x1 in tiles:
-            ya, yb, xa, xb = max(y0 - o_lr, 0), min(y1 + o_lr, h), max(x0 - o_lr, 0), min(x1 + o_lr, w)
-            d_t = d_in[ya:yb, xa:xb]
-            hr_t = None if rgb_hr is None else rgb_hr[s * ya : s * yb, s * xa : s * xb]
-            if guided:
-                pred = run_guided(hr_t, d_t)
-                if self.sr_flip_average and grid == "center":
-                    # the mirrored tile, padded by q columns so that it starts on a multiple of 4
-                    # of the mirrored frame (the phase of the strided layers, as above)
-                    q = (w - xb) * s % 4 // s
-                    d_m = np.pad(d_t[:, ::-1], ((0, 0), (q, 0)), mode="edge")
-                    hr_m = np.pad(hr_t[:, ::-1], ((0, 0), (q * s, 0), (0, 0)), mode="edge")
-                    pred = 0.5 * (pred + run_guided(hr_m, d_m)[:, q * s :][:, ::-1])
-            else:
-                lr_t = rgb_lr[ya:yb, xa:xb]
-                x = to_rgbd(torch.from_numpy(_nchw(lr_t)), torch.from_numpy(_nchw(d_t))).numpy()
-                b = torch.from_numpy(_nchw(sr_base(lr_t, d_t, s, hr_t)))
-                rgb_t, d_out = from_rgbd(torch.from_numpy(runner(x, to_rgbd(b[:, :3], b[:, 3:]).numpy())))
-                pred = d_out[0, 0].numpy()
-                if colour is not None:
-                    colour[s * y0 : s * y1, s * x0 : s * x1] = rgb_t[0].permute(1, 2, 0).numpy()[
-                        s * (y0 - ya) : s * (y1 - ya), s * (x0 - xa) : s * (x1 - xa)]
-            depth[s * y0 : s * y1, s * x0 : s * x1] = pred[s * (y0 - ya) : s * (y1 - ya), s * (x0 - xa) : s * (x1 - xa)]
-        depth = np.maximum(depth, 0.0)
-        kept = None
+        """Super-resolve ``depth_lr`` on ``grid`` with the set's network for it (the corner-grid
+        network, ``sr_x4_corner``, where the set has one: :meth:`sr_module_key`), in tiles of
+        ``SR_TILE`` output pixels with ``SR_OVERLAP`` of context (:class:`rgbd_repair.stages.SuperResolution`),
+        then put the kept measured pixels back (corner grid only); returns (depth metres, uint8
+        colour, mask of output pixels holding a kept measured value). The colour is ``rgb_hr``
+        where given, else the network's (paper network) or the bicubic up-sampled colour (GuidedSR)."""
+        key = self.sr_module_key(scale, grid)
+        runner = self._runner(key)  # first: the clear error where the set has no such scale
+        net = SuperResolution(self.modules[key], runner, scale, self.sr_flip_average)
+        out = net(rgb_lr, depth_lr, rgb_hr, grid, SR_TILE, SR_OVERLAP, MIN_OVERLAP_LR, self.progress)
+        depth, kept = out.depth, None
         if keep is not None and grid == "corner":
-            depth[::s, ::s][keep] = depth_lr[keep]
+            depth[::scale, ::scale][keep] = depth_lr[keep]
             kept = np.zeros(depth.shape, bool)
-            kept[::s, ::s] = keep
-        if colour is not None:
-            rgb_hr = np.clip(np.rint(colour), 0, 255).astype(np.uint8)
-        return depth, rgb_hr.copy(), kept
+            kept[::scale, ::scale] = keep
+        return depth, out.rgb.copy(), kept
 
     def repair(self, rgb: np.ndarray, depth: np.ndarray, scale: int = 1, keep_measured: bool = True,
                grid: str = "center") -> RepairResult:
