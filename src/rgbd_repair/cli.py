@@ -502,13 +502,24 @@ def cmd_bench(args) -> int:
 # ----------------------------------------------------------------------------- parser
 
 
+def _version() -> str:
+    """``rgbd-repair 0.1.0 (weights: default v19, realtime v14, paper v1)``: the package and the
+    version of each shipped weight set, read from the registry without importing PyTorch."""
+    try:
+        reg = json.loads((Path(__file__).parent / "weights" / "registry.json").read_text())
+        sets = ", ".join(f"{name} v{entry['version']}" for name, entry in reg.items())
+    except (OSError, ValueError, KeyError, TypeError):
+        sets = "registry unreadable"
+    return f"rgbd-repair {__version__} (weights: {sets or 'none'})"
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rgbd-repair", description=(
         "Repair raw RGB-D camera frames: fill depth holes, sharpen boundaries with the colour image, "
         "raise the resolution. Depth is read and written in the file's own units (--depth-format)."),
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog="run 'rgbd-repair COMMAND --help' for each command's options and examples")
-    p.add_argument("--version", action="version", version=f"rgbd-repair {__version__}")
+    p.add_argument("--version", action="version", version=_version())
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
     def add(name, help_):
