@@ -651,6 +651,20 @@ def build_parser() -> argparse.ArgumentParser:
                     help="also time noisy depth, random colour, 90%% holes and a single valid pixel")
     sp.add_argument("--json", action="store_true", help="print JSON instead of the table")
     sp.set_defaults(func=cmd_bench)
+    sp = add("fuse", "integrate a sequence into a TSDF volume (Open3D) and write the mesh and a point cloud")
+    _recording_opts(sp, fuse=True)
+    sp.add_argument("--out", required=True, help="output mesh (.ply); the point cloud goes beside it (*_cloud.ply)")
+    camera_opts(sp)
+    sp.add_argument("--repair", action=argparse.BooleanOptionalAction, default=True,
+                    help="repair each frame before fusing it (default) or fuse the raw depth")
+    sp.add_argument("--voxel", type=float, default=0.01, help="TSDF voxel size in metres (default 0.01)")
+    sp.add_argument("--max-depth", type=float, default=4.0, help="ignore depth beyond this many metres (default 4)")
+    sp.add_argument("--odometry", action="store_true",
+                    help="track the camera with Open3D's RGB-D odometry even where the input has poses")
+    sp.add_argument("--limit", type=int, help="fuse at most this many frames")
+    sp.add_argument("--quiet", action="store_true")
+    model_opts(sp)
+    sp.set_defaults(func=cmd_fuse)
     return p
 
 
@@ -664,6 +678,12 @@ def _recording_opts(sp, fuse: bool = False) -> None:
     sp.add_argument("--info-topic", help="bags: the sensor_msgs/CameraInfo topic (default: the one beside the depth)")
     sp.add_argument("--rerun", metavar="FILE.rrd", help="also log colour, raw and repaired depth and the camera "
                                                        "to a Rerun recording (needs the 'viewer' extra)")
+
+
+def cmd_fuse(args) -> int:
+    from .fusion import run_fuse_command
+
+    return run_fuse_command(args)
 
 
 def main(argv: list[str] | None = None) -> int:

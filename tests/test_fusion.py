@@ -1,0 +1,50 @@
+"""rgbd-repair fuse: a sequence with poses (and without: Open3D's odometry) into a TSDF mesh and a
+point cloud; the Rerun log of a repaired recording, opened with rerun's own reader."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.test_recordings import N, W, H, _tum_folder, frames, weights, cli, write_ros_bag  # noqa: F401
+
+pytest.importorskip("open3d", reason="the 'mesh' extra (Open3D) is not installed")
+
+
+def test_fuse_folder_with_poses_and_odometry(tmp_path, frames, weights, cli):  # noqa: F811
+    import open3d as o3d
+
+    from rgbd_repair.fusion import surface_distances
+
+    root = _tum_folder(tmp_path / "tum", frames)
+    for extra in ([], ["--odometry", "--no-repair"]):
+        out = tmp_path / f"mesh{len(extra)}.ply"
+        rc, stdout, err = cli("fuse", "--input", root, "--out", out, "--weights", weights, "--quiet",
+                              *extra)
+        assert rc == 0, err
+        assert f"fused {N}" in stdout and ("odometry" in stdout) == bool(extra)
+        mesh = o3d.io.read_triangle_mesh(str(out))
+        cloud = o3d.io.read_point_cloud(str(tmp_path / f"mesh{len(extra)}_cloud.ply"))
+        assert len(mesh.triangles) > 100 and len(cloud.points) > 100
+    pts = np.asarray(cloud.points)
+    s = surface_distances(pts, pts)
+    assert s["completeness"] == 1.0 and s["accuracy_mean_m"] == 0.0
+    rc, _, err = cli("fuse", "--input", root, "--out", tmp_path / "m.obj", "--weights", weights, "--quiet")
+    assert rc == 2 and "PLY" in err
+
+
+def test_rerun_log_reads_back(tmp_path, frames, weights, cli):  # noqa: F811
+    pytest.importorskip("rerun", reason="the 'viewer' extra (rerun-sdk) is not installed")
+    from rerun.chunk import RrdReader
+
+    bag = write_ros_bag(tmp_path / "b", frames, "sqlite3")
+    rrd = tmp_path / "log.rrd"
+    rc, _, err = cli("repair", "--input", bag, "--out", f"{tmp_path / 'pngs'}/", "--weights", weights, "--quiet",
+                     "--rerun", rrd)
+    assert rc == 0, err
+    store = RrdReader(rrd).stream().collect()
+    text = store.summary() + str(store.schema())
+    for entity in ("/world/camera/image/rgb", "/world/camera/raw_depth", "/world/camera/image/depth",
+                   "/world/camera/filled", "/world/camera/image"):
+        assert entity in text, (entity, text[:2000])
+    assert "DepthImage" in text and "Pinhole" in text
