@@ -1,0 +1,93 @@
+"""What repair does to a reconstruction: TUM fr1/xyz frames with their motion-capture poses, regions
+hidden with the evaluation hole protocol (rgbd_repair.holes.evaluation_holes, seeded per frame),
+fused into a TSDF volume (rgbd_repair.fusion) as (a) the hidden-hole frames raw, (b) Telea-filled,
+(c) repaired with `default` and `realtime`, against (d) the unhidden frames as the reference.
+
+Completeness: the fraction of the reference surface's points within 2 cm of the fused surface;
+accuracy: the reverse distance (fused points to the reference surface: mean, median, and the
+fraction within 2 cm). Usage:
+
+    python benchmarks/fusion_quality.py --data ../shared/data --frames 24 --voxel 0.01
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", default=str(Path(__file__).resolve().parents[2] / "shared" / "data"))
+    ap.add_argument("--frames", type=int, default=24, help="the first N shared frames (default 24)")
+    ap.add_argument("--voxel", type=float, default=0.01)
+    ap.add_argument("--max-depth", type=float, default=3.0)
+    ap.add_argument("--within", type=float, default=0.02)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--only-hidden", action="store_true",
+                    help="keep each frame's own (real) holes empty after filling: score the hidden regions only")
+    ap.add_argument("--json", help="also write the table as JSON here")
+    args = ap.parse_args()
+
+    from rgbd_repair.baselines import inpaint_telea
+    from rgbd_repair.fusion import fuse_frames, surface_distances
+    from rgbd_repair.holes import evaluation_holes
+    from rgbd_repair.recordings import open_recording
+    from rgbd_repair.repairer import Repairer
+
+    root = Path(args.data) / "tum_fr1_xyz"
+    if not (root / "groundtruth.txt").is_file():
+        print(f"skipped: {root} with groundtruth.txt not found (give --data ../shared/data)", file=sys.stderr)
+        return 0
+    frames = [f for f in itertools.islice(open_recording(root), args.frames) if f.pose is not None]
+    hidden = {}
+    for f in frames:
+        rng = np.random.default_rng(args.seed * 100003 + f.index)
+        mask = evaluation_holes(f.depth <= 0, rng) & (f.depth > 0)
+        hidden[f.index] = np.where(mask, 0.0, f.depth).astype(np.float32)
+    frac = float(np.mean([(f.depth > 0).mean() - (hidden[f.index] > 0).mean() for f in frames]))
+    reps = {name: Repairer.from_pretrained(name) for name in ("default", "realtime")}
+    def keep(f, d):  # --only-hidden: the frame's real holes stay holes
+        return np.where(f.depth > 0, d, 0.0).astype(np.float32) if args.only_hidden else d
+
+    methods = {
+        "reference (unhidden)": lambda f: f.depth,
+        "raw (hidden holes)": lambda f: hidden[f.index],
+        "OpenCV Telea": lambda f: keep(f, inpaint_telea(f.rgb, hidden[f.index])),
+        "default": lambda f: keep(f, reps["default"].repair(f.rgb, hidden[f.index]).depth),
+        "realtime": lambda f: keep(f, reps["realtime"].repair(f.rgb, hidden[f.index]).depth),
+    }
+    rows, ref_pts = [], None
+    for name, fn in methods.items():
+        t = time.time()
+        res = fuse_frames(frames, voxel=args.voxel, max_depth=args.max_depth, depth_fn=fn, odometry=False)
+        pts = np.asarray(res.mesh.vertices)
+        if ref_pts is None:
+            ref_pts = pts
+        s = surface_distances(ref_pts, pts, args.within)
+        rows.append({"method": name, **s, "vertices": len(pts), "seconds": round(time.time() - t, 1),
+                     "volume": res.volume})
+        print(f"{name:22s} completeness {s['completeness']:.4f}  accuracy mean {s['accuracy_mean_m'] * 100:.2f} cm "
+              f"median {s['accuracy_median_m'] * 100:.2f} cm  within {args.within * 100:g} cm {s['precision']:.4f}  "
+              f"({len(pts)} vertices, {time.time() - t:.0f} s)", flush=True)
+    print(f"\n{len(frames)} TUM fr1/xyz frames (every 10th associated pair, motion-capture poses), "
+          f"{frac * 100:.1f} % of pixels hidden a frame on average, voxel {args.voxel * 100:g} cm, "
+          f"depth < {args.max_depth:g} m, volume {rows[0]['volume']}\n")
+    print("| input | completeness (ref. within 2 cm) | accuracy mean | accuracy median | fused within 2 cm |")
+    print("|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['method']} | {r['completeness']:.3f} | {r['accuracy_mean_m'] * 100:.2f} cm | "
+              f"{r['accuracy_median_m'] * 100:.2f} cm | {r['precision']:.3f} |")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"args": vars(args), "hidden_fraction": frac, "rows": rows}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
