@@ -78,8 +78,13 @@ def test_the_wheel_installs_and_runs_the_demo(tmp_path):
     not from the source tree."""
     pytest.importorskip("build")
     dist = tmp_path / "dist"
-    subprocess.run([sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", str(dist), str(ROOT)],
-                   check=True, capture_output=True, cwd=tmp_path)
+    had_build = (ROOT / "build").exists()
+    try:
+        subprocess.run([sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", str(dist), str(ROOT)],
+                       check=True, capture_output=True, cwd=tmp_path)
+    finally:
+        if not had_build:  # setuptools' scratch folder in the checkout (ignored by git)
+            shutil.rmtree(ROOT / "build", ignore_errors=True)
     wheels = list(dist.glob("rgbd_repair-*.whl"))
     assert len(wheels) == 1
     import zipfile
