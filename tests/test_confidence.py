@@ -13,14 +13,22 @@ from rgbd_repair.training import TrainConfig, error_calibration, error_head_loss
 
 
 def test_nearest_fill_distance_matches_the_formula():
-    d = np.zeros((5, 7), np.float32)
-    d[2, 3] = 2.0
+    d = np.zeros((25, 37), np.float32)
+    d[12, 30] = 2.0
     d[0, 0] = 1.0
     fill, dist = nearest_fill_distance(d)
-    assert np.array_equal(fill, nearest_fill(None, d))
-    ys, xs = np.mgrid[:5, :7]
-    ref = np.minimum(np.hypot(ys - 2, xs - 3), np.hypot(ys, xs))
-    assert np.allclose(dist, ref, atol=1e-6) and dist[2, 3] == 0
+    ys, xs = np.mgrid[:25, :37]
+    a, b = np.hypot(ys - 12, xs - 30), np.hypot(ys, xs)
+    ref = np.minimum(a, b)
+    assert np.all(np.abs(dist - ref) <= 0.02 * ref + 1e-6) and dist[12, 30] == 0 == dist[0, 0]
+    clear = np.abs(a - b) > 0.05 * ref + 1      # pixels whose nearest measured pixel is unambiguous
+    assert np.array_equal(fill[clear], np.where(a < b, 2.0, 1.0)[clear])
+    rng = np.random.default_rng(0)
+    d = rng.uniform(1, 3, (97, 131)).astype(np.float32)
+    d[rng.random(d.shape) < 0.9] = 0
+    fill, _ = nearest_fill_distance(d)
+    assert np.array_equal(fill[d > 0], d[d > 0]) and (fill > 0).all()
+    assert (fill == nearest_fill(None, d)).mean() > 0.9   # the exact transform's choice nearly everywhere
     assert not nearest_fill_distance(np.zeros((3, 3), np.float32))[1].any()
 
 
@@ -90,3 +98,71 @@ def test_train_error_head_end_to_end(tiny_dataset, tmp_path):
     from rgbd_repair.weights import load_module
 
     assert isinstance(load_module(tmp_path / "run" / "best.safetensors"), ErrorHead)
+
+
+@pytest.fixture(scope="module")
+def head_repairer(tmp_path_factory):
+    """A small guided completion network and an error head, randomly initialised, as one Repairer's files."""
+    from rgbd_repair.repairer import Repairer
+
+    d = tmp_path_factory.mktemp("head")
+    torch.manual_seed(0)
+    net = GuidedCompletion(widths=(8, 8, 8, 8, 8), mid_blocks=0)
+    save_weights(net, d / "completion.safetensors", TrainConfig(task="completion", arch="completion_guided",
+                                                                model=net.config), 0, {})
+    head = ErrorHead()
+    save_weights(head, d / "error_head.safetensors", TrainConfig(task="error", arch="error_head", completion="x",
+                                                                 model=head.config), 0, {})
+    return d, Repairer
+
+
+def test_repairer_returns_the_error_and_drops_fills_above_the_bound(head_repairer, small_frame):
+    d, Repairer = head_repairer
+    rgb, depth = small_frame.rgb, small_frame.depth_raw
+    plain = Repairer.from_pretrained(d, confidence=False).repair(rgb, depth)
+    assert plain.error is None
+    res = Repairer.from_pretrained(d).repair(rgb, depth)
+    assert res.error.shape == depth.shape and (res.error[depth > 0] == 0).all() and (res.error[depth == 0] > 0).all()
+    assert np.array_equal(res.depth, plain.depth)          # the confidence alone changes nothing
+    bound = float(np.median(res.error[depth == 0]))
+    cut = Repairer.from_pretrained(d, max_error=bound).repair(rgb, depth)
+    dropped = (depth == 0) & (res.error > bound)
+    assert dropped.any() and (cut.depth[dropped] == 0).all() and not cut.filled[dropped].any()
+    assert np.array_equal(cut.depth[depth > 0], depth[depth > 0])
+    full = Repairer.from_pretrained(d).complete(rgb, depth)     # before the refiner: the kept fills unchanged
+    part = Repairer.from_pretrained(d, max_error=bound).complete(rgb, depth)
+    assert np.array_equal(part.depth[~dropped], full.depth[~dropped]) and (part.depth[dropped] == 0).all()
+    # at x2 the error map is at the output resolution and the bound applies there
+    up = Repairer.from_pretrained(d, max_error=bound)
+    with pytest.raises(Exception):
+        up.repair(rgb, depth, scale=2)  # no x2 network in these weights
+
+
+def test_fallback_takes_the_nearest_fill_where_it_is_expected_better(head_repairer, small_frame):
+    d, Repairer = head_repairer
+    rgb, depth = small_frame.rgb, small_frame.depth_raw
+    from rgbd_repair.baselines import nearest_fill_distance
+
+    rep = Repairer.from_pretrained(d, fallback=True)
+    res = rep.complete(rgb, depth)
+    raw = Repairer.from_pretrained(d).complete(rgb, depth)
+    near = nearest_fill_distance(depth)[0]
+    took = (depth == 0) & (res.depth != raw.depth)
+    assert np.allclose(res.depth[took], near[took])
+    assert (res.error <= raw.error + 1e-7).all()
+
+
+def test_error_head_exports_and_runs_in_onnxruntime(head_repairer, small_frame):
+    d, Repairer = head_repairer
+    rgb, depth = small_frame.rgb, small_frame.depth_raw
+    a = Repairer.from_pretrained(d).complete(rgb, depth)
+    b = Repairer.from_pretrained(d, backend="onnxruntime").complete(rgb, depth)
+    assert np.abs(a.error - b.error).max() < 1e-4
+
+
+def test_no_head_no_confidence(small_frame):
+    from rgbd_repair.errors import RgbdError
+    from rgbd_repair.repairer import Repairer
+
+    with pytest.raises(RgbdError, match="error head"):
+        Repairer(GuidedCompletion(widths=(8, 8, 8, 8, 8), mid_blocks=0), max_error=0.05)

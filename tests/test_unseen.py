@@ -135,3 +135,20 @@ def test_evaluate_unseen_end_to_end(tiny_dataset, tmp_path, random_weights):
     with pytest.raises(RgbdError, match="no network for fold"):
         evaluate_unseen(tiny_dataset, tmp_path / "v", ["realtime"], {"tof_stereo": str(random_weights / "completion.safetensors")},
                         ("tum_fr1_xyz",), ["protocol"], 1, progress=False)
+
+
+def test_sensor_jitter_scales_both_and_disturbs_only_the_measured_input():
+    from rgbd_repair.data import sensor_jitter
+
+    rng = np.random.default_rng(0)
+    target = rng.uniform(0.5, 4.0, (40, 50)).astype(np.float32)
+    raw = np.where(rng.random((40, 50)) < 0.3, 0, target).astype(np.float32)
+    same = sensor_jitter(raw, target, np.random.default_rng(1), p=0.0)
+    assert same[0] is raw and same[1] is target
+    for seed in range(10):
+        r2, t2 = sensor_jitter(raw, target, np.random.default_rng(seed))
+        k = t2 / target
+        assert np.allclose(k, k.flat[0], rtol=1e-5) and 0.6 <= k.flat[0] <= 1.6   # the target only scaled
+        assert np.array_equal(r2 > 0, raw > 0)                                     # holes stay holes
+        dev = np.abs(r2[raw > 0] / k.flat[0] - raw[raw > 0]) / raw[raw > 0] ** 2
+        assert dev.max() < 0.02                                                    # quantisation and noise ~ z^2

@@ -23,7 +23,7 @@ from .sampling import DOWNSAMPLERS, downsample
 __all__ = ["VAL_FRAMES", "training_frames", "hole_bank", "CompletionPairs", "SRPairs", "collate", "FrameStore",
            "guided_sr_frames", "GuidedSRPairs", "completion_frames", "completion_donors", "completion_holes",
            "border_band_holes", "photometric_jitter", "GuidedCompletionPairs", "COMPLETION_TRAIN",
-           "COMPLETION_FOLDS", "fold_of", "border_sample_holes", "edge_crop"]
+           "COMPLETION_FOLDS", "fold_of", "border_sample_holes", "edge_crop", "sensor_jitter"]
 
 VAL_FRAMES = 40
 REFERENCE_SOURCE = "nyuv2"        # dense (hole-filled) references
@@ -386,6 +386,29 @@ def photometric_jitter(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.clip(x, 0.0, 255.0).astype(np.float32)
 
 
+def sensor_jitter(raw: np.ndarray, target: np.ndarray, rng: np.random.Generator, p: float = 1.0):
+    """``(raw, target)`` as another depth sensor could have seen the scene, with probability
+    ``p``: both scaled by a factor from 0.6-1.6 (another depth range), and the measured pixels
+    of ``raw`` quantised in disparity like a structured-light camera (a step of 1-3e-3 / m, half
+    the time: Kinect v1 and Xtion read about 2.85e-3, a 2.9 cm step at 3.2 m) and given noise that
+    grows with the square of depth (sigma up to 2e-3 z^2 m, half the time: stereo and structured
+    light). ``target`` (what the holes are scored against) is only scaled."""
+    if rng.random() >= p:
+        return raw, target
+    k = np.float32(np.exp(rng.uniform(np.log(0.6), np.log(1.6))))
+    raw, target = raw * k, target * k
+    valid = raw > 0
+    z = raw[valid]
+    if rng.random() < 0.5:
+        step = np.float32(rng.uniform(1e-3, 3e-3))
+        z = 1.0 / np.maximum(np.round((1.0 / z) / step), 1.0) / step
+    if rng.random() < 0.5:
+        z = z + rng.normal(0.0, 1.0, z.shape).astype(np.float32) * np.float32(rng.uniform(0, 2e-3)) * z * z
+    raw = raw.copy()
+    raw[valid] = np.maximum(z, 1e-3).astype(np.float32)
+    return raw, target.astype(np.float32)
+
+
 def completion_holes(ref: np.ndarray, rng: np.random.Generator, donors: list[np.ndarray], factor: int = 8,
                      max_shift_cells: int = 3) -> np.ndarray:
     """The pixels to hide in a frame, by the evaluation protocol (:func:`rgbd_repair.holes.
@@ -453,6 +476,7 @@ class GuidedCompletionPairs:
     augment: bool = False
     fill_step: int = 1  # > 1: ``base`` is the fill of the crop's every fill_step-th pixel (a GuidedCompletion with that step)
     border: float = 0.0  # the probability of a border sample (see the class)
+    sensor: float = 0.0  # the probability of :func:`sensor_jitter` on a sample
 
     def __post_init__(self) -> None:
         self.min_side = min(min(d.shape) for st in self.stores.values() for d in st.depth)
@@ -516,7 +540,10 @@ class GuidedCompletionPairs:
         raw = np.where(hidden | (ref <= 0), 0, ref)[win].astype(np.float32)
         if not (raw > 0).any():  # keep one measured pixel so the pair is well posed
             raw[c // 2, c // 2] = max(float(ref[win].max()), 1.0)
-        arrays = [raw, ref[win], hidden[win], rgb[win]]
+        target = ref[win]
+        if self.sensor:  # another sensor's range, quantisation and noise, from a stream of its own
+            raw, target = sensor_jitter(raw, target, np.random.default_rng([self.seed, n, s, 4]), self.sensor)
+        arrays = [raw, target, hidden[win], rgb[win]]
         if rng.random() < 0.5:
             arrays = [a[:, ::-1] for a in arrays]
         raw, target, scored, rgb = (np.ascontiguousarray(a) for a in arrays)

@@ -8,6 +8,8 @@ Graphs (inputs -> outputs, batch 1 or more, any H and W):
   0..255, ``base`` (B,1,H,W) the nearest fill (``baselines.initial_fill(d, "nearest")``; for a
   network with ``step`` k > 1 the fill of its grid, ``initial_fill(d[::k, ::k], "nearest")``) -> ``depth``
 * ``refiner``: ``depth`` (B,1,H,W) metres, ``rgb`` (B,3,H,W) 0..255 -> ``depth``
+* ``error_head``: ``rgb`` (B,3,H,W) 0..255, ``mask``, ``fill`` and ``nearest`` (B,1,H,W) metres,
+  ``dist`` (B,1,H,W) pixels (``baselines.nearest_fill_distance``) -> ``error`` (B,2,H,W) metres
 * ``sr``: ``rgbd`` (B,4,h,w) normalised, ``base`` (B,4,s*h,s*w) the estimate it corrects
   (``baselines.sr_base``) -> ``rgbd`` (B,4,s*h,s*w)
 * ``sr_guided``: ``x`` (B,6,H,W; 7 channels for base joint_bilateral+bicubic), ``mu`` (B,1,1,1)
@@ -70,6 +72,8 @@ def _example(kind: str, model: nn.Module) -> tuple[tuple[Tensor, ...], list[str]
         return (d * m, m, rgb, d[:, :, ::k, ::k]), ["depth", "mask", "rgb", "base"], ["depth_out"]
     if kind == "refiner":
         return (d, rgb), ["depth", "rgb"], ["depth_out"]
+    if kind == "error_head":
+        return (rgb, m, d, d, torch.rand(1, 1, h, w) * 20), ["rgb", "mask", "fill", "nearest", "dist"], ["error"]
     if kind == "sr_guided":
         x = torch.rand(1, sr_input_channels(model.base), 64, 96)
         return (x, torch.full((1, 1, 1, 1), 2.0)), ["x", "mu"], ["depth_out"]

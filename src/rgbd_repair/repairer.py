@@ -51,7 +51,10 @@ class RepairResult:
     ``filled`` bool: pixels that were missing in the input and now hold an estimate (for
     super-resolution: output pixels whose nearest input pixel was missing). ``measured`` bool:
     output pixels that hold a measured input value unchanged (None: none do). ``scale`` is the
-    output / input size ratio; ``timings_ms`` the time of each stage."""
+    output / input size ratio; ``timings_ms`` the time of each stage. ``error`` float32 metres
+    at the output resolution: the expected absolute error of each filled pixel's completion (0
+    at the other pixels), where the weights have an error head and it ran (``confidence``);
+    None otherwise. Fills dropped by ``max_error`` are 0 in ``depth`` and not ``filled``."""
 
     depth: np.ndarray
     rgb: np.ndarray
@@ -59,6 +62,7 @@ class RepairResult:
     scale: int = 1
     timings_ms: dict[str, float] = field(default_factory=dict)
     measured: np.ndarray | None = None
+    error: np.ndarray | None = None
 
 
 class _TorchRunner:
@@ -186,8 +190,17 @@ class Repairer:
                  progress: bool = False, flip_average: bool = False,
                  sr_corner: dict[int, nn.Module] | None = None,
                  completion_reference: tuple[int, int] | None = COMPLETION_REFERENCE,
-                 sr_flip_average: bool = False) -> None:
+                 sr_flip_average: bool = False, error_head: nn.Module | None = None,
+                 confidence: bool | None = None, fallback: bool = False, max_error: float | None = None) -> None:
         torch.set_flush_denormal(True)
+        self.confidence = (error_head is not None) if confidence is None else bool(confidence)
+        if (self.confidence or fallback or max_error is not None) and error_head is None:
+            raise RgbdError("a confidence, the nearest-fill fallback and max_error need weights with an error "
+                            "head (--weights default); these weights have none")
+        if max_error is not None and not max_error > 0:
+            raise RgbdError(f"max_error is a bound in metres > 0, got {max_error}")
+        self.fallback, self.max_error = bool(fallback), max_error
+        self.confidence = self.confidence or self.fallback or max_error is not None
         if outliers not in ("keep", "drop"):
             raise RgbdError(f"outliers must be 'keep' or 'drop', got {outliers!r}")
         self.outliers, self.progress = outliers, progress
@@ -201,6 +214,8 @@ class Repairer:
             raise RgbdError("the onnxruntime backend runs on the CPU here; use backend='torch' for a GPU")
         self.name, self.backend, self.device = name, backend, device
         self.modules = {"completion": completion, "refiner": refiner or Refiner()}
+        if error_head is not None:
+            self.modules["error_head"] = error_head
         self.modules.update({sr_key(s): m for s, m in (sr or {}).items()})
         for s, m in (sr_corner or {}).items():
             if sr_key(s) not in self.modules:
@@ -233,6 +248,8 @@ class Repairer:
                 m = load_module(f, device=device)
                 if meta["arch"] in ("completion", "completion_guided"):
                     mods["completion"] = m
+                elif meta["arch"] == "error_head":
+                    mods["error_head"] = m
                 elif meta["arch"] == "sr_guided":  # one network for every scale
                     grid = "corner" if meta["config"].get("sr_grid") == "corner" else "center"
                     mods.update({sr_key(s, grid): m for s in (2, 4, 8)})
@@ -249,7 +266,7 @@ class Repairer:
         sr = {p[0]: mods[k] for k, p in keys.items() if p and p[1] == "center"}
         corner = {p[0]: mods[k] for k, p in keys.items() if p and p[1] == "corner"}
         return cls(mods.get("completion"), sr, refiner, backend=backend, device=device, name=label,
-                   sr_corner=corner, **{**settings, **kwargs})
+                   sr_corner=corner, error_head=mods.get("error_head"), **{**settings, **kwargs})
 
     @property
     def scales(self) -> list[int]:
@@ -293,21 +310,43 @@ class Repairer:
 
     def _completion(self) -> Completion:
         return Completion(self.modules["completion"], self._runner, self.completion_scale,
-                          self.completion_reference, self.flip_average)
+                          self.completion_reference, self.flip_average,
+                          self._runner("error_head") if self.confidence else None, self.fallback)
 
     # ------------------------------------------------------------------ stages
-    def _complete(self, depth: np.ndarray, keep_measured: bool, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Completion on the frame's grid (:func:`completion_step`); ``rgb`` at the depth's size."""
+    def _complete(self, depth: np.ndarray, keep_measured: bool, rgb: np.ndarray, drop: bool = True):
+        """Completion on the frame's grid (:func:`completion_step`); ``rgb`` at the depth's size.
+        ``(depth, filled, error)``: ``error`` the expected absolute error of each fill (0 at
+        measured pixels; None without ``confidence``); fills above ``max_error`` are dropped
+        (0, not filled) unless ``drop`` is False (super-resolution needs every pixel: it drops them
+        at the output, :meth:`_drop_hr`)."""
         if self.outliers == "drop":
             depth = np.where(drop_outliers(depth), 0, depth).astype(np.float32)
         mask = depth > 0
         if mask.all():
-            return depth.copy(), np.zeros_like(mask)
+            return depth.copy(), np.zeros_like(mask), (np.zeros(depth.shape, np.float32) if self.confidence else None)
         if self.modules.get("completion") is None:
             self._runner("completion")  # the clear error for weights without a completion network
-        pred = self._completion()(depth, rgb).depth
-        out = np.where(mask, depth, pred) if keep_measured else pred
-        return out.astype(np.float32, copy=False), ~mask
+        fill = self._completion()(depth, rgb)
+        out = np.where(mask, depth, fill.depth) if keep_measured else fill.depth
+        filled = ~mask
+        if self.max_error is not None and drop:
+            dropped = filled & (fill.error > self.max_error)
+            out, filled = np.where(dropped, 0.0, out), filled & ~dropped
+        return out.astype(np.float32, copy=False), filled, fill.error
+
+    def _drop_hr(self, depth_hr: np.ndarray, filled_hr: np.ndarray, error_lr: np.ndarray | None, scale: int,
+                 grid: str) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """The error map at the output resolution (each output pixel that of its nearest input
+        pixel) and, with ``max_error``, the output pixels of fills above it dropped (0)."""
+        if error_lr is None:
+            return depth_hr, filled_hr, None
+        error = upsample(error_lr, scale, "nearest", grid).astype(np.float32)
+        error = np.where(filled_hr, error, 0.0).astype(np.float32)
+        if self.max_error is not None:
+            dropped = filled_hr & (error > self.max_error)
+            depth_hr, filled_hr = np.where(dropped, 0.0, depth_hr).astype(np.float32), filled_hr & ~dropped
+        return depth_hr, filled_hr, error
 
     def _refine(self, rgb: np.ndarray, depth: np.ndarray, keep: np.ndarray | None) -> np.ndarray:
         if keep is not None and keep.all():  # every pixel kept: the filter's output would be discarded
@@ -321,9 +360,9 @@ class Repairer:
         _check_frame(rgb, depth)
         self._same_size(rgb, depth)
         t = time.perf_counter()
-        out, filled = self._complete(depth, keep_measured, rgb)
+        out, filled, error = self._complete(depth, keep_measured, rgb)
         return RepairResult(out, rgb.copy(), filled, 1, {"complete": 1e3 * (time.perf_counter() - t)},
-                            ~filled if keep_measured else None)
+                            ~filled if keep_measured else None, error)
 
     def refine(self, rgb: np.ndarray, depth: np.ndarray, keep_measured: bool = True) -> RepairResult:
         """Colour-guided joint bilateral refinement; small holes with valid neighbours get filled."""
@@ -359,12 +398,14 @@ class Repairer:
         rgb_lr = downsample(rgb_hr, scale, "nearest", grid=grid)
         measured = depth_lr > 0
         filled_lr = np.zeros_like(measured)
+        error_lr = np.zeros(measured.shape, np.float32) if self.confidence else None
         if not measured.all():
-            depth_lr, filled_lr = self._complete(depth_lr, True, rgb_lr)
+            depth_lr, filled_lr, error_lr = self._complete(depth_lr, True, rgb_lr, drop=False)
         t1 = time.perf_counter()
         depth, rgb_out, kept = self._sr(rgb_lr, depth_lr, scale, rgb_hr, measured if keep_measured else None, grid)
-        return RepairResult(depth, rgb_out, _filled_hr(filled_lr, scale, grid), scale,
-                            {"complete": 1e3 * (t1 - t), "upsample": 1e3 * (time.perf_counter() - t1)}, kept)
+        depth, filled_hr, error = self._drop_hr(depth, _filled_hr(filled_lr, scale, grid), error_lr, scale, grid)
+        return RepairResult(depth, rgb_out, filled_hr, scale,
+                            {"complete": 1e3 * (t1 - t), "upsample": 1e3 * (time.perf_counter() - t1)}, kept, error)
 
     def _sr(self, rgb_lr: np.ndarray, depth_lr: np.ndarray, scale: int, rgb_hr: np.ndarray | None,
             keep: np.ndarray | None, grid: str) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -403,18 +444,21 @@ class Repairer:
         self._same_size(rgb, depth)
         times = {}
         t = time.perf_counter()
-        completed, filled = self._complete(depth, keep_measured, rgb)
+        completed, filled, error = self._complete(depth, keep_measured, rgb, drop=scale == 1)
         times["complete"] = 1e3 * (time.perf_counter() - t)
         t = time.perf_counter()
         refined = self._refine(rgb, completed, ~filled if keep_measured else None)
         refined = np.where(refined > 0, refined, completed)
+        if scale == 1 and self.max_error is not None:  # dropped fills stay missing
+            refined = np.where((depth <= 0) & ~filled, 0.0, refined).astype(np.float32)
         times["refine"] = 1e3 * (time.perf_counter() - t)
         if scale == 1:
-            return RepairResult(refined, rgb.copy(), filled, 1, times, ~filled if keep_measured else None)
+            return RepairResult(refined, rgb.copy(), filled, 1, times, ~filled if keep_measured else None, error)
         t = time.perf_counter()
         depth_hr, rgb_out, kept = self._sr(rgb, refined, scale, rgb_hr, ~filled if keep_measured else None, grid)
         times["upsample"] = 1e3 * (time.perf_counter() - t)
-        return RepairResult(depth_hr, rgb_out, _filled_hr(filled, scale, grid), scale, times, kept)
+        depth_hr, filled_hr, error = self._drop_hr(depth_hr, _filled_hr(filled, scale, grid), error, scale, grid)
+        return RepairResult(depth_hr, rgb_out, filled_hr, scale, times, kept, error)
 
     @staticmethod
     def _same_size(rgb: np.ndarray, depth: np.ndarray) -> None:

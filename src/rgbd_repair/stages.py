@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .baselines import initial_fill, sr_base
+from .baselines import initial_fill, nearest_fill_distance, sr_base
 from .models import GuidedSR, from_rgbd, guided_inputs, to_rgbd
 from .sampling import regrid, upsample
 
@@ -66,11 +66,15 @@ class Fill:
     """A completion network's estimate of a full-resolution frame: ``depth`` (H, W) float32
     metres everywhere, measured pixels included as the network returns them (the Repairer puts
     the measured values back); ``grid`` the pixel step the network ran on (1: every pixel, or a
-    network that samples its grid itself). A per-pixel error estimate (``error``, metres) is to
-    be added here when a network predicts one; until then there is none."""
+    network that samples its grid itself). ``error`` (H, W) float32 metres: the expected
+    absolute error of each pixel's estimate where an :class:`rgbd_repair.models.ErrorHead`
+    ran (None otherwise); ``fallback`` (H, W) bool, where the nearest-valid-pixel fill replaced
+    the network's because its expected error was lower (None: no fallback)."""
 
     depth: np.ndarray
     grid: int = 1
+    error: np.ndarray | None = None
+    fallback: np.ndarray | None = None
 
 
 class Completion:
@@ -95,9 +99,10 @@ class Completion:
 
     def __init__(self, net: nn.Module, runner_for: Callable[[str, Callable[[], nn.Module]], Runner],
                  completion_scale: int = 1, reference: tuple[int, int] | None = COMPLETION_REFERENCE,
-                 flip_average: bool = False) -> None:
+                 flip_average: bool = False, error_runner: Runner | None = None, fallback: bool = False) -> None:
         self.net, self.runner_for = net, runner_for
         self.completion_scale, self.reference, self.flip_average = completion_scale, reference, flip_average
+        self.error_runner, self.fallback = error_runner, fallback
 
     @property
     def step(self) -> int:
@@ -132,7 +137,24 @@ class Completion:
         # the floor is read on the grid the network saw (2 ms less at 640x480 on every 4th pixel)
         pts = seen[seen > 0]
         floor = 0.9 * float(np.percentile(pts if pts.size else depth[depth > 0], 1))
-        return Fill(np.maximum(pred, np.float32(floor)).astype(np.float32, copy=False), s)
+        pred = np.maximum(pred, np.float32(floor)).astype(np.float32, copy=False)
+        if self.error_runner is None:
+            return Fill(pred, s)
+        return self._with_error(depth, rgb, pred, s)
+
+    def _with_error(self, depth: np.ndarray, rgb: np.ndarray, pred: np.ndarray, s: int) -> Fill:
+        """The error head on the fill (measured pixels put back, as it was trained): the expected
+        absolute error of the network's estimate and of the nearest fill; with ``fallback``, each
+        pixel takes the fill of the lower expected error, and its error."""
+        mask = depth > 0
+        fill = np.where(mask, depth, pred)
+        near, dist = nearest_fill_distance(depth)
+        err = self.error_runner(nchw(rgb), nchw(mask), nchw(fill), nchw(near), nchw(dist))[0]
+        if not self.fallback:
+            return Fill(pred, s, np.where(mask, 0.0, err[0]).astype(np.float32))
+        use = (err[1] < err[0]) & ~mask
+        return Fill(np.where(use, near, pred).astype(np.float32), s,
+                    np.where(mask, 0.0, np.minimum(err[0], err[1])).astype(np.float32), use)
 
 
 @dataclass
