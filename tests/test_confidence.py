@@ -166,3 +166,47 @@ def test_no_head_no_confidence(small_frame):
 
     with pytest.raises(RgbdError, match="error head"):
         Repairer(GuidedCompletion(widths=(8, 8, 8, 8, 8), mid_blocks=0), max_error=0.05)
+
+
+def test_cli_writes_the_confidence_and_drops_fills(head_repairer, frame_files, tmp_path):
+    from rgbd_repair.cli import main
+    from rgbd_repair.io import read_depth
+
+    d, _ = head_repairer
+    rgb, depth = frame_files
+    raw = read_depth(depth, "uint16_mm")
+    out, conf, prev = tmp_path / "o.png", tmp_path / "e.png", tmp_path / "p.png"
+    assert main(["repair", "--rgb", str(rgb), "--depth", str(depth), "--out", str(out), "--weights", str(d),
+                 "--save-confidence", str(conf), "--save-preview", str(prev)]) == 0
+    err = read_depth(conf, "uint16_mm", validate=False)
+    assert err.shape == raw.shape and (err[raw > 0] == 0).all() and (err[raw == 0] > 0).mean() > 0.99
+    assert main(["complete", "--rgb", str(rgb), "--depth", str(depth), "--out", str(tmp_path / "n.png"),
+                 "--weights", str(d), "--save-confidence", str(tmp_path / "e.npy")]) == 0
+    assert np.allclose(np.load(tmp_path / "e.npy")[raw == 0], err[raw == 0], atol=6e-4)   # mm rounding
+    bound = float(np.median(err[raw == 0]))
+    cut = tmp_path / "cut.png"
+    assert main(["repair", "--rgb", str(rgb), "--depth", str(depth), "--out", str(cut), "--weights", str(d),
+                 "--max-error", f"{bound:.4f}"]) == 0
+    kept = read_depth(cut, "uint16_mm", validate=False)
+    assert ((kept == 0) & (raw == 0)).any() and np.array_equal(kept[raw > 0], raw[raw > 0])
+    assert main(["repair", "--rgb", str(rgb), "--depth", str(depth), "--out", str(tmp_path / "x.png"),
+                 "--weights", str(d), "--save-confidence", str(tmp_path / "e.jpg")]) == 2
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_yardstick_reads_the_calibration_of_a_confidence(head_repairer, tiny_dataset, tmp_path):
+    from rgbd_repair.evaluation import evaluate_unseen
+
+    d, _ = head_repairer
+    (d / "settings.json").write_text('{"fallback": true}')
+    try:
+        evaluate_unseen(tiny_dataset, tmp_path / "u", [str(d)], None, ("tum_fr1_xyz",), ["protocol"], 2, ["nearest"],
+                        progress=False)
+    finally:
+        (d / "settings.json").unlink()
+    res = json.loads((tmp_path / "u" / "results.json").read_text())
+    cal = res["calibration"][str(d)]
+    assert set(cal) == {"tum_fr1_xyz", "all sources"}
+    c = cal["tum_fr1_xyz"]
+    assert 0 <= c["kept_5cm"] <= c["kept_20cm"] <= 1 and 0 <= c["within_20cm"] <= 1
+    assert "confidence of" in (tmp_path / "u" / "results.md").read_text()

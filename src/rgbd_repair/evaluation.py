@@ -396,7 +396,8 @@ def run_evaluate(args) -> int:
         evaluate_sr(args.data, args.split, sources, args.scale, args.downsample, args.limit,
                     args.out, weights, args.backend, methods, not args.quiet, args.protocol)
     print((Path(args.out) / "results.md").read_text())
-    print(f"wrote {args.out}/results.json, results.md, per_frame.csv, error_histogram.png and panels")
+    extra = "" if args.protocol == "unseen" else ", error_histogram.png and panels"
+    print(f"wrote {args.out}/results.json, results.md, per_frame.csv{extra}")
     return 0
 
 
@@ -419,7 +420,7 @@ def _unseen_methods(weights: list[str], fold_weights: dict[str, str] | None, bac
     fns, seen = {}, {}
     for w in weights:
         rep = Repairer.from_pretrained(w, backend=backend)
-        fns[w] = lambda rgb, d, source, rep=rep: rep.repair(rgb, d).depth
+        fns[w] = lambda rgb, d, source, rep=rep: _with_error(rep.repair(rgb, d))
         seen[w] = sorted(COMPLETION_TRAIN) if w in ("default", "realtime") else []
     if fold_weights:
         unknown = set(fold_weights) - set(COMPLETION_FOLDS)
@@ -433,9 +434,14 @@ def _unseen_methods(weights: list[str], fold_weights: dict[str, str] | None, bac
         ws = get_weight_set(recipe)
         reps = {fold: Repairer(load_module(path), refiner=Refiner(**ws.refiner), backend=backend, **ws.settings)
                 for fold, path in fold_weights.items()}
-        fns[f"{recipe}_folds"] = lambda rgb, d, source: reps[fold_of(source)].repair(rgb, d).depth
+        fns[f"{recipe}_folds"] = lambda rgb, d, source: _with_error(reps[fold_of(source)].repair(rgb, d))
         seen[f"{recipe}_folds"] = []
     return fns, seen
+
+
+def _with_error(res) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """A repair's depth, and its expected error of each fill where the weights give one."""
+    return res.depth if res.error is None else (res.depth, res.error)
 
 
 def evaluate_unseen(data, out: str | Path = "eval_unseen", weights: list[str] | tuple[str, ...] = ("default",),
@@ -476,6 +482,7 @@ def evaluate_unseen(data, out: str | Path = "eval_unseen", weights: list[str] | 
     fns.update(ours)
     donors = _hole_donors(data, "test", seed)
     rows: list[dict] = []
+    predicted: dict[tuple[str, str], list[tuple[np.ndarray, np.ndarray]]] = {}  # (method, source) -> (error, |err|)
     for i, f in enumerate(tqdm(frames, desc="unseen yardstick", unit="frame", disable=not progress)):
         rgb, gt = f.load()
         h, w = min(rgb.shape[0], gt.shape[0]), min(rgb.shape[1], gt.shape[1])
@@ -493,6 +500,9 @@ def evaluate_unseen(data, out: str | Path = "eval_unseen", weights: list[str] | 
             raw = np.where(hidden, 0, gt).astype(np.float32)
             for m, fn in fns.items():
                 pred = fn(rgb, raw, f.source)
+                if isinstance(pred, tuple):  # a confidence: its calibration on the hidden pixels
+                    pred, err = pred
+                    predicted.setdefault((m, f.source), []).append((err[hidden], np.abs(pred[hidden] - gt[hidden])))
                 row = {"source": f.source, "frame": f.frame, "variant": variant, "method": m,
                        "hidden_fraction": float(hidden.mean())}
                 for r, mask in regions.items():
@@ -501,8 +511,26 @@ def evaluate_unseen(data, out: str | Path = "eval_unseen", weights: list[str] | 
                     row[f"{r}_rmse"] = float(np.sqrt(np.mean((pred[mask] - gt[mask]) ** 2))) if n else float("nan")
                 rows.append(row)
     table = _unseen_table(rows, list(fns))
-    _unseen_write(out, table, rows, list(fns), seen, variants, len(frames), seed)
+    calibration = _calibration_table(predicted)
+    _unseen_write(out, table, rows, list(fns), seen, variants, len(frames), seed, calibration)
     return table
+
+
+def _calibration_table(predicted: dict) -> dict:
+    """method -> source (and "all sources") -> :func:`rgbd_repair.training.error_calibration`
+    of the predicted against the true absolute error of every hidden pixel."""
+    from .training import error_calibration
+
+    cal: dict = {}
+    for (m, src), pairs in predicted.items():
+        p, e = np.concatenate([a for a, _ in pairs]), np.concatenate([b for _, b in pairs])
+        cal.setdefault(m, {})[src] = error_calibration(p, e)
+        allp = cal.setdefault("_pool", {}).setdefault(m, [[], []])
+        allp[0].append(p)
+        allp[1].append(e)
+    for m, (ps, es) in cal.pop("_pool", {}).items():
+        cal[m]["all sources"] = error_calibration(np.concatenate(ps), np.concatenate(es))
+    return cal
 
 
 def _unseen_table(rows: list[dict], methods: list[str]) -> dict:
@@ -529,11 +557,14 @@ def _unseen_table(rows: list[dict], methods: list[str]) -> dict:
 
 
 def _unseen_write(out: Path, table: dict, rows: list[dict], methods: list[str], seen: dict, variants, n_frames: int,
-                  seed: int) -> None:
+                  seed: int, calibration: dict | None = None) -> None:
     from .metrics import BORDER_BAND_PX, DEPTH_EDGE_PX
+    from .training import ERROR_BOUNDS_M
 
+    calibration = calibration or {}
     write_bytes_atomic(out / "results.json", json.dumps({"task": "completion, unseen yardstick", "seen": seen,
-                                                          "results": table}, indent=1, default=float).encode())
+                                                          "results": table, "calibration": calibration},
+                                                         indent=1, default=float).encode())
     import io as _io
 
     buf = _io.StringIO()
@@ -569,4 +600,13 @@ def _unseen_write(out: Path, table: dict, rows: list[dict], methods: list[str], 
                 c = table.get(s, {}).get(var, {}).get(m, {}).get("hidden")
                 cells.append("-" if c is None else f"{c['ratio_to_telea']:.3f}")
             lines.append(f"| {s} | {var} | " + " | ".join(cells) + " |")
+    for m, by_src in calibration.items():
+        cms = [f"{100 * b:g}cm" for b in ERROR_BOUNDS_M]
+        lines += ["", f"### confidence of {m}: at each bound, the fills kept (expected error at most the bound) "
+                  "and, of those, the fraction whose true error is within it", "",
+                  "| source | " + " | ".join(f"kept {c} | within {c}" for c in cms) + " |",
+                  "|---|" + "---|" * (2 * len(cms))]
+        for src in [x for x in by_src if x != "all sources"] + ["all sources"]:
+            c = by_src[src]
+            lines.append(f"| {src} | " + " | ".join(f"{c[f'kept_{k}']:.3f} | {c[f'within_{k}']:.3f}" for k in cms) + " |")
     write_bytes_atomic(out / "results.md", ("\n".join(lines) + "\n").encode())

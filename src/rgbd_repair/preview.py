@@ -63,9 +63,22 @@ def tint(img: np.ndarray, mask: np.ndarray, amount: float = 0.45) -> np.ndarray:
 
 
 def depth_panel(rgb: np.ndarray | None, raw: np.ndarray, repaired: np.ndarray, filled: np.ndarray | None = None,
-                raw_title: str = "raw depth", out_title: str = "repaired") -> np.ndarray:
-    """RGB | raw depth | repaired depth (filled pixels tinted) | colour bar, at the output's height.
-    A smaller ``raw`` (super-resolution input) is shown enlarged by pixel repetition."""
+                raw_title: str = "raw depth", out_title: str = "repaired", error: np.ndarray | None = None) -> np.ndarray:
+    """RGB | raw depth | repaired depth (filled pixels tinted) | colour bar, at the output's height,
+    and with ``error`` (the expected absolute error of each fill, metres) a second row: the
+    error map on a 0..20 cm scale with its colour bar. A smaller ``raw`` (super-resolution
+    input) is shown enlarged by pixel repetition."""
+    top = _depth_row(rgb, raw, repaired, filled, raw_title, out_title)
+    if error is None:
+        return top
+    shown = np.where(error > 0, np.minimum(error, 0.2), np.nan)  # measured pixels carry no error: black
+    row = error_panel([("expected error of each fill", shown)], 0.2)
+    width = max(top.shape[1], row.shape[1])
+    rows = [np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0)), constant_values=255) for r in (top, row)]
+    return np.concatenate(rows, 0)
+
+
+def _depth_row(rgb, raw, repaired, filled, raw_title: str, out_title: str) -> np.ndarray:
     vmin, vmax = depth_range(raw, repaired)
     h = repaired.shape[0]
     tiles = []

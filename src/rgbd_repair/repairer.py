@@ -231,8 +231,10 @@ class Repairer:
     def from_pretrained(cls, name_or_path: str | Path = "default", backend: str = "torch", device: str = "cpu",
                         **kwargs) -> "Repairer":
         """Load a shipped weight set by name, a single ``.safetensors`` file, or a folder of them
-        (``completion.safetensors``, ``sr_x4.safetensors`` ...; a GuidedSR file trained on the
-        corner grid only, ``sr_grid`` ``corner`` in its config, serves that grid). Nothing is downloaded.
+        (``completion.safetensors``, ``sr_x4.safetensors``, ``error_head.safetensors`` ...; a GuidedSR
+        file trained on the corner grid only, ``sr_grid`` ``corner`` in its config, serves that grid;
+        a ``settings.json`` beside them holds Repairer arguments, e.g. ``{"fallback": true}``).
+        Nothing is downloaded.
         ``kwargs`` (``outliers``, ``progress``) go to the constructor."""
         from .weights import get_weight_set, load_module, read_metadata
 
@@ -256,6 +258,10 @@ class Repairer:
                 else:
                     mods[sr_key(meta["arch_args"].get("scale", 4))] = m
             label = str(p)
+            if p.is_dir() and (p / "settings.json").is_file():  # the folder's Repairer settings (fallback, ...)
+                import json
+
+                settings = json.loads((p / "settings.json").read_text())
         else:
             ws = get_weight_set(str(name_or_path))
             for key, wf in ws.files.items():
