@@ -225,11 +225,19 @@ def cmd_frames(args) -> int:
         return run_repair_command(args)
     if args.command in ("upsample",) and not args.scale:
         raise RgbdError("upsample needs --scale (2, 4 or 8)")
+    if args.engine != "ray" and (args.address or args.num_gpus_per_worker):
+        raise RgbdError("--address and --num-gpus-per-worker are options of the Ray engine; add --engine ray")
     folder = args.rgb_dir or args.depth_dir or args.associations
     if folder:
         if not args.out_dir:
             raise RgbdError("folder mode needs --out-dir")
+        if args.engine == "ray":
+            from .batch import run_folder_ray
+
+            return run_folder_ray(args)
         return _run_folder(args)
+    if args.engine == "ray":
+        raise RgbdError("--engine ray runs folder mode; give --rgb-dir/--depth-dir/--out-dir or --associations")
     for name in ("rgb", "depth", "out"):
         if not getattr(args, name):
             raise RgbdError(f"give --{name} (or --rgb-dir/--depth-dir/--out-dir for a folder)")
@@ -261,13 +269,18 @@ def _folder_repairer(args):
     return _repairer(args)
 
 
+def folder_outputs(args, stem: str) -> tuple[Path, Path | None, Path | None]:
+    """Folder mode's files for frame ``stem``: the depth, the filled mask and the preview (None when off)."""
+    out_dir = Path(args.out_dir)
+    return (out_dir / f"{stem}{_out_suffix(args)}",
+            out_dir / f"{stem}_filled.png" if args.save_mask else None,
+            out_dir / f"{stem}_preview.png" if args.save_preview else None)
+
+
 def _folder_job(stem: str, rgb_path: Path, depth_path: Path) -> tuple[str, str | None]:
     """One frame of folder mode; returns (stem, None) or (stem, the one-line reason it failed)."""
     args, rep = _WORKER["args"], _WORKER["rep"]
-    out_dir = Path(args.out_dir)
-    out = out_dir / f"{stem}{_out_suffix(args)}"
-    mask_out = out_dir / f"{stem}_filled.png" if args.save_mask else None
-    prev_out = out_dir / f"{stem}_preview.png" if args.save_preview else None
+    out, mask_out, prev_out = folder_outputs(args, stem)
     try:
         _process_frame(args, rep, rgb_path, depth_path, out, mask_out, prev_out)
     except RgbdError as e:
@@ -576,6 +589,14 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--quiet", action="store_true", help="no progress bar")
         sp.add_argument("--workers", type=int, default=1,
                         help="folder mode: frames processed in this many processes at once (default 1)")
+        sp.add_argument("--engine", default="local", choices=["local", "ray"],
+                        help="folder mode: local (default; --workers processes here) or ray (a pool of Ray actors, "
+                             "--workers of them, default one per CPU; a manifest in --out-dir, reruns skip "
+                             "verified frames; needs pip install rgbd-repair[ray])")
+        sp.add_argument("--address", help="--engine ray: a running Ray cluster to join (ray start --head prints it; "
+                                          "default: a local Ray with this machine's cores)")
+        sp.add_argument("--num-gpus-per-worker", type=float, default=0.0,
+                        help="--engine ray: GPUs per actor (e.g. 1 or 0.5; default 0: CPU)")
         model_opts(sp)  # refine: the weight set's refiner settings (realtime: 5x5 window)
         sp.set_defaults(func=cmd_frames)
 

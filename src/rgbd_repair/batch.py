@@ -1,0 +1,526 @@
+"""Dataset-scale repair on Ray: folder mode, run by a pool of Ray actors on one machine or a cluster.
+
+    rgbd-repair repair --rgb-dir rgb/ --depth-dir depth/ --out-dir repaired/ --engine ray
+    rgbd-repair repair --associations assoc.txt --camera tum --out-dir repaired/ --engine ray --address HEAD:6379
+
+Python::
+
+    from rgbd_repair.batch import repair_dataset
+    summary = repair_dataset("repaired/", rgb_dir="rgb/", depth_dir="depth/", weights="realtime")
+
+The frame list is folder mode's (paired folders or a TUM association file), read by Ray Data
+(``from_items``); ``map_batches`` with a callable class runs a fixed pool of actors, each of which
+loads the weights once and repairs frames with folder mode's own code (reading, the network,
+writing: every file atomically, a temporary file then a rename). The driver appends one JSON line
+per finished frame to ``rgbd-repair-manifest.jsonl`` in the output folder and fsyncs it after every
+batch, so a crash of the driver leaves a valid manifest of what finished (a torn last line is
+ignored on reading).
+
+A record names the run's settings (a hash of command, weights, formats, scale ...), the inputs'
+size and modification time, and each output's path (relative to the output folder), size and
+sha256. A rerun of the same command skips a frame when its last record has the same settings and
+inputs and every output on disk still has that size and hash (the actor checks, so verification is
+spread over the cluster like the work); every other frame is repaired again. A frame that cannot
+be repaired (a corrupt file, a size mismatch) gets a ``failed`` record with the reason and the run
+goes on; exit status 1 as in folder mode. An actor that dies (killed, out of memory, a node lost)
+is restarted by Ray and its batch retried (``retries`` times); a batch that still fails is reported
+frame by frame as failed, the rest of the run goes on, and a rerun repairs exactly what is missing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import gc
+import hashlib
+import json
+import logging
+import math
+import os
+import socket
+import sys
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import RgbdError
+
+MANIFEST_NAME = "rgbd-repair-manifest.jsonl"
+DEFAULT_BATCH_SIZE = 4
+DEFAULT_RETRIES = 3
+_INSTALL = "pip install rgbd-repair[ray]"
+
+__all__ = ["MANIFEST_NAME", "BatchSummary", "repair_dataset", "read_manifest", "verify_record", "run_folder_ray"]
+
+
+@dataclass
+class BatchSummary:
+    """What a run did. ``failed``: (frame, reason) of frames without a complete output."""
+
+    total: int
+    written: int
+    skipped: int
+    failed: list[tuple[str, str]] = field(default_factory=list)
+    seconds: float = 0.0
+    manifest: Path | None = None
+    unpaired: list[str] = field(default_factory=list)
+    workers: int = 0
+    run_id: str = ""
+
+    @property
+    def exit_status(self) -> int:
+        return 1 if self.failed else 0
+
+    @property
+    def frames_per_second(self) -> float:
+        return self.written / max(self.seconds, 1e-9)
+
+
+# ----------------------------------------------------------------------------- manifest
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _file_entry(out_dir: Path, path: Path) -> dict:
+    return {"path": os.path.relpath(path, out_dir), "size": path.stat().st_size, "sha256": _sha256(path)}
+
+
+def _input_stat(path: Path) -> list[int] | None:
+    try:
+        st = path.stat()
+    except OSError:
+        return None
+    return [st.st_size, st.st_mtime_ns]
+
+
+def verify_record(out_dir: str | os.PathLike, record: dict) -> bool:
+    """True when every output a manifest record lists is on disk with its size and sha256."""
+    out_dir = Path(out_dir)
+    outputs = record.get("outputs")
+    if record.get("status") != "ok" or not outputs:
+        return False
+    for o in outputs:
+        p = out_dir / o["path"]
+        try:
+            if p.stat().st_size != o["size"] or _sha256(p) != o["sha256"]:
+                return False
+        except OSError:
+            return False
+    return True
+
+
+def read_manifest(out_dir: str | os.PathLike) -> dict[str, dict]:
+    """The last record of each frame in the output folder's manifest ({} when there is none).
+    Lines that are not complete JSON (the tail of a run that crashed mid-write) are ignored."""
+    path = Path(out_dir) / MANIFEST_NAME
+    records: dict[str, dict] = {}
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except FileNotFoundError:
+        return records
+    except OSError as e:
+        raise RgbdError(f"{path}: cannot be read ({e.strerror}); check its permissions") from None
+    for line in text.splitlines():
+        try:
+            rec = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(rec, dict) and isinstance(rec.get("frame"), str):
+            records[rec["frame"]] = rec
+    return records
+
+
+class _Manifest:
+    """Append-only JSON lines, one ``os.write`` and an fsync per batch; a lock keeps a second run out."""
+
+    def __init__(self, path: Path) -> None:
+        import fcntl
+
+        self.path = path
+        try:
+            self.fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o666)
+        except OSError as e:
+            raise RgbdError(f"{path}: cannot write the manifest ({e.strerror}); choose a writable --out-dir") from None
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(self.fd)
+            raise RgbdError(f"{path}: another run is writing into this output folder; wait for it to finish "
+                            "or choose another --out-dir") from None
+        size = os.fstat(self.fd).st_size
+        self._newline = False
+        if size:  # a torn last line from a crash: start on a line of our own
+            with open(path, "rb") as fh:
+                fh.seek(size - 1)
+                self._newline = fh.read(1) != b"\n"
+
+    def append(self, records: list[dict]) -> None:
+        if not records:
+            return
+        data = "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in records).encode()
+        if self._newline:
+            data, self._newline = b"\n" + data, False
+        os.write(self.fd, data)
+        os.fsync(self.fd)
+
+    def close(self) -> None:
+        os.close(self.fd)
+
+
+# ----------------------------------------------------------------------------- the actor
+
+
+def _settings(args) -> dict:
+    """What decides an output's bytes: a frame repaired with other settings is repaired again."""
+    from . import __version__, cli
+
+    return {"command": args.command, "weights": str(args.weights), "backend": args.backend,
+            "depth_format": cli._depth_format(args), "out_format": args.out_format, "scale": args.scale,
+            "lr_grid": args.lr_grid, "keep_measured": args.keep_measured,
+            "drop_outliers": bool(getattr(args, "drop_outliers", False)), "save_mask": bool(args.save_mask),
+            "save_preview": bool(args.save_preview), "version": __version__}
+
+
+def _settings_id(settings: dict) -> str:
+    return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:16]
+
+
+class FrameRepairer:
+    """One Ray actor: loads the weights once, then repairs batches of frames with folder mode's code.
+    A batch is columns ``frame``, ``rgb``, ``depth``, ``previous`` (the frame's last manifest record
+    as JSON when it may be skipped, else ""); it returns one JSON record per frame."""
+
+    def __init__(self, args: dict, threads: int, device: str = "cpu") -> None:
+        import torch
+
+        from . import cli
+
+        torch.set_num_threads(max(1, threads))
+        self.args = argparse.Namespace(**args)
+        self.settings = _settings_id(_settings(self.args))
+        self.out_dir = Path(self.args.out_dir)
+        if device == "cpu":
+            rep = cli._folder_repairer(self.args)
+        else:
+            from .repairer import Repairer
+
+            rep = Repairer.from_pretrained(self.args.weights, backend=self.args.backend, device=device,
+                                           outliers="drop" if getattr(self.args, "drop_outliers", False) else "keep")
+        cli._WORKER.update(args=self.args, rep=rep)  # this process's folder-mode worker
+        self.worker = f"{socket.gethostname()}:{os.getpid()}"
+
+    def _one(self, frame: str, rgb: Path, depth: Path, previous: str) -> dict:
+        from . import cli
+
+        t0 = time.perf_counter()
+        inputs = [_input_stat(rgb), _input_stat(depth)]
+        if previous:
+            rec = json.loads(previous)
+            if rec.get("settings") == self.settings and rec.get("inputs") == inputs and verify_record(self.out_dir, rec):
+                return {"frame": frame, "status": "verified"}
+        _, err = cli._folder_job(frame, rgb, depth)
+        base = {"frame": frame, "rgb": str(rgb), "depth": str(depth), "worker": self.worker}
+        if err is not None:
+            return {**base, "status": "failed", "error": err}
+        outputs = [_file_entry(self.out_dir, p) for p in cli.folder_outputs(self.args, frame) if p is not None]
+        return {**base, "status": "ok", "settings": self.settings, "inputs": inputs, "outputs": outputs,
+                "ms": round(1e3 * (time.perf_counter() - t0), 1)}
+
+    def __call__(self, batch: dict) -> dict:
+        import numpy as np
+
+        recs = [json.dumps(self._one(str(f), Path(str(r)), Path(str(d)), str(p)))
+                for f, r, d, p in zip(batch["frame"], batch["rgb"], batch["depth"], batch["previous"])]
+        return {"record": np.array(recs, dtype=object)}
+
+
+# ----------------------------------------------------------------------------- the driver
+
+
+def _import_ray():
+    try:
+        import ray
+        import ray.data  # noqa: F401
+    except ImportError:
+        raise RgbdError(f"--engine ray needs Ray (ray[data]), which is not installed; install it with: {_INSTALL}") from None
+    return ray
+
+
+@contextlib.contextmanager
+def _quiet_stderr(enabled: bool):
+    """Ray's C++ core writes notices straight to file descriptor 2 (e.g. one per actor pool about
+    constructor arguments in the object store); while Ray runs, fd 2 goes to /dev/null and our own
+    progress and messages go to the saved stderr that this yields. ``--debug`` keeps Ray's lines."""
+    if not enabled:
+        yield sys.stderr
+        return
+    sys.stderr.flush()
+    saved = os.dup(2)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 2)
+    os.close(devnull)
+    stream = os.fdopen(os.dup(saved), "w", buffering=1, encoding=sys.stderr.encoding or "utf-8", errors="replace")
+    try:
+        yield stream
+    finally:
+        stream.flush()
+        stream.close()
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+@contextlib.contextmanager
+def _ray_session(ray, address: str | None):
+    """Join ``address``, or reuse an initialised Ray, or start a quiet local one with this machine's cores."""
+    if ray.is_initialized():
+        yield False
+        return
+    opts = dict(log_to_driver=False, logging_level=logging.ERROR, configure_logging=True)
+    try:
+        if address:
+            ray.init(address=address, **opts)
+        else:
+            os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+            ray.init(num_cpus=os.cpu_count() or 1, include_dashboard=False, **opts)
+    except (ConnectionError, RuntimeError, ValueError) as e:
+        where = f"the Ray cluster at {address}" if address else "a local Ray"
+        fix = ("check the address ('ray start --head' prints it) and that this machine can reach it"
+               if address else "see 'ray status', or start a cluster with 'ray start --head' and pass --address")
+        raise RgbdError(f"cannot start or join {where} ({str(e).splitlines()[0] if str(e) else type(e).__name__}); {fix}") from None
+    try:
+        yield True
+    finally:
+        ray.shutdown()
+
+
+def _pool(ray, workers: int | None, gpus: float) -> tuple[int, float, int]:
+    """(actors, CPUs per actor, torch threads per actor) for the cluster Ray reports."""
+    res = ray.cluster_resources()
+    cpus = max(1, int(res.get("CPU", 1)))
+    if gpus > 0:
+        have = res.get("GPU", 0)
+        if have <= 0:
+            raise RgbdError("--num-gpus-per-worker: the Ray cluster has no GPU; leave the option out to run on CPUs")
+        if gpus > have:
+            raise RgbdError(f"--num-gpus-per-worker {gpus:g}: the cluster has {have:g} GPUs; give at most {have:g}")
+        n = workers or max(1, int(have // gpus))
+        return n, 1, 1
+    n = workers or cpus
+    per = max(1, cpus // n)
+    return n, per, per
+
+
+def _remove_stale_temporaries(args, out_dir: Path, stems: list[str]) -> None:
+    """Temporary files a killed worker left behind (``.NAME.XXXXXXXX.tmp`` of io.write_bytes_atomic),
+    for this run's output names only; the manifest lock keeps every other run of ours out meanwhile."""
+    from . import cli
+
+    names = {p.name for s in stems for p in cli.folder_outputs(args, s) if p is not None}
+    for entry in os.scandir(out_dir):
+        n = entry.name
+        if n.startswith(".") and n.endswith(".tmp") and n[1:-4].rsplit(".", 1)[0] in names:
+            with contextlib.suppress(OSError):
+                os.unlink(entry.path)
+
+
+def _namespace(args) -> dict:
+    d = {k: v for k, v in vars(args).items() if k != "func"}
+    d["quiet"] = True  # no progress output inside the actors
+    return d
+
+
+def run_dataset(args, *, address: str | None = None, num_gpus_per_worker: float = 0.0,
+                batch_size: int = DEFAULT_BATCH_SIZE, retries: int = DEFAULT_RETRIES,
+                progress: bool = False) -> BatchSummary:
+    """Folder mode's frames (``args`` as the command line parses them) repaired by Ray actors."""
+    from . import cli
+
+    if batch_size < 1:
+        raise RgbdError(f"batch size {batch_size}: give at least 1")
+    if args.workers is not None and args.workers < 1:
+        raise RgbdError(f"--workers {args.workers}: give at least 1")
+    if num_gpus_per_worker < 0:
+        raise RgbdError(f"--num-gpus-per-worker {num_gpus_per_worker:g}: give 0 (CPU) or more")
+    ray = _import_ray()
+    args.unpaired = []
+    pairs = cli._pairs_from_dirs(args)
+    out_dir = Path(args.out_dir).absolute()
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RgbdError(f"{out_dir}: cannot create the output folder ({e.strerror}); choose another --out-dir") from None
+    if not os.access(out_dir, os.W_OK):
+        raise RgbdError(f"{out_dir}: the output folder is not writable; choose another --out-dir")
+    args.out_dir = str(out_dir)
+    if Path(str(args.weights)).exists():
+        args.weights = str(Path(args.weights).absolute())
+    else:  # an unknown name fails here, once, not in every actor
+        from .weights import get_weight_set
+
+        get_weight_set(str(args.weights))
+    seen: set[str] = set()
+    frames = []
+    for stem, rgb, depth in pairs:  # a frame named twice (an association file) is written once
+        if stem not in seen:
+            seen.add(stem)
+            frames.append((stem, Path(rgb).absolute(), Path(depth).absolute()))
+    settings = _settings(args)
+    sid = _settings_id(settings)
+    manifest = _Manifest(out_dir / MANIFEST_NAME)
+    try:
+        _remove_stale_temporaries(args, out_dir, [f[0] for f in frames])
+        previous = read_manifest(out_dir)
+        rows = []
+        for stem, rgb, depth in frames:
+            rec = previous.get(stem)
+            ok = rec is not None and rec.get("status") == "ok" and rec.get("settings") == sid
+            rows.append({"frame": stem, "rgb": str(rgb), "depth": str(depth), "previous": json.dumps(rec) if ok else ""})
+        run_id = f"{time.strftime('%Y%m%dT%H%M%S')}-{os.getpid()}"
+        manifest.append([{"run": run_id, "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "engine": "ray",
+                          "settings": sid, "settings_detail": settings, "frames": len(rows)}])
+        summary = BatchSummary(total=len(rows), written=0, skipped=0, manifest=manifest.path,
+                               unpaired=list(getattr(args, "unpaired", [])), run_id=run_id)
+        t0 = time.time()
+        if rows:
+            with _quiet_stderr(not getattr(args, "debug", False)) as err, _ray_session(ray, address):
+                _execute(ray, args, rows, manifest, summary, run_id, num_gpus_per_worker, batch_size, retries,
+                         progress, err)
+        summary.seconds = time.time() - t0
+        summary.failed.sort()
+        _remove_stale_temporaries(args, out_dir, [f[0] for f in frames])  # of actors killed during this run
+        manifest.append([{"run": run_id, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "written": summary.written,
+                          "skipped": summary.skipped, "failed": len(summary.failed),
+                          "seconds": round(summary.seconds, 2)}])
+    finally:
+        manifest.close()
+    return summary
+
+
+def _map(ds, args, threads, gpus, batch_size, workers, cpus, retries):
+    return ds.map_batches(
+        FrameRepairer,
+        fn_constructor_kwargs={"args": _namespace(args), "threads": threads, "device": "cuda" if gpus > 0 else "cpu"},
+        batch_size=batch_size, batch_format="numpy", concurrency=workers, num_cpus=cpus,
+        num_gpus=gpus if gpus > 0 else None,
+        max_restarts=-1, max_task_retries=retries,  # a killed actor is restarted, its batch retried
+    )
+
+
+def _execute(ray, args, rows, manifest, summary, run_id, gpus, batch_size, retries, progress, err) -> None:
+    import ray.data
+    from tqdm import tqdm
+
+    workers, cpus, threads = _pool(ray, args.workers, gpus)
+    workers = min(workers, max(1, math.ceil(len(rows) / batch_size)))
+    summary.workers = workers
+    ctx = ray.data.DataContext.get_current()
+    ctx.enable_progress_bars = False
+    ctx.max_errored_blocks = -1  # a batch whose retries are spent is reported below, not fatal
+    for name in ("ray", "ray.data"):
+        logging.getLogger(name).setLevel(logging.ERROR)
+    ds = ray.data.from_items(rows, override_num_blocks=max(1, math.ceil(len(rows) / batch_size)))
+    with warnings.catch_warnings():  # Ray 2.61 names max_restarts and max_task_retries deprecated remote args
+        warnings.simplefilter("ignore")
+        ds = _map(ds, args, threads, gpus, batch_size, workers, cpus, retries)
+    pending = {r["frame"]: r for r in rows}
+    bar = tqdm(total=len(rows), unit="frame", desc=f"{args.command} (ray, {workers} workers)", disable=not progress,
+               file=err)
+    try:
+        for batch in ds.iter_batches(batch_size=None, batch_format="numpy", prefetch_batches=0):
+            new = []
+            for line in batch["record"]:
+                rec = json.loads(str(line))
+                if pending.pop(rec["frame"], None) is None:
+                    continue  # a retried batch answered twice: the first answer counts
+                if rec["status"] == "verified":
+                    summary.skipped += 1
+                    continue
+                rec["run"] = run_id
+                new.append(rec)
+                if rec["status"] == "ok":
+                    summary.written += 1
+                else:
+                    summary.failed.append((rec["frame"], rec["error"]))
+                    bar.write(f"skipped {rec['frame']}: {rec['error']}", file=err)
+            manifest.append(new)
+            bar.update(len(batch["record"]))
+    except Exception as e:  # the run itself broke (the cluster went away): what finished is in the manifest
+        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        reason = f"the Ray run stopped ({type(e).__name__}: {first}); rerun the same command to repair it"
+    else:
+        reason = ("its Ray worker died on every retry (killed, out of memory or a crash in native code); "
+                  "rerun the same command to repair it")
+    finally:
+        bar.close()
+        # the pool's actors end when nothing references them; a restarted actor sits in a reference
+        # cycle (the failed attempt's traceback) and would keep its CPUs until the next collection
+        del ds
+        gc.collect()
+    lost = [{"frame": f, "rgb": r["rgb"], "depth": r["depth"], "status": "failed", "error": reason, "run": run_id}
+            for f, r in pending.items()]
+    manifest.append(lost)
+    summary.failed += [(r["frame"], reason) for r in lost]
+
+
+def run_folder_ray(args) -> int:
+    """``rgbd-repair repair|complete|refine|upsample ... --engine ray``: folder mode's summary and exit status."""
+    if getattr(args, "workers", None) == 1:
+        args.workers = None  # folder mode's default: one actor per CPU of the cluster
+    s = run_dataset(args, address=getattr(args, "address", None),
+                    num_gpus_per_worker=getattr(args, "num_gpus_per_worker", 0.0) or 0.0,
+                    progress=not args.quiet)
+    extra = f"; {s.skipped} already complete (verified), skipped" if s.skipped else ""
+    print(f"{s.written} of {s.total} frames written to {args.out_dir} "
+          f"({s.frames_per_second:.2f} frames/s, {s.workers} Ray workers{extra}); manifest {s.manifest}")
+    if s.unpaired:
+        print(f"{len(s.unpaired)} files without a partner were not processed:", file=sys.stderr)
+        for line in s.unpaired:
+            print(f"  {line}", file=sys.stderr)
+    if s.failed:
+        print(f"{len(s.failed)} failed:", file=sys.stderr)
+        for stem, msg in s.failed:
+            print(f"  {stem}: {msg}", file=sys.stderr)
+    return s.exit_status
+
+
+def repair_dataset(out_dir: str | os.PathLike, rgb_dir: str | os.PathLike | None = None,
+                   depth_dir: str | os.PathLike | None = None, associations: str | os.PathLike | None = None, *,
+                   command: str = "repair", weights: str | os.PathLike = "default", backend: str = "torch",
+                   camera: str | None = None, depth_format: str | None = None, out_format: str | None = None,
+                   scale: int = 1, lr_grid: str = "center", drop_outliers: bool = False, keep_measured: bool = True,
+                   save_mask: bool = False, save_preview: bool = False, workers: int | None = None,
+                   num_gpus_per_worker: float = 0.0, address: str | None = None,
+                   batch_size: int = DEFAULT_BATCH_SIZE, retries: int = DEFAULT_RETRIES,
+                   progress: bool = False) -> BatchSummary:
+    """Repair a folder of frames (or a TUM association file) on Ray; the Python form of
+    ``rgbd-repair COMMAND --rgb-dir ... --depth-dir ... --out-dir ... --engine ray``.
+
+    ``workers``: actors (default: one per CPU of the cluster, or one per ``num_gpus_per_worker``
+    GPUs); ``address``: a running cluster (default: the Ray this process already runs, else a local
+    one with this machine's cores); ``retries``: how often a batch whose actor died is retried.
+    Returns a :class:`BatchSummary`; ``summary.exit_status`` is the command line's."""
+    if command not in ("repair", "complete", "refine", "upsample"):
+        raise RgbdError(f"command {command!r}: use repair, complete, refine or upsample")
+    if command == "upsample" and scale in (None, 1):
+        raise RgbdError("upsample needs scale 2, 4 or 8")
+    if scale not in (1, 2, 4, 8):
+        raise RgbdError(f"scale {scale}: use 1, 2, 4 or 8")
+    if lr_grid not in ("center", "corner"):
+        raise RgbdError(f"lr_grid {lr_grid!r}: use center or corner")
+    if not (rgb_dir and depth_dir) and not associations:
+        raise RgbdError("give rgb_dir and depth_dir, or associations")
+    args = argparse.Namespace(
+        command=command, rgb_dir=str(rgb_dir) if rgb_dir else None, depth_dir=str(depth_dir) if depth_dir else None,
+        associations=str(associations) if associations else None, out_dir=str(out_dir), weights=str(weights),
+        backend=backend, camera=camera, depth_format=depth_format, out_format=out_format, scale=scale,
+        lr_grid=lr_grid, drop_outliers=drop_outliers, keep_measured=keep_measured, save_mask=save_mask,
+        save_preview=save_preview, workers=workers, quiet=True, debug=False)
+    return run_dataset(args, address=address, num_gpus_per_worker=num_gpus_per_worker, batch_size=batch_size,
+                       retries=retries, progress=progress)
