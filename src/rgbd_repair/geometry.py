@@ -24,7 +24,8 @@ from .cameras import CAMERAS
 from .errors import RgbdError
 from .io import write_bytes_atomic
 
-__all__ = ["Intrinsics", "INTRINSICS_PRESETS", "load_intrinsics", "to_point_cloud", "write_ply", "poisson_mesh"]
+__all__ = ["Intrinsics", "INTRINSICS_PRESETS", "load_intrinsics", "to_point_cloud", "reproject_depth", "write_ply",
+           "poisson_mesh"]
 
 
 @dataclass(frozen=True)
@@ -103,6 +104,64 @@ def to_point_cloud(depth: np.ndarray, rgb: np.ndarray | None, K, as_open3d: bool
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts.astype(np.float64)))
     pc.colors = o3d.utility.Vector3dVector(cols.astype(np.float64) / 255.0)
     return pc
+
+
+def _K_matrix(K, what: str) -> np.ndarray:
+    if isinstance(K, Intrinsics):
+        return K.K
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3):
+        raise RgbdError(f"{what} must be a 3x3 intrinsic matrix or Intrinsics, got shape {K.shape}")
+    return K
+
+
+def _pose_matrix(T, what: str) -> np.ndarray:
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise RgbdError(f"{what} must be a finite 4x4 camera-to-world matrix, got shape {T.shape}")
+    return T
+
+
+def reproject_depth(depth_src: np.ndarray, K_src, T_src_to_world: np.ndarray, K_dst, T_dst_to_world: np.ndarray,
+                    shape_dst: tuple[int, int]) -> np.ndarray:
+    """Forward-warp a depth map (metres, 0 = missing) from one camera into another.
+
+    Every valid source pixel is back-projected (the module's pinhole model), moved by
+    ``inv(T_dst_to_world) @ T_src_to_world`` (poses are 4x4 camera-to-world matrices, metres)
+    and projected into the destination camera (``K_dst``: a 3x3 matrix or :class:`Intrinsics`)
+    at the nearest pixel of a ``shape_dst`` (h, w) image. Where several points land on one
+    pixel the nearest surface wins (a z-buffer). The result is float32 depth along the
+    destination camera's optical axis, 0 where no point landed (outside the source's view,
+    occluded in it, or a crack between splatted points where the destination sees the surface
+    larger than the source did)."""
+    depth_src = np.asarray(depth_src)
+    if depth_src.ndim != 2:
+        raise RgbdError(f"depth_src must be a 2-D depth map (H x W metres), got shape {depth_src.shape}")
+    h, w = (int(x) for x in shape_dst[:2])
+    if h <= 0 or w <= 0:
+        raise RgbdError(f"shape_dst must be a positive (height, width), got {tuple(shape_dst)}")
+    Ks, Kd = _K_matrix(K_src, "K_src"), _K_matrix(K_dst, "K_dst")
+    T = np.linalg.inv(_pose_matrix(T_dst_to_world, "T_dst_to_world")) @ _pose_matrix(T_src_to_world, "T_src_to_world")
+    out = np.zeros((h, w), np.float32)
+    v, u = np.nonzero(np.isfinite(depth_src) & (depth_src > 0))
+    if len(v) == 0:
+        return out
+    z = depth_src[v, u].astype(np.float64)
+    pts = np.stack([(u - Ks[0, 2]) * z / Ks[0, 0], (v - Ks[1, 2]) * z / Ks[1, 1], z], 1)
+    q = pts @ T[:3, :3].T + T[:3, 3]
+    front = q[:, 2] > 0
+    q = q[front]
+    pix = q @ Kd.T
+    zd = q[:, 2]
+    ud = np.rint(pix[:, 0] / zd)
+    vd = np.rint(pix[:, 1] / zd)
+    inside = (ud >= 0) & (ud < w) & (vd >= 0) & (vd < h)
+    lin, zd = (vd[inside] * w + ud[inside]).astype(np.int64), zd[inside]
+    order = np.argsort(zd, kind="stable")  # nearest first: np.unique keeps each pixel's first, the nearest
+    lin, zd = lin[order], zd[order]
+    first_lin, first = np.unique(lin, return_index=True)
+    out.reshape(-1)[first_lin] = zd[first]
+    return out
 
 
 def write_ply(path: str | os.PathLike, points: np.ndarray, colors: np.ndarray | None = None) -> None:
