@@ -50,7 +50,7 @@ pixel i is output pixel s*i (every s-th pixel), and measured pixels are kept the
   rgbd-repair export --model completion --out completion.onnx
   rgbd-repair export --model cascade --scale 4 --out cascade_x4.onnx""",
     "train": """examples:
-  rgbd-repair train completion --data ../shared/data --out runs/completion --config configs/completion_default.json
+  rgbd-repair train completion --data ../shared/data --out runs/completion --config configs/paper/completion_default.json
   rgbd-repair train sr --data ../shared/data --out runs/sr_x4 --resume
   torchrun --nproc_per_node 2 -m rgbd_repair.cli train completion --data ../shared/data --out runs/ddp""",
     "formats": """examples:
@@ -80,9 +80,15 @@ sources: every source of the split in index.csv that fits the task (super-resolu
 def _repairer(args):
     from .repairer import Repairer
 
+    extra = {}
+    if getattr(args, "max_error", None) is not None:
+        extra["max_error"] = args.max_error
+    if getattr(args, "save_confidence", None):
+        extra["confidence"] = True
     return Repairer.from_pretrained(args.weights, backend=args.backend,
                                     outliers="drop" if getattr(args, "drop_outliers", False) else "keep",
-                                    progress=not getattr(args, "quiet", True) and not getattr(args, "rgb_dir", None))
+                                    progress=not getattr(args, "quiet", True) and not getattr(args, "rgb_dir", None),
+                                    **extra)
 
 
 def _depth_format(args) -> str:
@@ -136,13 +142,30 @@ def _mask_png(path: Path, mask) -> None:
     write_bytes_atomic(path, buf.tobytes())
 
 
+def write_error(path: Path, error) -> None:
+    """The expected error of each fill: 16-bit millimetres in a PNG (at most 65.5 m; 0 at
+    measured pixels), float32 metres in a ``.npy`` or ``.pfm``; atomically."""
+    import numpy as np
+
+    from .io import write_depth
+
+    path = Path(path)
+    if path.suffix.lower() in (".npy", ".pfm"):
+        write_depth(path, error.astype(np.float32), "float_m")
+    elif path.suffix.lower() == ".png":
+        write_depth(path, np.minimum(error, 65.0).astype(np.float32), "uint16_mm")
+    else:
+        raise RgbdError(f"{path}: the confidence is written as .png (16-bit mm), .npy or .pfm (float metres); "
+                        "choose one of those extensions")
+
+
 def _process_frame(args, rep, rgb_path: Path, depth_path: Path, out: Path, mask_out: Path | None,
-                   preview_out: Path | None) -> dict:
+                   preview_out: Path | None, confidence_out: Path | None = None) -> dict:
     from .io import check_pair, get_format, read_depth, read_rgb, write_depth, write_rgb
 
     fmt = get_format(_depth_format(args))
     out_fmt = get_format(args.out_format) if args.out_format else fmt
-    _refuse_overwrite([p for p in (out, mask_out, preview_out) if p], [rgb_path, depth_path])
+    _refuse_overwrite([p for p in (out, mask_out, preview_out, confidence_out) if p], [rgb_path, depth_path])
     rgb = read_rgb(rgb_path)
     depth = read_depth(depth_path, fmt)
     cmd = args.command
@@ -168,11 +191,14 @@ def _process_frame(args, rep, rgb_path: Path, depth_path: Path, out: Path, mask_
     writes = [(out, lambda p: write_depth(p, res.depth, out_fmt, estimated))]
     if mask_out:
         writes.append((mask_out, lambda p: _mask_png(p, res.filled)))
+    if confidence_out and res.error is not None:
+        writes.append((confidence_out, lambda p: write_error(p, res.error)))
     if preview_out:
         from .preview import depth_panel
 
         panel = depth_panel(res.rgb, depth, res.depth, res.filled,
-                            raw_title="input depth" if res.scale == 1 else f"input depth (1/{res.scale})")
+                            raw_title="input depth" if res.scale == 1 else f"input depth (1/{res.scale})",
+                            error=res.error)
         writes.append((preview_out, lambda p: write_rgb(p, panel)))
     _write_all(writes)
     return {"filled": int(res.filled.sum()), "size": f"{res.depth.shape[1]}x{res.depth.shape[0]}", **res.timings_ms}
@@ -248,7 +274,8 @@ def cmd_frames(args) -> int:
     rep = _repairer(args)
     info = _process_frame(args, rep, Path(args.rgb), Path(args.depth), Path(args.out),
                           Path(args.save_mask) if args.save_mask else None,
-                          Path(args.save_preview) if args.save_preview else None)
+                          Path(args.save_preview) if args.save_preview else None,
+                          Path(args.save_confidence) if getattr(args, "save_confidence", None) else None)
     times = ", ".join(f"{k} {v:.0f} ms" for k, v in info.items() if k not in ("filled", "size"))
     print(f"wrote {args.out} ({info['size']}, {info['filled']} pixels filled; {times})")
     return 0
@@ -281,8 +308,9 @@ def _folder_job(stem: str, rgb_path: Path, depth_path: Path) -> tuple[str, str |
     """One frame of folder mode; returns (stem, None) or (stem, the one-line reason it failed)."""
     args, rep = _WORKER["args"], _WORKER["rep"]
     out, mask_out, prev_out = folder_outputs(args, stem)
+    conf_out = Path(args.out_dir) / f"{stem}_error.png" if getattr(args, "save_confidence", None) else None
     try:
-        _process_frame(args, rep, rgb_path, depth_path, out, mask_out, prev_out)
+        _process_frame(args, rep, rgb_path, depth_path, out, mask_out, prev_out, conf_out)
     except RgbdError as e:
         return stem, str(e)
     except Exception as e:  # a frame that breaks anything else is reported and skipped too
@@ -586,6 +614,13 @@ def build_parser() -> argparse.ArgumentParser:
                         help="keep every measured pixel exactly (default) or return the raw network output")
         sp.add_argument("--save-mask", help="also write the filled pixels as a PNG mask (folder mode: any value turns it on)")
         sp.add_argument("--save-preview", help="also write a preview PNG (folder mode: any value turns it on)")
+        if name in ("repair", "complete"):
+            sp.add_argument("--save-confidence", metavar="FILE",
+                            help="also write the expected absolute error of each fill: .png (16-bit mm), .npy or "
+                                 ".pfm (float metres); 0 at measured pixels (folder mode: any value turns it on, "
+                                 "<stem>_error.png); needs weights with an error head")
+            sp.add_argument("--max-error", type=float, metavar="METRES",
+                            help="leave a hole where a fill's expected absolute error is above this (e.g. 0.05)")
         sp.add_argument("--quiet", action="store_true", help="no progress bar")
         sp.add_argument("--workers", type=int, default=1,
                         help="folder mode: frames processed in this many processes at once (default 1)")
@@ -630,7 +665,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.set_defaults(func=cmd_export)
 
     sp = add("train", "train the completion or super-resolution network on the shared frames")
-    sp.add_argument("task", choices=["completion", "sr"])
+    sp.add_argument("task", choices=["completion", "sr", "error"],
+                    help="completion, sr, or error (the error head of a completion network: config key completion)")
     sp.add_argument("--data", required=True, help="folder with index.csv (e.g. ../shared/data)")
     sp.add_argument("--out", required=True, help="run folder (config, checkpoint, log, best weights)")
     sp.add_argument("--config", help="JSON training config (see configs/)")
@@ -648,9 +684,17 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--split", default="test")
     sp.add_argument("--source", action="append", help="restrict to a source (repeatable; default: every source that fits)")
     sp.add_argument("--scale", type=int, default=4, choices=[2, 4, 8])
-    sp.add_argument("--protocol", default="ours", choices=["ours", "literature"],
+    sp.add_argument("--protocol", default="ours", choices=["ours", "literature", "unseen"],
                     help="super-resolution: ours (every s-th pixel, --downsample) or the literature's (bicubic "
-                         "resize on the center grid, RMSE per frame, Middlebury on its disparity scale)")
+                         "resize on the center grid, RMSE per frame, Middlebury on its disparity scale); "
+                         "completion: ours (the SPEC's holes) or unseen (the yardstick outside the training "
+                         "distribution: hole geometries of --variants, border band and depth edges apart, "
+                         "--fold-weights; --weights may list several sets, comma-separated)")
+    sp.add_argument("--fold-weights", action="append", metavar="FOLD=FILE",
+                    help="protocol unseen: a completion network trained with FOLD held out "
+                         "(structured_light or tof_stereo), scoring that fold's sources (repeatable)")
+    sp.add_argument("--variants", nargs="+", choices=["protocol", "shift8", "border", "bands", "large"],
+                    help="protocol unseen: the hole geometries (default: all five)")
     sp.add_argument("--downsample", default="nearest", choices=["nearest", "bilinear", "bicubic"],
                     help="super-resolution, protocol ours: how the low resolution is made (default nearest)")
     sp.add_argument("--limit", type=int, help="at most this many frames per source (spread over the sequence)")
