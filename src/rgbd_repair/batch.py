@@ -185,7 +185,8 @@ def _settings(args) -> dict:
             "depth_format": cli._depth_format(args), "out_format": args.out_format, "scale": args.scale,
             "lr_grid": args.lr_grid, "keep_measured": args.keep_measured,
             "drop_outliers": bool(getattr(args, "drop_outliers", False)), "save_mask": bool(args.save_mask),
-            "save_preview": bool(args.save_preview), "version": __version__}
+            "save_preview": bool(args.save_preview), "save_confidence": bool(getattr(args, "save_confidence", None)),
+            "max_error": getattr(args, "max_error", None), "version": __version__}
 
 
 def _settings_id(settings: dict) -> str:
@@ -229,7 +230,10 @@ class FrameRepairer:
         base = {"frame": frame, "rgb": str(rgb), "depth": str(depth), "worker": self.worker}
         if err is not None:
             return {**base, "status": "failed", "error": err}
-        outputs = [_file_entry(self.out_dir, p) for p in cli.folder_outputs(self.args, frame) if p is not None]
+        files = [p for p in cli.folder_outputs(self.args, frame) if p is not None]
+        if getattr(self.args, "save_confidence", None):  # folder mode's <stem>_error.png (written when a fill has one)
+            files += [p for p in [self.out_dir / f"{frame}_error.png"] if p.exists()]
+        outputs = [_file_entry(self.out_dir, p) for p in files]
         return {**base, "status": "ok", "settings": self.settings, "inputs": inputs, "outputs": outputs,
                 "ms": round(1e3 * (time.perf_counter() - t0), 1)}
 
