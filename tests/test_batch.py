@@ -153,12 +153,27 @@ def assert_complete(out_dir: Path, n: int = N) -> None:
     assert sorted(p.name for p in out_dir.glob("*.png")) == [f"f{i:03d}.png" for i in range(n)]
 
 
-@pytest.fixture(scope="module")
+RAY_TEST_LIMIT_S = 420  # a Ray test that has not finished by then fails instead of hanging the suite
+
+
+@pytest.fixture()
 def ray_cluster():
+    """A fresh local cluster for each test (a run after killed actors in the same cluster once
+    stalled), and a time limit: SIGALRM raises in the test, so a stall fails it."""
     ray = pytest.importorskip("ray", reason="the Ray tests need the ray extra: pip install rgbd-repair[ray]")
+
+    def expired(*_):
+        raise TimeoutError(f"Ray test still running after {RAY_TEST_LIMIT_S} s")
+
+    old = signal.signal(signal.SIGALRM, expired)
+    signal.alarm(RAY_TEST_LIMIT_S)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    yield ray.get_runtime_context().gcs_address
-    ray.shutdown()
+    try:
+        yield ray.get_runtime_context().gcs_address
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+        ray.shutdown()
 
 
 def test_actor_killed_mid_run_is_restarted_and_its_batch_retried(tmp_path, ray_cluster):
@@ -193,6 +208,11 @@ def test_actor_killed_without_retries_then_rerun_repairs_exactly_the_missing(tmp
     first = read_manifest(out)
     assert {f for f, r in first.items() if r["status"] == "failed"} == lost
     unblock(rgb_dir, data)
+    # the rerun is a new run, as a user reruns the command: its own local Ray (a second run in a
+    # driver whose actors were killed once stalled inside Ray Data)
+    import ray
+
+    ray.shutdown()
     again = repair_dataset(out, rgb_dir, depth_dir, weights="realtime", workers=2, batch_size=1)
     assert again.exit_status == 0 and again.skipped == N - len(lost) and again.written == len(lost), again
     assert {r["frame"] for r in frame_records(out) if r.get("run") == again.run_id} == lost
