@@ -40,7 +40,7 @@ def test_error_head_shapes_units_and_gradients():
         mask = (torch.rand(2, 1, h, w) > 0.3).float()
         fill = 1 + torch.rand(2, 1, h, w)
         out = head(rgb, mask, fill, fill, torch.rand(2, 1, h, w) * 30)
-        assert out.shape == (2, 2, h, w) and (out > 0).all()
+        assert out.shape == (2, 4, h, w) and (out > 0).all()
     # an error in the network's relative units: the same frame 3x farther has a 3x larger error
     x = [torch.rand(1, 3, 32, 48) * 255, torch.ones(1, 1, 32, 48), 1 + torch.rand(1, 1, 32, 48)]
     near = x[2].clone()
@@ -124,9 +124,10 @@ def test_repairer_returns_the_error_and_drops_fills_above_the_bound(head_repaire
     res = Repairer.from_pretrained(d).repair(rgb, depth)
     assert res.error.shape == depth.shape and (res.error[depth > 0] == 0).all() and (res.error[depth == 0] > 0).all()
     assert np.array_equal(res.depth, plain.depth)          # the confidence alone changes nothing
-    bound = float(np.median(res.error[depth == 0]))
+    assert res.error_bound.shape == depth.shape and (res.error_bound[depth > 0] == 0).all()
+    bound = float(np.median(res.error_bound[depth == 0]))
     cut = Repairer.from_pretrained(d, max_error=bound).repair(rgb, depth)
-    dropped = (depth == 0) & (res.error > bound)
+    dropped = (depth == 0) & (res.error_bound > bound)
     assert dropped.any() and (cut.depth[dropped] == 0).all() and not cut.filled[dropped].any()
     assert np.array_equal(cut.depth[depth > 0], depth[depth > 0])
     full = Repairer.from_pretrained(d).complete(rgb, depth)     # before the refiner: the kept fills unchanged
@@ -183,7 +184,10 @@ def test_cli_writes_the_confidence_and_drops_fills(head_repairer, frame_files, t
     assert main(["complete", "--rgb", str(rgb), "--depth", str(depth), "--out", str(tmp_path / "n.png"),
                  "--weights", str(d), "--save-confidence", str(tmp_path / "e.npy")]) == 0
     assert np.allclose(np.load(tmp_path / "e.npy")[raw == 0], err[raw == 0], atol=6e-4)   # mm rounding
-    bound = float(np.median(err[raw == 0]))
+    from rgbd_repair.io import read_rgb
+    from rgbd_repair.repairer import Repairer
+
+    bound = float(np.median(Repairer.from_pretrained(d).repair(read_rgb(rgb), raw).error_bound[raw == 0]))
     cut = tmp_path / "cut.png"
     assert main(["repair", "--rgb", str(rgb), "--depth", str(depth), "--out", str(cut), "--weights", str(d),
                  "--max-error", f"{bound:.4f}"]) == 0

@@ -620,7 +620,7 @@ def build_parser() -> argparse.ArgumentParser:
                                  ".pfm (float metres); 0 at measured pixels (folder mode: any value turns it on, "
                                  "<stem>_error.png); needs weights with an error head")
             sp.add_argument("--max-error", type=float, metavar="METRES",
-                            help="leave a hole where a fill's expected absolute error is above this (e.g. 0.05)")
+                            help="leave a hole where a fill may be off by more than this: its 90%% error bound is above it (e.g. 0.05)")
         sp.add_argument("--quiet", action="store_true", help="no progress bar")
         sp.add_argument("--workers", type=int, default=1,
                         help="folder mode: frames processed in this many processes at once (default 1)")

@@ -420,6 +420,8 @@ def _unseen_methods(weights: list[str], fold_weights: dict[str, str] | None, bac
     fns, seen = {}, {}
     for w in weights:
         rep = Repairer.from_pretrained(w, backend=backend)
+        if "error_head" in rep.modules and not rep.confidence:  # its confidence, to read its calibration
+            rep = Repairer.from_pretrained(w, backend=backend, confidence=True)
         fns[w] = lambda rgb, d, source, rep=rep: _with_error(rep.repair(rgb, d))
         seen[w] = sorted(COMPLETION_TRAIN) if w in ("default", "realtime") else []
     if fold_weights:
@@ -440,8 +442,9 @@ def _unseen_methods(weights: list[str], fold_weights: dict[str, str] | None, bac
 
 
 def _with_error(res) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
-    """A repair's depth, and its expected error of each fill where the weights give one."""
-    return res.depth if res.error is None else (res.depth, res.error)
+    """A repair's depth, and the 90 % error bound of each fill where the weights give one (the
+    bound ``max_error`` is read against)."""
+    return res.depth if res.error_bound is None else (res.depth, res.error_bound)
 
 
 def evaluate_unseen(data, out: str | Path = "eval_unseen", weights: list[str] | tuple[str, ...] = ("default",),
@@ -602,8 +605,8 @@ def _unseen_write(out: Path, table: dict, rows: list[dict], methods: list[str], 
             lines.append(f"| {s} | {var} | " + " | ".join(cells) + " |")
     for m, by_src in calibration.items():
         cms = [f"{100 * b:g}cm" for b in ERROR_BOUNDS_M]
-        lines += ["", f"### confidence of {m}: at each bound, the fills kept (expected error at most the bound) "
-                  "and, of those, the fraction whose true error is within it", "",
+        lines += ["", f"### confidence of {m}: at each bound, the fills kept (their 90 % error bound at most "
+                  "the bound, as --max-error keeps them) and, of those, the fraction whose true error is within it", "",
                   "| source | " + " | ".join(f"kept {c} | within {c}" for c in cms) + " |",
                   "|---|" + "---|" * (2 * len(cms))]
         for src in [x for x in by_src if x != "all sources"] + ["all sources"]:

@@ -588,6 +588,10 @@ class GuidedCompletion(nn.Module):
         return b + self.out(g)[:, :, :h, :w], g, mu
 
 
+ERROR_CHANNELS = 4  # ErrorHead: E|e| of the network's fill, of the nearest fill, then the 90th percentile of each
+ERROR_QUANTILE = 0.9
+
+
 class ErrorHead(nn.Module):
     """The expected absolute error of each filled pixel (docs/METHOD.md): a small
     network beside a completion network that predicts, per pixel, E|fill - truth| in metres of
@@ -595,7 +599,9 @@ class ErrorHead(nn.Module):
     the Repairer can report a confidence for every filled pixel, drop fills above a bound and
     fall back to the nearest fill where the network is expected to do worse.
 
-    ``forward(rgb, mask, fill, nearest, dist) -> (B,2,H,W)`` metres: colour (B,3,H,W) on 0..255,
+    ``forward(rgb, mask, fill, nearest, dist) -> (B,4,H,W)`` metres: the expected absolute
+    error of the network's fill and of the nearest fill, then the 90th percentile of each (an
+    error bound that 9 fills in 10 stay within, for ``max_error``); colour (B,3,H,W) on 0..255,
     the validity mask, the network's fill and the nearest fill (metres), and the distance of each
     pixel to the nearest measured one (pixels). Depth enters in the completion network's
     relative units ``(d - mu) / (0.1 mu)``, distances to the nearest measured pixel and to the
@@ -612,7 +618,7 @@ class ErrorHead(nn.Module):
         self.down = nn.ModuleList(nn.Conv2d(a, b, 3, stride=2, padding=1) for a, b in zip((9, *widths[:-1]), widths))
         self.mid = nn.Conv2d(widths[-1], widths[-1], 3, padding=1)
         self.up = nn.ModuleList(nn.Conv2d(b, 4 * a, 1) for a, b in zip(widths[:-1], widths[1:]))
-        self.out = nn.Conv2d(widths[0], 8, 1)  # 2 channels x a 2x2 pixel shuffle to full resolution
+        self.out = nn.Conv2d(widths[0], 4 * ERROR_CHANNELS, 1)  # a 2x2 pixel shuffle to full resolution
 
     def forward(self, rgb: Tensor, mask: Tensor, fill: Tensor, nearest: Tensor, dist: Tensor) -> Tensor:
         h, w = fill.shape[-2:]

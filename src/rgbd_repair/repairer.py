@@ -54,7 +54,9 @@ class RepairResult:
     output / input size ratio; ``timings_ms`` the time of each stage. ``error`` float32 metres
     at the output resolution: the expected absolute error of each filled pixel's completion (0
     at the other pixels), where the weights have an error head and it ran (``confidence``);
-    None otherwise. Fills dropped by ``max_error`` are 0 in ``depth`` and not ``filled``."""
+    None otherwise. ``max_error`` drops the fills whose 90 % error bound (the error head's 90th
+    percentile) is above it: they are 0 in ``depth`` and not ``filled``. ``error_bound``: that
+    90 % bound of each fill (metres, the same layout as ``error``)."""
 
     depth: np.ndarray
     rgb: np.ndarray
@@ -63,6 +65,7 @@ class RepairResult:
     timings_ms: dict[str, float] = field(default_factory=dict)
     measured: np.ndarray | None = None
     error: np.ndarray | None = None
+    error_bound: np.ndarray | None = None
 
 
 class _TorchRunner:
@@ -322,37 +325,38 @@ class Repairer:
     # ------------------------------------------------------------------ stages
     def _complete(self, depth: np.ndarray, keep_measured: bool, rgb: np.ndarray, drop: bool = True):
         """Completion on the frame's grid (:func:`completion_step`); ``rgb`` at the depth's size.
-        ``(depth, filled, error)``: ``error`` the expected absolute error of each fill (0 at
-        measured pixels; None without ``confidence``); fills above ``max_error`` are dropped
+        ``(depth, filled, confidence)``: ``confidence`` the expected absolute error of each fill
+        and its 90 % bound (0 at measured pixels; None without ``confidence``); fills whose bound
+        is above ``max_error`` are dropped
         (0, not filled) unless ``drop`` is False (super-resolution needs every pixel: it drops them
         at the output, :meth:`_drop_hr`)."""
         if self.outliers == "drop":
             depth = np.where(drop_outliers(depth), 0, depth).astype(np.float32)
         mask = depth > 0
         if mask.all():
-            return depth.copy(), np.zeros_like(mask), (np.zeros(depth.shape, np.float32) if self.confidence else None)
+            zero = np.zeros(depth.shape, np.float32)
+            return depth.copy(), np.zeros_like(mask), (zero, zero) if self.confidence else None
         if self.modules.get("completion") is None:
             self._runner("completion")  # the clear error for weights without a completion network
         fill = self._completion()(depth, rgb)
         out = np.where(mask, depth, fill.depth) if keep_measured else fill.depth
         filled = ~mask
-        if self.max_error is not None and drop:
-            dropped = filled & (fill.error > self.max_error)
+        if self.max_error is not None and drop:  # against the 90 % error bound
+            dropped = filled & (fill.bound > self.max_error)
             out, filled = np.where(dropped, 0.0, out), filled & ~dropped
-        return out.astype(np.float32, copy=False), filled, fill.error
+        return out.astype(np.float32, copy=False), filled, (fill.error, fill.bound) if self.confidence else None
 
-    def _drop_hr(self, depth_hr: np.ndarray, filled_hr: np.ndarray, error_lr: np.ndarray | None, scale: int,
-                 grid: str) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    def _drop_hr(self, depth_hr: np.ndarray, filled_hr: np.ndarray, conf_lr, scale: int, grid: str):
         """The error map at the output resolution (each output pixel that of its nearest input
-        pixel) and, with ``max_error``, the output pixels of fills above it dropped (0)."""
-        if error_lr is None:
+        pixel) and, with ``max_error``, the output pixels of fills whose 90 % error bound is
+        above it dropped (0). ``conf_lr``: ``(error, bound)`` at the input's size, or None."""
+        if conf_lr is None:
             return depth_hr, filled_hr, None
-        error = upsample(error_lr, scale, "nearest", grid).astype(np.float32)
-        error = np.where(filled_hr, error, 0.0).astype(np.float32)
+        error, bound = (np.where(filled_hr, upsample(c, scale, "nearest", grid), 0.0).astype(np.float32) for c in conf_lr)
         if self.max_error is not None:
-            dropped = filled_hr & (error > self.max_error)
+            dropped = filled_hr & (bound > self.max_error)
             depth_hr, filled_hr = np.where(dropped, 0.0, depth_hr).astype(np.float32), filled_hr & ~dropped
-        return depth_hr, filled_hr, error
+        return depth_hr, filled_hr, (error, bound)
 
     def _refine(self, rgb: np.ndarray, depth: np.ndarray, keep: np.ndarray | None) -> np.ndarray:
         if keep is not None and keep.all():  # every pixel kept: the filter's output would be discarded
@@ -366,9 +370,9 @@ class Repairer:
         _check_frame(rgb, depth)
         self._same_size(rgb, depth)
         t = time.perf_counter()
-        out, filled, error = self._complete(depth, keep_measured, rgb)
+        out, filled, conf = self._complete(depth, keep_measured, rgb)
         return RepairResult(out, rgb.copy(), filled, 1, {"complete": 1e3 * (time.perf_counter() - t)},
-                            ~filled if keep_measured else None, error)
+                            ~filled if keep_measured else None, *(conf or (None, None)))
 
     def refine(self, rgb: np.ndarray, depth: np.ndarray, keep_measured: bool = True) -> RepairResult:
         """Colour-guided joint bilateral refinement; small holes with valid neighbours get filled."""
@@ -404,14 +408,16 @@ class Repairer:
         rgb_lr = downsample(rgb_hr, scale, "nearest", grid=grid)
         measured = depth_lr > 0
         filled_lr = np.zeros_like(measured)
-        error_lr = np.zeros(measured.shape, np.float32) if self.confidence else None
+        zero = np.zeros(measured.shape, np.float32)
+        conf_lr = (zero, zero) if self.confidence else None
         if not measured.all():
-            depth_lr, filled_lr, error_lr = self._complete(depth_lr, True, rgb_lr, drop=False)
+            depth_lr, filled_lr, conf_lr = self._complete(depth_lr, True, rgb_lr, drop=False)
         t1 = time.perf_counter()
         depth, rgb_out, kept = self._sr(rgb_lr, depth_lr, scale, rgb_hr, measured if keep_measured else None, grid)
-        depth, filled_hr, error = self._drop_hr(depth, _filled_hr(filled_lr, scale, grid), error_lr, scale, grid)
+        depth, filled_hr, conf = self._drop_hr(depth, _filled_hr(filled_lr, scale, grid), conf_lr, scale, grid)
         return RepairResult(depth, rgb_out, filled_hr, scale,
-                            {"complete": 1e3 * (t1 - t), "upsample": 1e3 * (time.perf_counter() - t1)}, kept, error)
+                            {"complete": 1e3 * (t1 - t), "upsample": 1e3 * (time.perf_counter() - t1)}, kept,
+                            *(conf or (None, None)))
 
     def _sr(self, rgb_lr: np.ndarray, depth_lr: np.ndarray, scale: int, rgb_hr: np.ndarray | None,
             keep: np.ndarray | None, grid: str) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -450,7 +456,7 @@ class Repairer:
         self._same_size(rgb, depth)
         times = {}
         t = time.perf_counter()
-        completed, filled, error = self._complete(depth, keep_measured, rgb, drop=scale == 1)
+        completed, filled, conf = self._complete(depth, keep_measured, rgb, drop=scale == 1)
         times["complete"] = 1e3 * (time.perf_counter() - t)
         t = time.perf_counter()
         refined = self._refine(rgb, completed, ~filled if keep_measured else None)
@@ -459,12 +465,13 @@ class Repairer:
             refined = np.where((depth <= 0) & ~filled, 0.0, refined).astype(np.float32)
         times["refine"] = 1e3 * (time.perf_counter() - t)
         if scale == 1:
-            return RepairResult(refined, rgb.copy(), filled, 1, times, ~filled if keep_measured else None, error)
+            return RepairResult(refined, rgb.copy(), filled, 1, times, ~filled if keep_measured else None,
+                                *(conf or (None, None)))
         t = time.perf_counter()
         depth_hr, rgb_out, kept = self._sr(rgb, refined, scale, rgb_hr, ~filled if keep_measured else None, grid)
         times["upsample"] = 1e3 * (time.perf_counter() - t)
-        depth_hr, filled_hr, error = self._drop_hr(depth_hr, _filled_hr(filled, scale, grid), error, scale, grid)
-        return RepairResult(depth_hr, rgb_out, filled_hr, scale, times, kept, error)
+        depth_hr, filled_hr, conf = self._drop_hr(depth_hr, _filled_hr(filled, scale, grid), conf, scale, grid)
+        return RepairResult(depth_hr, rgb_out, filled_hr, scale, times, kept, *(conf or (None, None)))
 
     @staticmethod
     def _same_size(rgb: np.ndarray, depth: np.ndarray) -> None:

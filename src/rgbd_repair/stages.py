@@ -69,12 +69,14 @@ class Fill:
     network that samples its grid itself). ``error`` (H, W) float32 metres: the expected
     absolute error of each pixel's estimate where an :class:`rgbd_repair.models.ErrorHead`
     ran (None otherwise); ``fallback`` (H, W) bool, where the nearest-valid-pixel fill replaced
-    the network's because its expected error was lower (None: no fallback)."""
+    the network's because its expected error was lower (None: no fallback); ``bound`` (H, W)
+    float32 metres, the 90th percentile of that error (9 fills in 10 are within it)."""
 
     depth: np.ndarray
     grid: int = 1
     error: np.ndarray | None = None
     fallback: np.ndarray | None = None
+    bound: np.ndarray | None = None
 
 
 class Completion:
@@ -150,11 +152,9 @@ class Completion:
         fill = np.where(mask, depth, pred)
         near, dist = nearest_fill_distance(depth)
         err = self.error_runner(nchw(rgb), nchw(mask), nchw(fill), nchw(near), nchw(dist))[0]
-        if not self.fallback:
-            return Fill(pred, s, np.where(mask, 0.0, err[0]).astype(np.float32))
-        use = (err[1] < err[0]) & ~mask
-        return Fill(np.where(use, near, pred).astype(np.float32), s,
-                    np.where(mask, 0.0, np.minimum(err[0], err[1])).astype(np.float32), use)
+        use = (err[1] < err[0]) & ~mask if self.fallback else np.zeros_like(mask)
+        at = lambda i: np.where(mask, 0.0, np.where(use, err[i + 1], err[i])).astype(np.float32)  # noqa: E731
+        return Fill(np.where(use, near, pred).astype(np.float32), s, at(0), use if self.fallback else None, at(2))
 
 
 @dataclass

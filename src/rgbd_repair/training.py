@@ -376,11 +376,12 @@ def error_head_inputs(depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def error_head_loss(head, frozen, b: dict[str, torch.Tensor]) -> torch.Tensor:
-    """The error head's loss on a completion batch: the squared difference between its two
-    predictions and the absolute errors of the frozen network's fill and of the nearest fill,
-    on the hidden measured pixels, in the network's relative units (``0.1 mu``): the mean of
-    the absolute error is what a squared loss learns."""
-    from .models import _mean_measured
+    """The error head's loss on a completion batch, on the hidden measured pixels, in the
+    network's relative units (``0.1 mu``): the squared difference between its first two
+    predictions and the absolute errors of the frozen network's fill and of the nearest fill
+    (the mean of the absolute error is what a squared loss learns), plus the pinball loss of
+    the last two at ``ERROR_QUANTILE`` (what it learns is that percentile)."""
+    from .models import ERROR_QUANTILE, _mean_measured
 
     with torch.no_grad():
         fill = frozen(b["depth"], b["mask"], b["rgb"], b["base"])
@@ -389,7 +390,11 @@ def error_head_loss(head, frozen, b: dict[str, torch.Tensor]) -> torch.Tensor:
         err = torch.cat([(fill - b["target"]).abs(), (near - b["target"]).abs()], 1)
         unit = 0.1 * _mean_measured(b["depth"], b["mask"])
     pred = head(b["rgb"], b["mask"], fill, near, dist)
-    return masked_loss((pred - err) / unit, b["scored"].expand_as(err), "l2")
+    w = b["scored"].expand_as(err)
+    mean = masked_loss((pred[:, :2] - err) / unit, w, "l2")
+    q = (err - pred[:, 2:]) / unit  # > 0: the bound was too low
+    pinball = (torch.maximum(ERROR_QUANTILE * q, (ERROR_QUANTILE - 1.0) * q) * w).sum() / w.sum().clamp_min(1.0)
+    return mean + pinball
 
 
 ERROR_BOUNDS_M = (0.01, 0.02, 0.05, 0.1, 0.2)  # the bounds the confidence's calibration is read at
@@ -412,7 +417,7 @@ class ErrorValidator:
     frames (the holes of :class:`CompletionValidator`, and ``variants``), the frozen network's
     fill computed once: ``error_rel_mae`` (the key) the mean over cases of the mean absolute
     difference between predicted and true error over the mean true error, on the hidden pixels;
-    the calibration (:func:`error_calibration`) over every hidden pixel; and ``fallback_ratio``,
+    the calibration (:func:`error_calibration`) of the 90 % bound over every hidden pixel; and ``fallback_ratio``,
     the mean over cases of the hidden-pixel RMSE when each pixel takes the fill (network's or
     nearest) of lower predicted error, over the network's."""
 
@@ -441,11 +446,11 @@ class ErrorValidator:
             rel.append(float(np.mean(np.abs(p[0][hidden] - e)) / max(np.mean(e), 1e-6)))
             chosen = np.where(p[1] < p[0], n, f)
             ratio.append(_rmse(chosen, ref, hidden) / max(_rmse(f, ref, hidden), 1e-9))
-            preds.append(p[0][hidden])
+            preds.append(p[2][hidden])
             errs.append(e)
         model.train()
         res = {"error_rel_mae": float(np.mean(rel)), "fallback_ratio": float(np.mean(ratio))}
-        res.update(error_calibration(np.concatenate(preds), np.concatenate(errs)))
+        res.update(error_calibration(np.concatenate(preds), np.concatenate(errs)))  # of the 90 % bound
         return res
 
 
