@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import RgbdError
+from .weights import sha256_of
 
 MANIFEST_NAME = "rgbd-repair-manifest.jsonl"
 DEFAULT_BATCH_SIZE = 4
@@ -80,16 +81,10 @@ class BatchSummary:
 # ----------------------------------------------------------------------------- manifest
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _file_entry(out_dir: Path, path: Path) -> dict:
-    return {"path": os.path.relpath(path, out_dir), "size": path.stat().st_size, "sha256": _sha256(path)}
+    return {"path": os.path.relpath(path, out_dir), "size": path.stat().st_size, "sha256": sha256_of(path)}
 
 
 def _input_stat(path: Path) -> list[int] | None:
@@ -109,7 +104,7 @@ def verify_record(out_dir: str | os.PathLike, record: dict) -> bool:
     for o in outputs:
         p = out_dir / o["path"]
         try:
-            if p.stat().st_size != o["size"] or _sha256(p) != o["sha256"]:
+            if p.stat().st_size != o["size"] or sha256_of(p) != o["sha256"]:
                 return False
         except OSError:
             return False
@@ -355,13 +350,7 @@ def run_dataset(args, *, address: str | None = None, num_gpus_per_worker: float 
     ray = _import_ray()
     args.unpaired = []
     pairs = cli._pairs_from_dirs(args)
-    out_dir = Path(args.out_dir).absolute()
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise RgbdError(f"{out_dir}: cannot create the output folder ({e.strerror}); choose another --out-dir") from None
-    if not os.access(out_dir, os.W_OK):
-        raise RgbdError(f"{out_dir}: the output folder is not writable; choose another --out-dir")
+    out_dir = cli.prepare_out_dir(Path(args.out_dir).absolute())
     args.out_dir = str(out_dir)
     if Path(str(args.weights)).exists():
         args.weights = str(Path(args.weights).absolute())

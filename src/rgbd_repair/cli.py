@@ -296,6 +296,17 @@ def _folder_repairer(args):
     return _repairer(args)
 
 
+def prepare_out_dir(out_dir: Path) -> Path:
+    """Folder mode's output folder, created and checked writable (one clear error otherwise)."""
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RgbdError(f"{out_dir}: cannot create the output folder ({e.strerror}); choose another --out-dir") from None
+    if not os.access(out_dir, os.W_OK):
+        raise RgbdError(f"{out_dir}: the output folder is not writable; choose another --out-dir")
+    return out_dir
+
+
 def folder_outputs(args, stem: str) -> tuple[Path, Path | None, Path | None]:
     """Folder mode's files for frame ``stem``: the depth, the filled mask and the preview (None when off)."""
     out_dir = Path(args.out_dir)
@@ -327,13 +338,7 @@ def _run_folder(args) -> int:
     from tqdm import tqdm
 
     pairs = _pairs_from_dirs(args)
-    out_dir = Path(args.out_dir)
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise RgbdError(f"{out_dir}: cannot create the output folder ({e.strerror}); choose another --out-dir") from None
-    if not os.access(out_dir, os.W_OK):
-        raise RgbdError(f"{out_dir}: the output folder is not writable; choose another --out-dir")
+    out_dir = prepare_out_dir(Path(args.out_dir))
     workers = max(1, args.workers)
     failures: list[tuple[str, str]] = []
     t0 = time.time()
