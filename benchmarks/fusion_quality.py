@@ -1,7 +1,9 @@
 """What repair does to a reconstruction: TUM fr1/xyz frames with their motion-capture poses, regions
 hidden with the evaluation hole protocol (rgbd_repair.holes.evaluation_holes, seeded per frame),
 fused into a TSDF volume (rgbd_repair.fusion) as (a) the hidden-hole frames raw, (b) Telea-filled,
-(c) repaired with `default` and `realtime`, against (d) the unhidden frames as the reference.
+(c) repaired with `default` and `realtime`, `default --temporal` (the frames in order, fills
+smoothed with the re-projected history) and `default --max-error` (fills whose 90 % error bound is
+above it left empty), against (d) the unhidden frames as the reference.
 
 Completeness: the fraction of the reference surface's points within 2 cm of the fused surface;
 accuracy: the reverse distance (fused points to the reference surface: mean, median, and the
@@ -29,6 +31,8 @@ def main() -> int:
     ap.add_argument("--voxel", type=float, default=0.01)
     ap.add_argument("--max-depth", type=float, default=3.0)
     ap.add_argument("--within", type=float, default=0.02)
+    ap.add_argument("--max-error", type=float, default=0.05,
+                    help="the bound of the 'default --max-error' row: fills whose 90 %% error bound is above it stay empty")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--only-hidden", action="store_true",
                     help="keep each frame's own (real) holes empty after filling: score the hidden regions only")
@@ -52,7 +56,11 @@ def main() -> int:
         mask = evaluation_holes(f.depth <= 0, rng) & (f.depth > 0)
         hidden[f.index] = np.where(mask, 0.0, f.depth).astype(np.float32)
     frac = float(np.mean([(f.depth > 0).mean() - (hidden[f.index] > 0).mean() for f in frames]))
+    from rgbd_repair.temporal import TemporalRepairer
+
     reps = {name: Repairer.from_pretrained(name) for name in ("default", "realtime")}
+    bounded = Repairer.from_pretrained("default", confidence=True, max_error=args.max_error)
+    seq = TemporalRepairer(reps["default"])
     def keep(f, d):  # --only-hidden: the frame's real holes stay holes
         return np.where(f.depth > 0, d, 0.0).astype(np.float32) if args.only_hidden else d
 
@@ -62,6 +70,8 @@ def main() -> int:
         "OpenCV Telea": lambda f: keep(f, inpaint_telea(f.rgb, hidden[f.index])),
         "default": lambda f: keep(f, reps["default"].repair(f.rgb, hidden[f.index]).depth),
         "realtime": lambda f: keep(f, reps["realtime"].repair(f.rgb, hidden[f.index]).depth),
+        "default --temporal": lambda f: keep(f, seq.repair(f.rgb, hidden[f.index], f.intrinsics, f.pose).depth),
+        f"default --max-error {args.max_error:g}": lambda f: keep(f, bounded.repair(f.rgb, hidden[f.index]).depth),
     }
     rows, ref_pts = [], None
     for name, fn in methods.items():

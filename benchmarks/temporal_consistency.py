@@ -19,7 +19,12 @@ index.csv. 7-Scenes colour is not registered to its depth; the colour-guided net
 is (what a user of that dataset has). Usage:
 
     OMP_NUM_THREADS=1 python benchmarks/temporal_consistency.py --data ../shared/data \\
-        --source tum_fr1_xyz --limit 20 [--methods telea,nearest,default,realtime] [--json out.json]
+        --source tum_fr1_xyz --limit 20 [--methods telea,default,default+temporal] [--holes protocol] [--json out.json]
+
+`NAME+temporal` repairs the frames in order with rgbd_repair.temporal.TemporalRepairer (the previous
+output re-projected with the poses starts each frame's fill). `--holes protocol` also hides the SPEC's
+evaluation holes in every frame (seeded by the frame's place) and reports the hidden pixels' RMSE
+against the measured depth.
 """
 
 from __future__ import annotations
@@ -34,8 +39,9 @@ from pathlib import Path
 
 import numpy as np
 
-METHODS = ("telea", "nearest", "default", "realtime")
-LABELS = {"telea": "OpenCV Telea", "nearest": "nearest", "default": "default", "realtime": "realtime"}
+METHODS = ("telea", "nearest", "default", "realtime", "default+temporal", "realtime+temporal")
+LABELS = {"telea": "OpenCV Telea", "nearest": "nearest", "default": "default", "realtime": "realtime",
+          "default+temporal": "default --temporal", "realtime+temporal": "realtime --temporal"}
 SOURCES = ("tum_fr1_xyz", "7scenes_redkitchen")
 
 
@@ -48,22 +54,32 @@ def _index_rows(data: Path, source: str) -> list[dict]:
 
 
 def _method(name: str):
-    """``fn(rgb, depth) -> (output depth, filled mask)``."""
+    """``fn(frame, depth) -> (output depth, filled mask)``, called on the frames in order."""
     from rgbd_repair import baselines
 
     if name in ("telea", "nearest"):
         fn = baselines.inpaint_telea if name == "telea" else baselines.nearest_fill
 
-        def run(rgb, depth):
-            out = fn(rgb, depth).astype(np.float32)
+        def run(f, depth):
+            out = fn(f.rgb, depth).astype(np.float32)
             return out, (depth <= 0) & (out > 0)
         return run
     from rgbd_repair.repairer import Repairer
 
-    rep = Repairer.from_pretrained(name)
+    weights, _, temporal = name.partition("+")
+    rep = Repairer.from_pretrained(weights)
+    if temporal:
+        from rgbd_repair.temporal import TemporalRepairer
 
-    def run(rgb, depth):
-        res = rep.repair(rgb, depth)
+        seq = TemporalRepairer(rep)
+
+        def run(f, depth):
+            res = seq.repair(f.rgb, depth, f.intrinsics, f.pose)
+            return res.depth, res.filled
+        return run
+
+    def run(f, depth):
+        res = rep.repair(f.rgb, depth)
         return res.depth, res.filled
     return run
 
@@ -78,6 +94,10 @@ def main() -> int:
     ap.add_argument("--source", default="tum_fr1_xyz", choices=SOURCES)
     ap.add_argument("--limit", type=int, default=20, help="the first N consecutive pairs (default 20; 0: all)")
     ap.add_argument("--methods", default=",".join(METHODS), help=f"comma-separated, of {', '.join(METHODS)}")
+    ap.add_argument("--holes", default="own", choices=("own", "protocol"),
+                    help="own: each frame's own missing pixels are the fills compared; protocol: the SPEC's "
+                         "evaluation holes (the frame's own hole map shrunk, shifted, dilated, grown back; seeded by "
+                         "the frame's place) are hidden as well, and the hidden pixels' RMSE is reported")
     ap.add_argument("--json", help="also write the table (and per-pair figures) as JSON here")
     args = ap.parse_args()
 
@@ -129,20 +149,33 @@ def main() -> int:
         warped = reproject_depth(a.depth, a.intrinsics, a.pose, b.intrinsics, b.pose, b.depth.shape)
         raw_rows.append(_median_abs(warped, b.depth, (warped > 0) & (b.depth > 0)))
 
+    inputs = {}
+    for f in frames:
+        d = f.depth
+        if args.holes == "protocol":
+            from rgbd_repair.holes import evaluation_holes
+
+            d = np.where(evaluation_holes(d <= 0, np.random.default_rng(1000 + f.index)), 0.0, d).astype(np.float32)
+        inputs[f.index] = d
+
     table, per_pair = [], {}
     for name in methods:
         t0 = time.time()
         fn = _method(name)
-        outs = {}
+        outs, hid_se, hid_n = {}, 0.0, 0
         for f in frames:
             if f.pose is not None:
-                outs[f.index] = fn(f.rgb, f.depth)
+                outs[f.index] = fn(f, inputs[f.index])
+                hidden = (f.depth > 0) & (inputs[f.index] <= 0)
+                if hidden.any():
+                    hid_se += float(((outs[f.index][0][hidden] - f.depth[hidden]) ** 2).sum())
+                    hid_n += int(hidden.sum())
         fills, meas, fill_px, meas_px = [], [], [], []
         for a, b in pairs:
             (da, _), (db, filled_b) = outs[a.index], outs[b.index]
             warped = reproject_depth(da, a.intrinsics, a.pose, b.intrinsics, b.pose, db.shape)
             have = (warped > 0) & (db > 0)
-            mf, mm = have & filled_b, have & (b.depth > 0)
+            mf, mm = have & filled_b, have & (inputs[b.index] > 0)
             fills.append(_median_abs(warped, db, mf))
             meas.append(_median_abs(warped, db, mm))
             fill_px.append(int(mf.sum()))
@@ -152,29 +185,34 @@ def main() -> int:
         row = {"method": LABELS[name], "filled_cm": 100 * float(np.mean(f_ok)) if f_ok else None,
                "measured_cm": 100 * float(np.mean(m_ok)) if m_ok else None,
                "pairs_with_fills": len(f_ok), "filled_px_per_pair": float(np.mean(fill_px)),
-               "measured_px_per_pair": float(np.mean(meas_px)), "seconds": round(time.time() - t0, 1)}
+               "measured_px_per_pair": float(np.mean(meas_px)), "seconds": round(time.time() - t0, 1),
+               "hidden_rmse_m": float(np.sqrt(hid_se / hid_n)) if hid_n else None}
         table.append(row)
         per_pair[name] = {"filled_m": fills, "measured_m": meas}
         fc = "-" if row["filled_cm"] is None else f"{row['filled_cm']:.2f}"
-        print(f"{row['method']:14s} filled {fc} cm  measured {row['measured_cm']:.2f} cm  "
+        hr = "" if row["hidden_rmse_m"] is None else f"  hidden RMSE {row['hidden_rmse_m']:.4f} m"
+        print(f"{row['method']:14s} filled {fc} cm  measured {row['measured_cm']:.2f} cm{hr}  "
               f"({row['filled_px_per_pair']:.0f} filled px a pair compared, {time.time() - t0:.0f} s)",
               file=sys.stderr, flush=True)
     raw_ok = [x for x in raw_rows if x is not None]
     raw_cm = 100 * float(np.mean(raw_ok)) if raw_ok else None
 
-    holes = float(np.mean([(b.depth <= 0).mean() for _, b in pairs]))
+    holes = float(np.mean([(inputs[b.index] <= 0).mean() for _, b in pairs]))
     print(f"\n{args.source}: {len(pairs)} consecutive pairs of shared frames ({pairs[0][0].name} .. {pairs[-1][1].name}), "
           f"{holes * 100:.1f} % of frame t's pixels missing on average; |frame t's output - frame t-1's output "
           "re-projected into t|, the median over a pair's pixels, the mean over pairs")
-    print("| method | filled pixels of t (cm) | measured pixels of t: the floor (cm) |")
-    print("|---|---|---|")
-    print(f"| measured (raw): the raw frames | - | {raw_cm:.2f} |")
+    prot = args.holes == "protocol"
+    print(f"({'the SPEC protocol holes hidden as well' if prot else 'each frame with its own holes'})")
+    print("| method | filled pixels of t (cm) | measured pixels of t: the floor (cm) |" + (" hidden-pixel RMSE (m) |" if prot else ""))
+    print("|---|---|---|" + ("---|" if prot else ""))
+    print(f"| measured (raw): the raw frames | - | {raw_cm:.2f} |" + (" - |" if prot else ""))
     for row in table:
         fc = "-" if row["filled_cm"] is None else f"{row['filled_cm']:.2f}"
-        print(f"| {row['method']} | {fc} | {row['measured_cm']:.2f} |")
+        hr = "-" if row["hidden_rmse_m"] is None else f"{row['hidden_rmse_m']:.4f}"
+        print(f"| {row['method']} | {fc} | {row['measured_cm']:.2f} |" + (f" {hr} |" if prot else ""))
     if args.json:
         Path(args.json).write_text(json.dumps(
-            {"source": args.source, "pairs": [[a.name, b.name] for a, b in pairs], "missing_fraction": holes,
+            {"source": args.source, "holes": args.holes, "pairs": [[a.name, b.name] for a, b in pairs], "missing_fraction": holes,
              "raw_measured_cm": raw_cm, "raw_measured_m": raw_rows, "table": table, "per_pair": per_pair},
             indent=2) + "\n")
     return 0

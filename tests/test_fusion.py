@@ -17,12 +17,12 @@ def test_fuse_folder_with_poses_and_odometry(tmp_path, frames, weights, cli):  #
     from rgbd_repair.fusion import surface_distances
 
     root = _tum_folder(tmp_path / "tum", frames)
-    for extra in ([], ["--odometry", "--no-repair"]):
+    for extra in ([], ["--odometry", "--no-repair"], ["--temporal"]):
         out = tmp_path / f"mesh{len(extra)}.ply"
         rc, stdout, err = cli("fuse", "--input", root, "--out", out, "--weights", weights, "--quiet",
                               *extra)
         assert rc == 0, err
-        assert f"fused {N}" in stdout and ("odometry" in stdout) == bool(extra)
+        assert f"fused {N}" in stdout and ("odometry" in stdout) == ("--odometry" in extra)
         mesh = o3d.io.read_triangle_mesh(str(out))
         cloud = o3d.io.read_point_cloud(str(tmp_path / f"mesh{len(extra)}_cloud.ply"))
         assert len(mesh.triangles) > 100 and len(cloud.points) > 100
@@ -31,6 +31,8 @@ def test_fuse_folder_with_poses_and_odometry(tmp_path, frames, weights, cli):  #
     assert s["completeness"] == 1.0 and s["accuracy_mean_m"] == 0.0
     rc, _, err = cli("fuse", "--input", root, "--out", tmp_path / "m.obj", "--weights", weights, "--quiet")
     assert rc == 2 and "PLY" in err
+    rc, _, err = cli("fuse", "--input", root, "--out", tmp_path / "m.ply", "--no-repair", "--temporal", "--quiet")
+    assert rc == 2 and "add --repair" in err
 
 
 def test_rerun_log_reads_back(tmp_path, frames, weights, cli):  # noqa: F811

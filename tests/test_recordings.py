@@ -414,3 +414,23 @@ def test_tum_and_7scenes_folders_with_poses(tmp_path, frames, weights, cli):
     assert len(back) == N and back[2].pose[0, 3] == pytest.approx(0.2, abs=1e-5) and all((f.depth > 0).all() for f in back)
     rc, _, err = cli("repair", "--input", seven, "--out", tmp_path / "x.bag", "--weights", weights, "--quiet")
     one_line_error(rc, err, "end --out with /")
+
+
+def test_temporal_repair_of_a_sequence_with_poses(tmp_path, frames, weights, cli):
+    """--temporal on a TUM folder: the fills are smoothed with the re-projected history, measured
+    pixels are the input's, and a frame or folder without a sequence is one clear line."""
+    from rgbd_repair.recordings import open_recording
+
+    root = _tum_folder(tmp_path / "tum", frames, True)
+    rc, out, err = cli("repair", "--input", root, "--out", f"{tmp_path / 'rep'}/", "--weights", weights, "--temporal",
+                       "--quiet")
+    assert rc == 0, err
+    assert "temporal:" in out and "% of the fills smoothed" in out
+    back = list(open_recording(tmp_path / "rep"))
+    assert len(back) == N
+    for f, (_, raw, _) in zip(back, frames):
+        assert (f.depth > 0).all()
+        np.testing.assert_allclose(f.depth[raw > 0], raw[raw > 0], atol=2e-4)  # 16-bit mm on disk
+    rc, _, err = cli("repair", "--rgb", tmp_path / "a.png", "--depth", tmp_path / "b.png", "--out", tmp_path / "c.png",
+                     "--temporal")
+    one_line_error(rc, err, "--temporal needs a sequence")

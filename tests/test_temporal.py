@@ -110,3 +110,117 @@ def test_bad_arguments_name_the_problem():
         reproject_depth(d, np.eye(4), EYE, K, EYE, (H, W))
     with pytest.raises(RgbdError, match="2-D"):
         reproject_depth(d[None], K, EYE, K, EYE, (H, W))
+
+
+def test_values_ride_with_their_points():
+    rng = np.random.default_rng(1)
+    depth = rng.uniform(0.5, 4.0, (H, W)).astype(np.float32)
+    vals = np.stack([np.arange(H * W, dtype=np.float32).reshape(H, W), depth * 10], -1)
+    out, carried = reproject_depth(depth, K, EYE, K, EYE, (H, W), values=vals)
+    np.testing.assert_array_equal(carried, vals)
+    Rz = np.diag([-1.0, -1.0, 1.0])  # a half turn: pixel (u, v) -> (W-1-u, H-1-v)
+    out, carried = reproject_depth(depth, K, EYE, K, pose(Rz), (H, W), values=vals[..., 0])
+    np.testing.assert_array_equal(carried, vals[::-1, ::-1, 0])
+    with pytest.raises(RgbdError, match="values must have the source depth's size"):
+        reproject_depth(depth, K, EYE, K, EYE, (H, W), values=vals[1:])
+
+
+# ----------------------------------------------------------------------------- TemporalRepairer
+
+class ConstantFill:
+    """A repairer of the Repairer interface whose fill is one value per call (the next of ``fills``):
+    the blend's reference values are then the formula's, by hand."""
+
+    def __init__(self, fills):
+        self.fills = list(fills)
+
+    def repair(self, rgb, depth, scale=1, keep_measured=True, grid="center"):
+        from rgbd_repair.repairer import RepairResult
+
+        hole = depth <= 0
+        out = np.where(hole, self.fills.pop(0), depth).astype(np.float32)
+        return RepairResult(out, rgb.copy(), hole, 1, {}, ~hole)
+
+
+WALL = 2.0
+KT = Intrinsics(40.0, 40.0, 31.5, 23.5)
+
+
+def wall_frame(hole=(slice(16, 32), slice(24, 40))):
+    depth = np.full((48, 64), WALL, np.float32)
+    depth[hole] = 0.0
+    return np.zeros((48, 64, 3), np.uint8), depth
+
+
+def test_fills_blend_with_the_warped_history_by_the_formula():
+    from rgbd_repair.temporal import TemporalRepairer
+
+    rgb, depth = wall_frame()
+    seq = TemporalRepairer(ConstantFill([WALL, 2.4, 5.0]), alpha=0.2, delta=0.5)
+    seq.repair(rgb, depth, KT, EYE)  # frame 0: the hole filled with the wall's own depth
+    moved = pose(t=(0.05, 0.0, 0.0))  # 5 cm sideways: the wall stays 2 m away, one pixel of shift
+    r1 = seq.repair(rgb, depth, KT, moved)
+    hole = depth <= 0
+    inner = np.zeros_like(hole)
+    inner[18:30, 26:38] = True  # away from the hole's border and the warp's seam
+    np.testing.assert_allclose(r1.depth[inner], 0.2 * 2.4 + 0.8 * WALL, rtol=1e-6)
+    np.testing.assert_array_equal(r1.depth[~hole], depth[~hole])  # measured pixels never change
+    assert r1.filled[hole].all() and not r1.filled[~hole].any()
+    # a fill more than delta (relative) from the history is new evidence: it stands alone
+    r2 = seq.repair(rgb, depth, KT, moved)
+    assert abs(5.0 - (0.2 * 2.4 + 0.8 * WALL)) > 0.5 * 5.0
+    np.testing.assert_allclose(r2.depth[inner], 5.0)
+    assert seq.stats["frames"] == 3 and seq.stats["restarts"] == 0 and seq.stats["smoothed_px"] >= inner.sum()
+    assert "temporal" in r2.timings_ms
+
+
+def test_history_is_not_used_next_to_a_warped_depth_step():
+    from rgbd_repair.temporal import TemporalRepairer
+
+    rgb, _ = wall_frame()
+    step = np.full((48, 64), WALL, np.float32)
+    step[:, 32:] = 4.0  # the wall steps back to 4 m at column 32: measured whole in frame 0
+    holed = step.copy()
+    holed[16:32, 20:44] = 0.0  # frame 1 misses a patch across the step
+    seq = TemporalRepairer(ConstantFill([0.0, 3.0]), alpha=0.2, delta=0.5, edge_px=3)
+    seq.repair(rgb, step, KT, EYE)
+    hist = seq.warped_history(holed, KT, EYE)
+    r = seq.repair(rgb, holed, KT, EYE)
+    # a pixel whose 7x7 window holds both sides (columns 29-34) has no history; the others do
+    assert (hist[:, 29:35] == 0).all() and (hist[:, :29] == WALL).all() and (hist[:, 35:] == 4.0).all()
+    np.testing.assert_allclose(r.depth[20, 29:35], 3.0)  # the fill stands at the seam
+    np.testing.assert_allclose(r.depth[20, 35:44], 0.2 * 3.0 + 0.8 * 4.0)  # |3 - 4| <= 0.5 * 3: blended
+    np.testing.assert_allclose(r.depth[20, 20:29], 0.2 * 3.0 + 0.8 * WALL)
+
+
+def test_a_frame_without_a_pose_restarts_the_history():
+    from rgbd_repair.temporal import TemporalRepairer
+
+    rgb, depth = wall_frame()
+    seq = TemporalRepairer(ConstantFill([WALL, 2.4]), odometry=False)
+    seq.repair(rgb, depth, KT, EYE)
+    r = seq.repair(rgb, depth, KT, None)
+    np.testing.assert_allclose(r.depth[depth <= 0], 2.4)
+    assert seq.stats["restarts"] == 1
+    with pytest.raises(RgbdError, match="intrinsics"):
+        seq.repair(rgb, depth, None, EYE)
+    with pytest.raises(RgbdError, match="alpha"):
+        TemporalRepairer(ConstantFill([]), alpha=0.0)
+
+
+def test_odometry_tracks_a_sequence_without_poses(random_weights):
+    """Open3D's RGB-D odometry (the real library) gives the poses; a real network fills."""
+    pytest.importorskip("open3d", reason="the 'mesh' extra (open3d) is not installed")
+    from rgbd_repair.repairer import Repairer
+    from rgbd_repair.synthetic import demo_frame
+    from rgbd_repair.temporal import TemporalRepairer
+
+    f = demo_frame(160, 120, seed=0)
+    seq = TemporalRepairer(Repairer.from_pretrained(random_weights))
+    first = seq.repair(f.rgb, f.depth_raw, f.intrinsics)
+    second = seq.repair(f.rgb, f.depth_raw, f.intrinsics)  # the camera did not move
+    assert seq.stats["odometry_lost"] == 0 and seq.stats["restarts"] == 0 and seq.stats["smoothed_px"] > 0
+    measured = f.depth_raw > 0
+    np.testing.assert_array_equal(second.depth[measured], f.depth_raw[measured])
+    # the same fill blended with itself re-projected through the identity: unchanged where smoothed
+    assert np.median(np.abs(second.depth - first.depth)[second.filled]) < 1e-3

@@ -23,7 +23,7 @@ from .errors import RgbdError
 from .geometry import Intrinsics, _open3d
 from .recordings import RecordedFrame
 
-__all__ = ["FusionResult", "fuse_frames", "write_mesh", "surface_distances", "run_fuse_command"]
+__all__ = ["FusionResult", "rgbd_odometry", "fuse_frames", "write_mesh", "surface_distances", "run_fuse_command"]
 
 
 @dataclass
@@ -49,6 +49,26 @@ def _fit_rgb(rgb: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     import cv2
 
     return cv2.resize(rgb, (shape[1], shape[0]), interpolation=cv2.INTER_AREA)
+
+
+def rgbd_odometry(rgb: np.ndarray, depth: np.ndarray, rgb_prev: np.ndarray, depth_prev: np.ndarray,
+                  intrinsics: Intrinsics, max_depth: float = 4.0) -> np.ndarray | None:
+    """Open3D's RGB-D odometry (hybrid photometric and geometric term) from the previous frame to
+    this one: the 4x4 matrix that maps this camera's points into the previous camera's (so this
+    frame's camera-to-world pose is ``pose_prev @ T``), or None where it does not converge.
+    Colour uint8 at the depth's size, depth metres (0 = missing)."""
+    o3d = _open3d()
+    h, w = depth.shape
+    intr = intrinsics
+    if intr.width and intr.width != w:
+        intr = intr.scaled(w / intr.width, "center")
+    K = o3d.camera.PinholeCameraIntrinsic(w, h, intr.fx, intr.fy, intr.cx, intr.cy)
+    cur = _o3d_rgbd(o3d, _fit_rgb(rgb, (h, w)), depth, max_depth, True)
+    prev = _o3d_rgbd(o3d, _fit_rgb(rgb_prev, depth_prev.shape), depth_prev, max_depth, True)
+    ok, T, _ = o3d.pipelines.odometry.compute_rgbd_odometry(
+        cur, prev, K, np.eye(4), o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm(),
+        o3d.pipelines.odometry.OdometryOption())
+    return np.asarray(T) if ok else None
 
 
 def fuse_frames(frames: Iterable[RecordedFrame], voxel: float = 0.01, max_depth: float = 4.0,
@@ -82,18 +102,15 @@ def fuse_frames(frames: Iterable[RecordedFrame], voxel: float = 0.01, max_depth:
         track = odometry if odometry is not None else f.pose is None
         if track:
             res.odometry = True
-            cur = _o3d_rgbd(o3d, rgb, depth, max_depth, True)
             if prev is None:
                 pose = f.pose if f.pose is not None else np.eye(4)
             else:
-                ok, T, _ = o3d.pipelines.odometry.compute_rgbd_odometry(
-                    cur, prev, K, np.eye(4), o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm(),
-                    o3d.pipelines.odometry.OdometryOption())
-                if not ok:
+                T = rgbd_odometry(rgb, depth, *prev, intr, max_depth)
+                if T is None:
                     res.lost += 1
                     T = np.eye(4)
                 pose = pose_prev @ T  # T maps the current camera's points into the previous camera's
-            prev = cur
+            prev = (rgb, depth)
         else:
             pose = f.pose
         pose_prev = pose
@@ -191,17 +208,23 @@ def run_fuse_command(args) -> int:
     if rec.kind in ("ros1", "ros2", "realsense"):
         require("pyrealsense2" if rec.kind == "realsense" else "rosbags")
     rep = None
+    if args.temporal and not args.repair:
+        raise RgbdError("--temporal smooths the repaired fills; add --repair")
     if args.repair:
         from .repairer import Repairer
 
         rep = Repairer.from_pretrained(args.weights, backend=args.backend)
+        if args.temporal:
+            from .temporal import TemporalRepairer
+
+            rep = TemporalRepairer(rep)
     log = RerunLog(args.rerun) if args.rerun else None
     repaired: dict[int, tuple] = {}
 
     def depth_fn(f):
         if rep is None:
             return f.depth
-        r = rep.repair(f.rgb, f.depth)
+        r = rep.repair(f.rgb, f.depth, f.intrinsics, f.pose) if args.temporal else rep.repair(f.rgb, f.depth)
         repaired[f.index] = r.filled
         return r.depth
 

@@ -123,7 +123,7 @@ def _pose_matrix(T, what: str) -> np.ndarray:
 
 
 def reproject_depth(depth_src: np.ndarray, K_src, T_src_to_world: np.ndarray, K_dst, T_dst_to_world: np.ndarray,
-                    shape_dst: tuple[int, int]) -> np.ndarray:
+                    shape_dst: tuple[int, int], values: np.ndarray | None = None):
     """Forward-warp a depth map (metres, 0 = missing) from one camera into another.
 
     Every valid source pixel is back-projected (the module's pinhole model), moved by
@@ -133,19 +133,51 @@ def reproject_depth(depth_src: np.ndarray, K_src, T_src_to_world: np.ndarray, K_
     pixel the nearest surface wins (a z-buffer). The result is float32 depth along the
     destination camera's optical axis, 0 where no point landed (outside the source's view,
     occluded in it, or a crack between splatted points where the destination sees the surface
-    larger than the source did)."""
+    larger than the source did).
+
+    ``values`` (H x W or H x W x C, the source's size): per-pixel attributes carried with the
+    points (the winner's value at each destination pixel, 0 where none landed); the result is
+    then ``(depth, carried)``. The z-buffer is a scatter-min (``torch.Tensor.scatter_reduce``)."""
+    import torch
+
     depth_src = np.asarray(depth_src)
     if depth_src.ndim != 2:
         raise RgbdError(f"depth_src must be a 2-D depth map (H x W metres), got shape {depth_src.shape}")
+    if values is not None:
+        values = np.asarray(values)
+        if values.shape[:2] != depth_src.shape:
+            raise RgbdError(f"values must have the source depth's size {depth_src.shape}, got {values.shape[:2]}")
     h, w = (int(x) for x in shape_dst[:2])
     if h <= 0 or w <= 0:
         raise RgbdError(f"shape_dst must be a positive (height, width), got {tuple(shape_dst)}")
     Ks, Kd = _K_matrix(K_src, "K_src"), _K_matrix(K_dst, "K_dst")
     T = np.linalg.inv(_pose_matrix(T_dst_to_world, "T_dst_to_world")) @ _pose_matrix(T_src_to_world, "T_src_to_world")
     out = np.zeros((h, w), np.float32)
+    carried = None if values is None else np.zeros((h, w) + values.shape[2:], values.dtype)
     v, u = np.nonzero(np.isfinite(depth_src) & (depth_src > 0))
     if len(v) == 0:
+        return out if values is None else (out, carried)
+    z = depth_src[v, u].astype(np.float64)
+    pts = np.stack([(u - Ks[0, 2]) * z / Ks[0, 0], (v - Ks[1, 2]) * z / Ks[1, 1], z], 1)
+    q = pts @ T[:3, :3].T + T[:3, 3]
+    pix = q @ Kd.T
+    zd = q[:, 2]
+    front = zd > 0
+    ud = np.rint(pix[:, 0] / np.where(front, zd, 1.0))
+    vd = np.rint(pix[:, 1] / np.where(front, zd, 1.0))
+    inside = front & (ud >= 0) & (ud < w) & (vd >= 0) & (vd < h)
+    lin = (vd[inside] * w + ud[inside]).astype(np.int64)
+    zk = torch.from_numpy(zd[inside].astype(np.float32))
+    li = torch.from_numpy(lin)
+    zbuf = torch.full((h * w,), float("inf")).scatter_reduce_(0, li, zk, "amin")
+    win = zk <= zbuf[li]  # the nearest point(s) of each pixel; ties hold equal depths
+    lw = li[win].numpy()
+    out.reshape(-1)[lw] = zk[win].numpy()
+    if values is None:
         return out
+    src = values[v[inside], u[inside]][win.numpy()]
+    carried.reshape((h * w,) + values.shape[2:])[lw] = src
+    return out, carried
     z = depth_src[v, u].astype(np.float64)
     pts = np.stack([(u - Ks[0, 2]) * z / Ks[0, 0], (v - Ks[1, 2]) * z / Ks[1, 1], z], 1)
     q = pts @ T[:3, :3].T + T[:3, 3]

@@ -1196,14 +1196,21 @@ def _out_is_folder(out: str) -> bool:
 
 def repair_recording(rec: Recording, out: str | os.PathLike, repairer, scale: int = 1, grid: str = "center",
                      keep_measured: bool = True, rerun: str | os.PathLike | None = None, progress: bool = False,
-                     limit: int | None = None) -> dict:
+                     limit: int | None = None, temporal: bool = False) -> dict:
     """Repair every frame of ``rec`` and write the result: a folder of 16-bit PNGs when ``out``
     ends in ``/``; else a bag of the input's kind (ROS 1 .bag; ROS 2 bag folder, .db3 or .mcap) with
     every message copied and the repaired depth on ``<depth topic>_repaired``, or for a RealSense
     recording a RealSense .db3 of the colour and the repaired (aligned) depth. Frames written
     before a fault in the input stay written (the bag is closed with them); the fault is then
-    raised as :class:`RgbdError`. Returns a summary dict."""
+    raised as :class:`RgbdError`. ``temporal``: the frames' fills are smoothed toward the
+    previous output re-projected with the poses (:class:`rgbd_repair.temporal.TemporalRepairer`;
+    Open3D odometry where the recording has none). Returns a summary dict."""
     out_s = str(out)
+    seq = None
+    if temporal:
+        from .temporal import TemporalRepairer
+
+        seq = TemporalRepairer(repairer)
     out = Path(out_s)
     if out.resolve() == rec.path.resolve():
         raise RgbdError(f"{out}: is the input; refusing to overwrite it, choose another --out")
@@ -1244,7 +1251,11 @@ def repair_recording(rec: Recording, out: str | os.PathLike, repairer, scale: in
                                 f"{f.rgb.shape[1]}x{f.rgb.shape[0]}; record the depth registered to the colour "
                                 "(e.g. aligned_depth_to_color) or give --scale when the colour is larger")
             try:
-                res = repairer.repair(f.rgb, f.depth, scale=scale, keep_measured=keep_measured, grid=grid)
+                if seq is not None:
+                    res = seq.repair(f.rgb, f.depth, f.intrinsics, f.pose, keep_measured=keep_measured, scale=scale,
+                                     grid=grid)
+                else:
+                    res = repairer.repair(f.rgb, f.depth, scale=scale, keep_measured=keep_measured, grid=grid)
             except RgbdError as e:
                 raise RgbdError(f"{rec.path}: frame {f.index} ({f.timestamp:.6f}): {e}") from None
             if writer is None:  # RealSense output: set up with the first frame's size
@@ -1283,7 +1294,8 @@ def repair_recording(rec: Recording, out: str | os.PathLike, repairer, scale: in
     if n == 0:
         raise RgbdError(f"{rec.path}: no frame with both depth and colour (paired within "
                         f"{PAIR_MIN_DT * 1000:.0f} ms); check the topics (--depth-topic, --rgb-topic)")
-    return {"frames": n, "skipped": rec.skipped, "out": str(out), "kind": rec.kind, "backend": rec.backend}
+    return {"frames": n, "skipped": rec.skipped, "out": str(out), "kind": rec.kind, "backend": rec.backend,
+            "temporal": None if seq is None else dict(seq.stats)}
 
 
 def run_repair_command(args) -> int:
@@ -1306,9 +1318,14 @@ def run_repair_command(args) -> int:
 
     t0 = time.time()
     info = repair_recording(rec, args.out, rep, scale=args.scale or 1, grid=args.lr_grid,
-                            keep_measured=args.keep_measured, rerun=args.rerun, progress=not args.quiet)
+                            keep_measured=args.keep_measured, rerun=args.rerun, progress=not args.quiet,
+                            temporal=args.temporal)
     dt = time.time() - t0
     extra = f", {info['skipped']} depth frames without a colour frame skipped" if info["skipped"] else ""
+    if info["temporal"]:
+        t = info["temporal"]
+        extra += (f", temporal: {100 * t['smoothed_px'] / max(t['filled_px'], 1):.0f} % of the fills smoothed with the "
+                  f"history" + (f", {t['restarts']} restarts" if t["restarts"] else ""))
     via = f" via {info['backend']}" if info.get("backend") else ""
     print(f"wrote {info['frames']} repaired frames of {rec.kind}{via} {args.input} to {args.out} "
           f"({info['frames'] / max(dt, 1e-9):.2f} frames/s{extra})" + (f"; Rerun log {args.rerun}" if args.rerun else ""))
