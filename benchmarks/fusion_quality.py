@@ -61,6 +61,7 @@ def main() -> int:
     reps = {name: Repairer.from_pretrained(name) for name in ("default", "realtime")}
     bounded = Repairer.from_pretrained("default", confidence=True, max_error=args.max_error)
     seq = TemporalRepairer(reps["default"])
+    seq_bounded = TemporalRepairer(bounded)
     def keep(f, d):  # --only-hidden: the frame's real holes stay holes
         return np.where(f.depth > 0, d, 0.0).astype(np.float32) if args.only_hidden else d
 
@@ -72,6 +73,8 @@ def main() -> int:
         "realtime": lambda f: keep(f, reps["realtime"].repair(f.rgb, hidden[f.index]).depth),
         "default --temporal": lambda f: keep(f, seq.repair(f.rgb, hidden[f.index], f.intrinsics, f.pose).depth),
         f"default --max-error {args.max_error:g}": lambda f: keep(f, bounded.repair(f.rgb, hidden[f.index]).depth),
+        f"default --temporal --max-error {args.max_error:g}":
+            lambda f: keep(f, seq_bounded.repair(f.rgb, hidden[f.index], f.intrinsics, f.pose).depth),
     }
     rows, ref_pts = [], None
     for name, fn in methods.items():

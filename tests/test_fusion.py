@@ -17,7 +17,7 @@ def test_fuse_folder_with_poses_and_odometry(tmp_path, frames, weights, cli):  #
     from rgbd_repair.fusion import surface_distances
 
     root = _tum_folder(tmp_path / "tum", frames)
-    for extra in ([], ["--odometry", "--no-repair"], ["--temporal"]):
+    for extra in ([], ["--odometry", "--no-repair"], ["--temporal"], ["--max-error", "0.05", "--weights", "default"]):
         out = tmp_path / f"mesh{len(extra)}.ply"
         rc, stdout, err = cli("fuse", "--input", root, "--out", out, "--weights", weights, "--quiet",
                               *extra)
@@ -33,6 +33,9 @@ def test_fuse_folder_with_poses_and_odometry(tmp_path, frames, weights, cli):  #
     assert rc == 2 and "PLY" in err
     rc, _, err = cli("fuse", "--input", root, "--out", tmp_path / "m.ply", "--no-repair", "--temporal", "--quiet")
     assert rc == 2 and "add --repair" in err
+    rc, _, err = cli("fuse", "--input", root, "--out", tmp_path / "m.ply", "--weights", weights, "--max-error", "0.05",
+                     "--quiet")
+    assert rc == 2 and "error head" in err  # the random test weights have none
 
 
 def test_rerun_log_reads_back(tmp_path, frames, weights, cli):  # noqa: F811

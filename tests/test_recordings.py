@@ -431,6 +431,14 @@ def test_temporal_repair_of_a_sequence_with_poses(tmp_path, frames, weights, cli
     for f, (_, raw, _) in zip(back, frames):
         assert (f.depth > 0).all()
         np.testing.assert_allclose(f.depth[raw > 0], raw[raw > 0], atol=2e-4)  # 16-bit mm on disk
+    # --max-error with the shipped set's error head: uncertain fills stay holes, measured pixels stay
+    rc, out, err = cli("repair", "--input", root, "--out", f"{tmp_path / 'bounded'}/", "--weights", "default",
+                       "--temporal", "--max-error", "0.02", "--quiet")
+    assert rc == 0, err
+    back = list(open_recording(tmp_path / "bounded"))
+    for f, (_, raw, _) in zip(back, frames):
+        np.testing.assert_allclose(f.depth[raw > 0], raw[raw > 0], atol=2e-4)
+    assert any((f.depth == 0).any() for f in back)  # some fill had a 90 % bound above 2 cm
     rc, _, err = cli("repair", "--rgb", tmp_path / "a.png", "--depth", tmp_path / "b.png", "--out", tmp_path / "c.png",
                      "--temporal")
     one_line_error(rc, err, "--temporal needs a sequence")

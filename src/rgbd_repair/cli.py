@@ -734,6 +734,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--max-depth", type=float, default=4.0, help="ignore depth beyond this many metres (default 4)")
     sp.add_argument("--odometry", action="store_true",
                     help="track the camera with Open3D's RGB-D odometry even where the input has poses")
+    sp.add_argument("--max-error", type=float, metavar="METRES",
+                    help="fuse only the fills whose 90%% error bound is at most this (e.g. 0.05: a map as accurate as "
+                         "the raw frames, more complete); needs weights with an error head")
     sp.add_argument("--limit", type=int, help="fuse at most this many frames")
     sp.add_argument("--quiet", action="store_true")
     model_opts(sp)

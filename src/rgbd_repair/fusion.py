@@ -208,12 +208,13 @@ def run_fuse_command(args) -> int:
     if rec.kind in ("ros1", "ros2", "realsense"):
         require("pyrealsense2" if rec.kind == "realsense" else "rosbags")
     rep = None
-    if args.temporal and not args.repair:
-        raise RgbdError("--temporal smooths the repaired fills; add --repair")
+    if (args.temporal or args.max_error) and not args.repair:
+        raise RgbdError("--temporal and --max-error act on the repaired fills; add --repair")
     if args.repair:
         from .repairer import Repairer
 
-        rep = Repairer.from_pretrained(args.weights, backend=args.backend)
+        rep = Repairer.from_pretrained(args.weights, backend=args.backend,
+                                       **({"max_error": args.max_error} if args.max_error else {}))
         if args.temporal:
             from .temporal import TemporalRepairer
 

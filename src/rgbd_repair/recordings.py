@@ -1312,8 +1312,12 @@ def run_repair_command(args) -> int:
         require("pyrealsense2" if rec.kind == "realsense" else "rosbags")
     from .repairer import Repairer
 
+    if getattr(args, "save_confidence", None):
+        raise RgbdError("--save-confidence writes one frame's map; for a recording use --max-error to drop "
+                        "uncertain fills, or --rerun to see the confidence of every frame")
     rep = Repairer.from_pretrained(args.weights, backend=args.backend,
-                                   outliers="drop" if getattr(args, "drop_outliers", False) else "keep")
+                                   outliers="drop" if getattr(args, "drop_outliers", False) else "keep",
+                                   **({"max_error": args.max_error} if getattr(args, "max_error", None) else {}))
     import time
 
     t0 = time.time()
