@@ -139,6 +139,37 @@ def test_repairer_returns_the_error_and_drops_fills_above_the_bound(head_repaire
         up.repair(rgb, depth, scale=2)  # no x2 network in these weights
 
 
+def test_bound_scale_per_camera_kind(head_repairer, small_frame):
+    """The 90 % bound through the camera kind's calibration knots (unchanged for a kind not
+    calibrated), proportional past the last knot, and max_error compares the calibrated bound."""
+    from rgbd_repair.cameras import CAMERAS
+    from rgbd_repair.data import SOURCE_KINDS
+    from rgbd_repair.errors import RgbdError
+
+    kinds = {"structured_light", "stereo", "tof"}
+    assert {c.kind for c in CAMERAS.values()} <= kinds | {""} and set(SOURCE_KINDS.values()) <= kinds
+    assert CAMERAS["realsense_d435"].kind == "stereo" and CAMERAS["kinect_v1"].kind == "structured_light"
+    d, Repairer = head_repairer
+    rgb, depth = small_frame.rgb, small_frame.depth_raw
+    base = Repairer.from_pretrained(d).complete(rgb, depth)
+    hi = float(base.error_bound.max())
+    mid = float(np.median(base.error_bound[depth == 0]))
+    cal = {"stereo": [[0.0, 2 * hi], [0.0, hi]], "tof": [[0.0, mid], [0.0, 2 * mid]]}  # x0.5; x2 (past the knot too)
+    for kind, f in (("stereo", 0.5), ("tof", 2.0), ("structured_light", 1.0), (None, 1.0)):
+        res = Repairer.from_pretrained(d, bound_calibration=cal, camera_kind=kind).complete(rgb, depth)
+        np.testing.assert_allclose(res.error_bound, f * base.error_bound, rtol=1e-5)
+        np.testing.assert_array_equal(res.error, base.error)  # the expected error is not rescaled
+    bent = Repairer.from_pretrained(d, bound_calibration={"stereo": [[0.0, mid, 2 * hi], [0.0, mid / 4, 2 * hi]]},
+                                    camera_kind="stereo")
+    b = base.error_bound[depth == 0]
+    np.testing.assert_allclose(bent.calibrated_bound(b), np.interp(b, [0.0, mid, 2 * hi], [0.0, mid / 4, 2 * hi]), rtol=1e-5)
+    cut = Repairer.from_pretrained(d, bound_calibration=cal, camera_kind="stereo", max_error=mid).complete(rgb, depth)
+    kept = (depth == 0) & (0.5 * base.error_bound <= mid)
+    assert cut.filled[kept].all() and not cut.filled[(depth == 0) & ~kept].any()
+    with pytest.raises(RgbdError, match="bound_calibration"):
+        Repairer.from_pretrained(d, bound_calibration={"tof": [[0.1, 0.0], [0.0, 1.0]]}, camera_kind="tof")
+
+
 def test_fallback_takes_the_nearest_fill_where_it_is_expected_better(head_repairer, small_frame):
     d, Repairer = head_repairer
     rgb, depth = small_frame.rgb, small_frame.depth_raw

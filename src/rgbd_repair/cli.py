@@ -85,6 +85,10 @@ def _repairer(args):
         extra["max_error"] = args.max_error
     if getattr(args, "save_confidence", None):
         extra["confidence"] = True
+    if getattr(args, "camera", None):  # the error bound's calibration for that kind of sensor
+        from .cameras import get_camera
+
+        extra["camera_kind"] = get_camera(args.camera).kind or None
     return Repairer.from_pretrained(args.weights, backend=args.backend,
                                     outliers="drop" if getattr(args, "drop_outliers", False) else "keep",
                                     progress=not getattr(args, "quiet", True) and not getattr(args, "rgb_dir", None),

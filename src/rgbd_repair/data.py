@@ -23,7 +23,7 @@ from .sampling import DOWNSAMPLERS, downsample
 __all__ = ["VAL_FRAMES", "training_frames", "hole_bank", "CompletionPairs", "SRPairs", "collate", "FrameStore",
            "guided_sr_frames", "GuidedSRPairs", "completion_frames", "completion_donors", "completion_holes",
            "border_band_holes", "photometric_jitter", "GuidedCompletionPairs", "COMPLETION_TRAIN",
-           "COMPLETION_FOLDS", "fold_of", "border_sample_holes", "edge_crop", "sensor_jitter"]
+           "COMPLETION_FOLDS", "fold_of", "SOURCE_KINDS", "border_sample_holes", "edge_crop", "sensor_jitter"]
 
 VAL_FRAMES = 40
 REFERENCE_SOURCE = "nyuv2"        # dense (hole-filled) references
@@ -306,6 +306,13 @@ COMPLETION_FOLDS = {
     "structured_light": ("nyuv2", "7scenes_redkitchen", "tum_fr1_xyz", "sun3d", "redwood"),  # Kinect v1, Xtion, PrimeSense
     "tof_stereo": ("rgbdd", "realsense_d435", "middlebury"),  # time of flight, active stereo, structured-light stereo
 }
+
+
+# each shared source's camera kind (rgbd_repair.cameras.Camera.kind): the error head's bound is
+# calibrated per kind on the validation frames (tools/calibrate_bounds.py)
+SOURCE_KINDS = {"nyuv2": "structured_light", "7scenes_redkitchen": "structured_light", "tum_fr1_xyz": "structured_light",
+                "sun3d": "structured_light", "redwood": "structured_light", "rgbdd": "tof",
+                "realsense_d435": "stereo", "middlebury": "stereo"}
 
 
 def fold_of(source: str) -> str:

@@ -213,7 +213,9 @@ def run_fuse_command(args) -> int:
     if args.repair:
         from .repairer import Repairer
 
-        rep = Repairer.from_pretrained(args.weights, backend=args.backend,
+        from .recordings import camera_kind_of
+
+        rep = Repairer.from_pretrained(args.weights, backend=args.backend, camera_kind=camera_kind_of(rec, args.camera),
                                        **({"max_error": args.max_error} if args.max_error else {}))
         if args.temporal:
             from .temporal import TemporalRepairer

@@ -42,7 +42,7 @@ from .errors import RgbdError
 from .geometry import INTRINSICS_PRESETS, Intrinsics
 
 __all__ = ["RecordedFrame", "Recording", "open_recording", "read_frames", "detect_kind", "repair_recording",
-           "read_trajectory", "quaternion_to_matrix", "require"]
+           "read_trajectory", "quaternion_to_matrix", "require", "camera_kind_of"]
 
 EXTRAS = {"pyrealsense2": "recordings", "rosbags": "recordings", "open3d": "mesh", "rerun": "viewer"}
 POSE_MAX_DT = 0.020   # TUM's associate.py practice
@@ -1298,6 +1298,16 @@ def repair_recording(rec: Recording, out: str | os.PathLike, repairer, scale: in
             "temporal": None if seq is None else dict(seq.stats)}
 
 
+def camera_kind_of(rec: Recording, camera: str | None = None) -> str | None:
+    """The camera kind (:class:`rgbd_repair.cameras.Camera` ``kind``) of a recording: the
+    ``--camera`` preset's, else TUM's and 7-Scenes' own (structured light), else None."""
+    from .cameras import get_camera
+
+    if camera:
+        return get_camera(camera).kind or None
+    return "structured_light" if rec.kind in ("tum", "7scenes") else None
+
+
 def run_repair_command(args) -> int:
     """``rgbd-repair repair --input RECORDING --out OUTPUT`` (the command line's recording mode)."""
     for opt in ("rgb", "depth", "rgb_dir", "depth_dir", "out_dir", "associations"):
@@ -1317,6 +1327,7 @@ def run_repair_command(args) -> int:
                         "uncertain fills, or --rerun to see the confidence of every frame")
     rep = Repairer.from_pretrained(args.weights, backend=args.backend,
                                    outliers="drop" if getattr(args, "drop_outliers", False) else "keep",
+                                   camera_kind=camera_kind_of(rec, args.camera),
                                    **({"max_error": args.max_error} if getattr(args, "max_error", None) else {}))
     import time
 

@@ -185,7 +185,13 @@ class Repairer:
 
     ``sr`` holds the super-resolution network of each scale; ``sr_corner`` optional networks
     for corner-grid (every s-th pixel) input of a scale, where the one in ``sr`` then serves
-    the center grid only."""
+    the center grid only.
+
+    ``bound_calibration`` maps the error head's 90 % bound (``error_bound``, and what
+    ``max_error`` compares) per camera kind (:class:`rgbd_repair.cameras.Camera` ``kind``:
+    structured_light, stereo, tof): ``{kind: [bounds, calibrated bounds]}``, knots fitted on
+    validation frames (tools/calibrate_bounds.py; the weight set's ``settings``), chosen by
+    ``camera_kind`` (the head's own bound for a kind not in it, or none given)."""
 
     def __init__(self, completion: nn.Module | None = None, sr: dict[int, nn.Module] | None = None,
                  refiner: nn.Module | None = None, backend: str = "torch", device: str = "cpu",
@@ -194,8 +200,18 @@ class Repairer:
                  sr_corner: dict[int, nn.Module] | None = None,
                  completion_reference: tuple[int, int] | None = COMPLETION_REFERENCE,
                  sr_flip_average: bool = False, error_head: nn.Module | None = None,
-                 confidence: bool | None = None, fallback: bool = False, max_error: float | None = None) -> None:
+                 confidence: bool | None = None, fallback: bool = False, max_error: float | None = None,
+                 bound_calibration: dict[str, list] | None = None, camera_kind: str | None = None) -> None:
         torch.set_flush_denormal(True)
+        knots = (bound_calibration or {}).get(camera_kind or "")  # per camera kind; None: the head's own bound
+        if knots is not None:
+            b, g = (np.asarray(k, np.float64) for k in knots)
+            if b.ndim != 1 or b.shape != g.shape or len(b) < 2 or np.any(np.diff(b) <= 0) or np.any(np.diff(g) < 0) \
+                    or b[0] < 0 or not g[-1] > 0:
+                raise RgbdError(f"bound_calibration[{camera_kind!r}] must be two lists [bounds, calibrated bounds]: "
+                                "increasing bounds from 0, non-decreasing calibrated values")
+            knots = (b, g)
+        self.bound_knots, self.camera_kind = knots, camera_kind
         self.confidence = (error_head is not None) if confidence is None else bool(confidence)
         if (self.confidence or fallback or max_error is not None) and error_head is None:
             raise RgbdError("a confidence, the nearest-fill fallback and max_error need weights with an error "
@@ -341,10 +357,22 @@ class Repairer:
         fill = self._completion()(depth, rgb)
         out = np.where(mask, depth, fill.depth) if keep_measured else fill.depth
         filled = ~mask
+        bound = fill.bound if fill.bound is None else self.calibrated_bound(fill.bound)
         if self.max_error is not None and drop:  # against the 90 % error bound
-            dropped = filled & (fill.bound > self.max_error)
+            dropped = filled & (bound > self.max_error)
             out, filled = np.where(dropped, 0.0, out), filled & ~dropped
-        return out.astype(np.float32, copy=False), filled, (fill.error, fill.bound) if self.confidence else None
+        return out.astype(np.float32, copy=False), filled, (fill.error, bound) if self.confidence else None
+
+    def calibrated_bound(self, bound: np.ndarray) -> np.ndarray:
+        """The error head's 90 % bound as calibrated for ``camera_kind`` (piecewise linear through
+        the knots, proportional beyond the last; unchanged without a calibration)."""
+        if self.bound_knots is None:
+            return bound
+        b, g = self.bound_knots
+        out = np.interp(bound, b, g)
+        far = bound > b[-1]
+        out[far] = g[-1] * bound[far] / b[-1]
+        return np.where(bound > 0, out, 0.0).astype(np.float32)
 
     def _drop_hr(self, depth_hr: np.ndarray, filled_hr: np.ndarray, conf_lr, scale: int, grid: str):
         """The error map at the output resolution (each output pixel that of its nearest input

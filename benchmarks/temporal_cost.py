@@ -1,0 +1,61 @@
+"""What --temporal costs a frame: repair alone against TemporalRepairer (known poses), interleaved.
+
+    python benchmarks/temporal_cost.py [--data ../shared/data] [--weights realtime] [--runs 10]
+
+Consecutive 640x480 TUM fr1/xyz frames with their motion-capture poses (rgbd_repair.recordings):
+for each pair (t-1, t) the Repairer repairs t alone, and a TemporalRepairer that has just seen t-1
+repairs t (the warp of t-1's output, the seam and measurement checks, the blend); prints the medians,
+the temporal part alone (``timings_ms["temporal"]``), the ratio, and the matmul peak before and after
+(the machine's speed moves by up to 3x: compare only within one table). Odometry (no poses) is not
+timed here: it is Open3D's RGB-D odometry, on top.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import time
+from pathlib import Path
+
+import numpy as np
+
+from rgbd_repair import Repairer
+from rgbd_repair.bench import measure_peak_gflops
+from rgbd_repair.recordings import open_recording
+from rgbd_repair.temporal import TemporalRepairer
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default="../shared/data")
+    ap.add_argument("--weights", default="realtime")
+    ap.add_argument("--pairs", type=int, default=4)
+    ap.add_argument("--runs", type=int, default=10)
+    a = ap.parse_args()
+    frames = [f for f in itertools.islice(open_recording(Path(a.data) / "tum_fr1_xyz"), 2 * a.pairs + 2)
+              if f.pose is not None]
+    pairs = list(zip(frames, frames[1:]))[: a.pairs]
+    print(f"matmul peak before: {measure_peak_gflops():.0f} GFLOP/s\n")
+    rep = Repairer.from_pretrained(a.weights)
+    seq = TemporalRepairer(rep)
+    alone, temporal, part = [], [], []
+    for prev, f in pairs:
+        rep.repair(f.rgb, f.depth)  # warm
+        for _ in range(a.runs):
+            t = time.perf_counter()
+            rep.repair(f.rgb, f.depth)
+            alone.append(1e3 * (time.perf_counter() - t))
+            seq.reset()
+            seq.repair(prev.rgb, prev.depth, prev.intrinsics, prev.pose)
+            t = time.perf_counter()
+            res = seq.repair(f.rgb, f.depth, f.intrinsics, f.pose)
+            temporal.append(1e3 * (time.perf_counter() - t))
+            part.append(res.timings_ms["temporal"])
+    w, c, p = np.median(alone), np.median(temporal), np.median(part)
+    print(f"| weights | repair alone (ms) | with --temporal (ms) | the temporal part (ms) | ratio |\n|---|---|---|---|---|")
+    print(f"| {a.weights} | {w:.1f} | {c:.1f} | {p:.1f} | {c / w:.2f} |")
+    print(f"\n{len(pairs)} TUM pairs x {a.runs} runs, 640x480; matmul peak after: {measure_peak_gflops():.0f} GFLOP/s")
+
+
+if __name__ == "__main__":
+    main()

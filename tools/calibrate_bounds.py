@@ -1,0 +1,88 @@
+"""Per-camera-kind calibration of the error head's 90 % bound, fitted on the completion validation frames.
+
+    python tools/calibrate_bounds.py --data ../shared/data [--weights default] [--json out.json]
+
+The error head predicts each fill's 90th-percentile error from the frame alone; on some cameras it
+is too cautious (on the D435's validation frames more than 90 % of fills fall within it) and on
+others too bold, and how much depends on the bound's size. Calibration per camera kind
+(rgbd_repair.cameras.Camera.kind) by bins: on the validation frames of guided completion
+(rgbd_repair.data.completion_frames: never trained on, never test frames), with the validator's
+holes (the SPEC protocol, and the yardstick's border and bands geometries), a kind's hidden pixels
+are cut into 20 bins of equal count by their predicted bound; each bin's knot is (its median bound,
+the 90th percentile of its true |error|), made non-decreasing, from (0, 0). The Repairer maps a
+bound through the knots (rgbd_repair.repairer.Repairer.calibrated_bound), so that about 90 % of
+the fills at each bound size are within it. Sources map to kinds as rgbd_repair.data.SOURCE_KINDS
+says. Prints, per kind, the calibration at 2, 5, 10 and 20 cm before and after; the knots go into
+the weight set's ``settings`` as ``bound_calibration`` (registry.json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import sys
+
+import numpy as np
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default="../shared/data")
+    ap.add_argument("--weights", default="default")
+    ap.add_argument("--json", help="also write the scales and the calibration here")
+    a = ap.parse_args()
+
+    from rgbd_repair.data import SOURCE_KINDS, FrameStore, completion_donors, completion_frames
+    from rgbd_repair.repairer import Repairer
+    from rgbd_repair.training import CompletionValidator
+
+    by_source, val_frames = completion_frames(a.data)
+    donors = completion_donors({s: FrameStore(fs, False) for s, fs in by_source.items()})
+    val = CompletionValidator(val_frames, donors, seed=1, variants=("border", "bands"))
+    rep = Repairer.from_pretrained(a.weights, confidence=True, bound_calibration=None)
+    err, bnd = collections.defaultdict(list), collections.defaultdict(list)
+    for key, d, _, rgb, _, ref, hidden, *_ in val.items:
+        src = key.split("@")[0]
+        kind = SOURCE_KINDS.get(src)
+        if kind is None:
+            print(f"error: validation source {src} has no camera kind in rgbd_repair.data.SOURCE_KINDS", file=sys.stderr)
+            return 2
+        res = rep.complete(rgb[0].permute(1, 2, 0).numpy().round().astype(np.uint8), d[0, 0].numpy())
+        h = hidden & res.filled
+        err[kind].append(np.abs(res.depth[h] - ref[h]))
+        bnd[kind].append(res.error_bound[h])
+    out, knots = {}, {}
+    print("| camera kind | hidden pixels | bound | kept before | within | kept after | within |")
+    print("|---|---|---|---|---|---|---|")
+    for kind in sorted(err):
+        e, b = np.concatenate(err[kind]), np.concatenate(bnd[kind])
+        order = np.argsort(b, kind="stable")
+        bins = np.array_split(order, 20)
+        kb = np.array([0.0] + [float(np.median(b[i])) for i in bins])
+        kg = np.maximum.accumulate(np.array([0.0] + [float(np.quantile(e[i], 0.9)) for i in bins]))
+        keep = np.concatenate([[True], np.diff(kb) > 1e-6])
+        kb, kg = kb[keep], kg[keep]
+        knots[kind] = [[round(x, 5) for x in kb], [round(x, 5) for x in kg]]
+        cal = np.interp(b, kb, kg)
+        far = b > kb[-1]
+        cal[far] = kg[-1] * b[far] / kb[-1]
+        row = {"pixels": int(e.size), "knots": knots[kind]}
+        for bound in (0.02, 0.05, 0.10, 0.20):
+            cells = []
+            for tag, x in (("before", b), ("after", cal)):
+                kept = x <= bound
+                row[f"kept_{bound * 100:g}cm_{tag}"] = float(kept.mean())
+                row[f"within_{bound * 100:g}cm_{tag}"] = float((e[kept] <= bound).mean()) if kept.any() else float("nan")
+                cells += [row[f"kept_{bound * 100:g}cm_{tag}"], row[f"within_{bound * 100:g}cm_{tag}"]]
+            print(f"| {kind} | {e.size} | {bound * 100:g} cm | " + " | ".join(f"{c:.3f}" for c in cells) + " |")
+        out[kind] = row
+    print("\nbound_calibration: " + json.dumps(knots))
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump(out, f, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
