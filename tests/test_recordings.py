@@ -189,6 +189,31 @@ def test_ros_bag_repair_writes_a_bag_of_the_same_kind(tmp_path, frames, weights,
             assert np.isfinite(d).all() and (d > 0).all()
 
 
+def test_the_confidence_rides_along_in_the_bag_the_folder_and_the_rerun_log(tmp_path, frames, cli):
+    """--save-confidence with --input (the shipped set's error head): the expected error of each
+    fill on <depth topic>_error (32FC1 metres, 0 at measured pixels), error/NAME.png in a folder."""
+    from rgbd_repair.io import read_depth
+
+    bag = write_ros_bag(tmp_path / "in", frames, "mcap")
+    out = tmp_path / "out.mcap"
+    rc, _, err = cli("repair", "--input", bag, "--out", out, "--weights", "default", "--save-confidence", "on", "--quiet")
+    assert rc == 0, err
+    got = read_bag(out)
+    errs, reps = got["/camera/depth/image_raw_error"], got["/camera/depth/image_raw_repaired"]
+    assert len(errs) == len(reps) == N
+    for e_msg, (_, depth, _) in zip(errs, frames):
+        e = _depth_of(e_msg)
+        assert e_msg.encoding == "32FC1" and e.shape == depth.shape
+        assert (e[depth > 0] == 0).all() and (e[depth <= 0] > 0).all() and (e < 5).all()
+    rc, _, err = cli("repair", "--input", bag, "--out", f"{tmp_path / 'pngs'}/", "--weights", "default",
+                     "--save-confidence", "on", "--quiet")
+    assert rc == 0, err
+    maps = sorted((tmp_path / "pngs" / "error").glob("*.png"))
+    assert len(maps) == N
+    e0 = read_depth(maps[0], "uint16_mm")
+    assert (e0[frames[0][1] > 0] == 0).all() and (e0[frames[0][1] <= 0] > 0).any()
+
+
 def test_ros_bag_frames_api_pairs_by_stamp(tmp_path, frames):
     from rgbd_repair.recordings import open_recording
 

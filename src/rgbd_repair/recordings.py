@@ -970,7 +970,8 @@ class RealSenseWriter:
 
 
 class _FolderOutput:
-    """A TUM-style folder: depth/NAME.png (16-bit, ``fmt``), rgb/NAME.png, associations.txt,
+    """A TUM-style folder: depth/NAME.png (16-bit, ``fmt``), rgb/NAME.png, error/NAME.png (the
+    expected error of each fill, 16-bit mm, where the repair has a confidence), associations.txt,
     camera.json (intrinsics and depth format, read back by :func:`open_recording`) and
     groundtruth.txt when the frames have poses. ``rgbd-repair fuse --input`` reads it."""
 
@@ -998,6 +999,9 @@ class _FolderOutput:
         est = np.ones(res.depth.shape, bool) if res.measured is None else ~res.measured
         write_depth(self.out / "depth" / f"{name}.png", res.depth, self.fmt, est)
         write_rgb(self.out / "rgb" / f"{name}.png", res.rgb)
+        if res.error is not None:  # the confidence: expected absolute error of each fill, 16-bit mm (0: measured)
+            (self.out / "error").mkdir(exist_ok=True)
+            write_depth(self.out / "error" / f"{name}.png", res.error, "uint16_mm")
         self.rows.append(f"{frame.timestamp:.6f} rgb/{name}.png {frame.timestamp:.6f} depth/{name}.png")
         if frame.pose is not None:
             self.stamps.append(frame.timestamp)
@@ -1022,10 +1026,12 @@ class _FolderOutput:
 class _BagOutput:
     """A new bag of the input's kind: every input message copied, the repaired depth on
     ``<depth topic>_repaired`` in the input's encoding (and, at --scale > 1, its CameraInfo on
-    ``<info topic>_repaired``). Written under a temporary name, renamed on close (also after a
+    ``<info topic>_repaired``; with ``confidence``, each fill's expected error on ``<depth
+    topic>_error``, 32FC1 metres). Written under a temporary name, renamed on close (also after a
     fault, holding what was read before it)."""
 
-    def __init__(self, out: Path, storage: str, meta: dict, rec: Recording, scale: int, grid: str):
+    def __init__(self, out: Path, storage: str, meta: dict, rec: Recording, scale: int, grid: str,
+                 confidence: bool = False):
         self.out, self.rec, self.scale, self.grid = out, rec, scale, grid
         self.reader = meta["reader"]
         self.ts = self.reader.typestore
@@ -1066,6 +1072,8 @@ class _BagOutput:
         if any(c.topic == f"{dtopic}_repaired" for c in self.reader.connections):
             raise RgbdError(f"{rec.path}: already has a {dtopic}_repaired topic; repair the original recording")
         self.depth_out = self._add(f"{dtopic}_repaired", meta["depth"][0])
+        # the confidence: the expected absolute error of each fill, 32FC1 metres (0 at measured pixels)
+        self.error_out = self._add(f"{dtopic}_error", meta["depth"][0]) if confidence else None
         self.info_out = None
         if scale > 1 and meta["info"]:
             self.info_out = self._add(f"{meta['info'][0].topic}_repaired", meta["info"][0])
@@ -1103,6 +1111,11 @@ class _BagOutput:
         data = np.frombuffer(arr.astype("<f4" if enc == "32FC1" else "<u2").tobytes(), np.uint8)
         out_msg = dataclasses.replace(msg, height=h, width=w, step=w * arr.itemsize, is_bigendian=0, data=data)
         self.writer.write(self.depth_out, t_ns, self._ser(out_msg, self.depth_out.msgtype))
+        if self.error_out is not None and res.error is not None:
+            err = np.ascontiguousarray(res.error, "<f4")
+            err_msg = dataclasses.replace(msg, height=h, width=w, encoding="32FC1", step=w * 4, is_bigendian=0,
+                                          data=np.frombuffer(err.tobytes(), np.uint8))
+            self.writer.write(self.error_out, t_ns, self._ser(err_msg, self.error_out.msgtype))
         if self.info_out is not None and self.info_msg is not None:
             self.writer.write(self.info_out, t_ns, self._ser(_scaled_info(self.info_msg[1], res.scale, self.grid, msg.header),
                                                              self.info_msg[0]))
@@ -1142,8 +1155,9 @@ def _scaled_info(msg, s: int, grid: str, header):
 
 
 class RerunLog:
-    """``--rerun FILE.rrd``: each frame's colour, raw and repaired depth, the filled pixels (the
-    repair's confidence map: 0 measured, 1 estimated) and the camera (pinhole and, where known,
+    """``--rerun FILE.rrd``: each frame's colour, raw and repaired depth, the filled pixels (0
+    measured, 1 estimated), the expected error of each fill where the repair has a confidence
+    (``error``, metres) and the camera (pinhole and, where known,
     its pose in the world) into an .rrd file for the Rerun viewer (``rerun FILE.rrd``)."""
 
     def __init__(self, path: str | os.PathLike, name: str = "rgbd-repair"):
@@ -1158,7 +1172,8 @@ class RerunLog:
         self.stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Y_DOWN, static=True)
 
     def log(self, frame: RecordedFrame, depth_raw: np.ndarray | None = None, depth_out: np.ndarray | None = None,
-            filled: np.ndarray | None = None, rgb: np.ndarray | None = None, intrinsics: Intrinsics | None = None) -> None:
+            filled: np.ndarray | None = None, rgb: np.ndarray | None = None, intrinsics: Intrinsics | None = None,
+            error: np.ndarray | None = None) -> None:
         rr, s = self.rr, self.stream
         s.set_time("frame", sequence=int(frame.index))
         s.set_time("time", duration=float(frame.timestamp))
@@ -1177,6 +1192,8 @@ class RerunLog:
             s.log(f"{cam}/image/depth", rr.DepthImage(depth_out, meter=1.0))
         if filled is not None:
             s.log(f"{cam}/filled", rr.SegmentationImage(filled.astype(np.uint8)))
+        if error is not None:  # the expected absolute error of each fill, metres
+            s.log(f"{cam}/error", rr.DepthImage(error, meter=1.0))
 
     def log_mesh(self, vertices: np.ndarray, triangles: np.ndarray, colours: np.ndarray | None = None) -> None:
         self.stream.log("world/mesh", self.rr.Mesh3D(vertex_positions=vertices, triangle_indices=triangles,
@@ -1233,7 +1250,7 @@ def repair_recording(rec: Recording, out: str | os.PathLike, repairer, scale: in
         else:
             events = _bag_events(rec, copy=True)
             meta = next(events)[1]
-            writer = _BagOutput(out, rec.storage, meta, rec, scale, grid)
+            writer = _BagOutput(out, rec.storage, meta, rec, scale, grid, confidence=bool(repairer.confidence))
             source = events
         for ev in source:
             if ev[0] == "raw":
@@ -1269,7 +1286,8 @@ def repair_recording(rec: Recording, out: str | os.PathLike, repairer, scale: in
                 writer.write(f, res)
             if log is not None:
                 intr = None if f.intrinsics is None or scale == 1 else f.intrinsics.scaled(scale, grid)
-                log.log(f, f.depth if scale == 1 else None, res.depth, res.filled, res.rgb if scale > 1 else None, intr)
+                log.log(f, f.depth if scale == 1 else None, res.depth, res.filled, res.rgb if scale > 1 else None, intr,
+                        res.error)
             n += 1
             if progress:
                 print(f"\rframe {n}", end="", file=sys.stderr, flush=True)
@@ -1322,10 +1340,8 @@ def run_repair_command(args) -> int:
         require("pyrealsense2" if rec.kind == "realsense" else "rosbags")
     from .repairer import Repairer
 
-    if getattr(args, "save_confidence", None):
-        raise RgbdError("--save-confidence writes one frame's map; for a recording use --max-error to drop "
-                        "uncertain fills, or --rerun to see the confidence of every frame")
-    rep = Repairer.from_pretrained(args.weights, backend=args.backend,
+    conf = {"confidence": True} if getattr(args, "save_confidence", None) else {}  # any value: on, written beside
+    rep = Repairer.from_pretrained(args.weights, backend=args.backend, **conf,
                                    outliers="drop" if getattr(args, "drop_outliers", False) else "keep",
                                    camera_kind=camera_kind_of(rec, args.camera),
                                    **({"max_error": args.max_error} if getattr(args, "max_error", None) else {}))
