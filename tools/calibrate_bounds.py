@@ -4,16 +4,21 @@
 
 The error head predicts each fill's 90th-percentile error from the frame alone; on some cameras it
 is too cautious (on the D435's validation frames more than 90 % of fills fall within it) and on
-others too bold, and how much depends on the bound's size. Calibration per camera kind
-(rgbd_repair.cameras.Camera.kind) by bins: on the validation frames of guided completion
-(rgbd_repair.data.completion_frames: never trained on, never test frames), with the validator's
-holes (the SPEC protocol, and the yardstick's border and bands geometries), a kind's hidden pixels
-are cut into 20 bins of equal count by their predicted bound; each bin's knot is (its median bound,
-the 90th percentile of its true |error|), made non-decreasing, from (0, 0). The Repairer maps a
-bound through the knots (rgbd_repair.repairer.Repairer.calibrated_bound), so that about 90 % of
-the fills at each bound size are within it. Sources map to kinds as rgbd_repair.data.SOURCE_KINDS
-says. Prints, per kind, the calibration at 2, 5, 10 and 20 cm before and after; the knots go into
-the weight set's ``settings`` as ``bound_calibration`` (registry.json).
+others too bold. ``max_error`` M keeps the fills whose bound is at most M; what a user reads is
+the fraction of the kept fills within M. Calibration per camera kind (rgbd_repair.cameras.Camera.kind)
+of that rule: on the validation frames of guided completion (rgbd_repair.data.completion_frames:
+never trained on, never test frames), with the validator's holes (the SPEC protocol, and the
+yardstick's border and bands geometries), for each M of a grid (1 cm .. 1 m) the largest threshold
+t(M) on the head's bound such that at least 92 % (``TARGET``: the aim 90 %, and 2 points of margin for frames
+not seen) of a kind's hidden pixels with bound <= t(M) are
+within M of the truth; the knots (t(M), M), made increasing, from (0, 0), map a bound to the
+calibrated one (rgbd_repair.repairer.Repairer.calibrated_bound): ``max_error`` M then keeps what
+t(M) keeps. Per-pixel bins (the 90th percentile of |error| in bins of the bound) changed little:
+the head's bound is close to each bin's 90th percentile, and the kept fills of a bound M, most of
+them with bounds well below M, are 95-98 % within M on the D435 and 89 % on structured light.
+Sources map to kinds as rgbd_repair.data.SOURCE_KINDS says. Prints, per kind, the calibration at
+2, 5, 10 and 20 cm before and after; the knots go into the weight set's ``settings`` as
+``bound_calibration`` (registry.json).
 """
 
 from __future__ import annotations
@@ -26,11 +31,16 @@ import sys
 import numpy as np
 
 
+GRID_M = (0.01, 0.02, 0.03, 0.05, 0.07, 0.10, 0.15, 0.20, 0.30, 0.50, 1.0)  # metres
+TARGET = 0.92  # of the kept fills within the bound (0.90 the aim, 2 points of margin for frames not seen)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default="../shared/data")
     ap.add_argument("--weights", default="default")
-    ap.add_argument("--json", help="also write the scales and the calibration here")
+    ap.add_argument("--json", help="also write the knots and the calibration here")
+    ap.add_argument("--samples", help="also write every kind's (|error|, bound) pairs here (.npz)")
     a = ap.parse_args()
 
     from rgbd_repair.data import SOURCE_KINDS, FrameStore, completion_donors, completion_frames
@@ -52,18 +62,29 @@ def main() -> int:
         h = hidden & res.filled
         err[kind].append(np.abs(res.depth[h] - ref[h]))
         bnd[kind].append(res.error_bound[h])
+    if a.samples:
+        np.savez_compressed(a.samples, **{f"{k}_{w}": np.concatenate(v[k]) for w, v in (("err", err), ("bound", bnd))
+                                          for k in err})
     out, knots = {}, {}
     print("| camera kind | hidden pixels | bound | kept before | within | kept after | within |")
     print("|---|---|---|---|---|---|---|")
     for kind in sorted(err):
         e, b = np.concatenate(err[kind]), np.concatenate(bnd[kind])
         order = np.argsort(b, kind="stable")
-        bins = np.array_split(order, 20)
-        kb = np.array([0.0] + [float(np.median(b[i])) for i in bins])
-        kg = np.maximum.accumulate(np.array([0.0] + [float(np.quantile(e[i], 0.9)) for i in bins]))
-        keep = np.concatenate([[True], np.diff(kb) > 1e-6])
-        kb, kg = kb[keep], kg[keep]
-        knots[kind] = [[round(x, 5) for x in kb], [round(x, 5) for x in kg]]
+        bs, es = b[order], e[order]
+        kb, kg = [0.0], [0.0]
+        for m in GRID_M:
+            # the fraction within m of the fills with the n smallest bounds, for every n
+            frac = np.cumsum(es <= m) / np.arange(1, len(es) + 1)
+            ok = np.nonzero(frac >= TARGET)[0]
+            if not len(ok):
+                continue
+            t = float(bs[ok[-1]])
+            if t > kb[-1] + 1e-6 and m > kg[-1]:
+                kb.append(t)
+                kg.append(m)
+        kb, kg = np.array(kb), np.array(kg)
+        knots[kind] = [[round(float(x), 5) for x in kb], [round(float(x), 5) for x in kg]]
         cal = np.interp(b, kb, kg)
         far = b > kb[-1]
         cal[far] = kg[-1] * b[far] / kb[-1]
