@@ -422,11 +422,13 @@ def _unseen_methods(weights: list[str], fold_weights: dict[str, str] | None, bac
     fns, seen = {}, {}
     for w in weights:
         rep = Repairer.from_pretrained(w, backend=backend)
-        conf = {"confidence": True} if "error_head" in rep.modules and not rep.confidence else {}  # to read its calibration
-        # one Repairer per camera kind: the error bound as `--camera` calibrates it for each source's sensor
-        reps = {k: Repairer.from_pretrained(w, backend=backend, camera_kind=k, **conf) for k in set(SOURCE_KINDS.values())}
-        reps[None] = Repairer.from_pretrained(w, backend=backend, **conf)
-        fns[w] = lambda rgb, d, source, reps=reps: _with_error(reps[SOURCE_KINDS.get(source)].repair(rgb, d))
+        if "error_head" in rep.modules and not rep.confidence:  # its confidence, to read its calibration
+            rep = Repairer.from_pretrained(w, backend=backend, confidence=True)
+
+        def run(rgb, d, source, rep=rep):
+            rep.camera_kind = SOURCE_KINDS.get(source)  # the error bound as `--camera` calibrates it for that sensor
+            return _with_error(rep.repair(rgb, d))
+        fns[w] = run
         seen[w] = sorted(COMPLETION_TRAIN) if w in ("default", "realtime") else []
     if fold_weights:
         unknown = set(fold_weights) - set(COMPLETION_FOLDS)

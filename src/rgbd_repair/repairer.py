@@ -203,15 +203,15 @@ class Repairer:
                  confidence: bool | None = None, fallback: bool = False, max_error: float | None = None,
                  bound_calibration: dict[str, list] | None = None, camera_kind: str | None = None) -> None:
         torch.set_flush_denormal(True)
-        knots = (bound_calibration or {}).get(camera_kind or "")  # per camera kind; None: the head's own bound
-        if knots is not None:
+        self.bound_calibration = {}
+        for kind, knots in (bound_calibration or {}).items():  # checked once; the kind is chosen per use
             b, g = (np.asarray(k, np.float64) for k in knots)
             if b.ndim != 1 or b.shape != g.shape or len(b) < 2 or np.any(np.diff(b) <= 0) or np.any(np.diff(g) < 0) \
                     or b[0] < 0 or not g[-1] > 0:
-                raise RgbdError(f"bound_calibration[{camera_kind!r}] must be two lists [bounds, calibrated bounds]: "
+                raise RgbdError(f"bound_calibration[{kind!r}] must be two lists [bounds, calibrated bounds]: "
                                 "increasing bounds from 0, non-decreasing calibrated values")
-            knots = (b, g)
-        self.bound_knots, self.camera_kind = knots, camera_kind
+            self.bound_calibration[kind] = (b, g)
+        self.camera_kind = camera_kind
         self.confidence = (error_head is not None) if confidence is None else bool(confidence)
         if (self.confidence or fallback or max_error is not None) and error_head is None:
             raise RgbdError("a confidence, the nearest-fill fallback and max_error need weights with an error "
@@ -366,9 +366,10 @@ class Repairer:
     def calibrated_bound(self, bound: np.ndarray) -> np.ndarray:
         """The error head's 90 % bound as calibrated for ``camera_kind`` (piecewise linear through
         the knots, proportional beyond the last; unchanged without a calibration)."""
-        if self.bound_knots is None:
+        knots = self.bound_calibration.get(self.camera_kind or "")
+        if knots is None:
             return bound
-        b, g = self.bound_knots
+        b, g = knots
         out = np.interp(bound, b, g)
         far = bound > b[-1]
         out[far] = g[-1] * bound[far] / b[-1]

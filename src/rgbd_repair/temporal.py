@@ -124,8 +124,7 @@ class TemporalRepairer:
         depth = np.asarray(depth, np.float32)
         res = self.repairer.repair(rgb, depth, scale=scale, keep_measured=keep_measured, grid=grid)
         t0 = time.perf_counter()
-        rgb_lr = rgb if rgb.shape[:2] == depth.shape else res.rgb if scale == 1 else cv2.resize(
-            rgb, (depth.shape[1], depth.shape[0]), interpolation=cv2.INTER_AREA)
+        rgb_lr = rgb if rgb.shape[:2] == depth.shape else cv2.resize(rgb, depth.shape[::-1], interpolation=cv2.INTER_AREA)
         pose = self._pose(rgb_lr, depth, intrinsics, pose)
         out_intr = intrinsics if scale == 1 else intrinsics.scaled(scale, grid)
         st = self._state
