@@ -140,7 +140,7 @@ def reproject_depth(depth_src: np.ndarray, K_src, T_src_to_world: np.ndarray, K_
     then ``(depth, carried)``. The z-buffer is a scatter-min (``torch.Tensor.scatter_reduce``)."""
     import torch
 
-    depth_src = np.asarray(depth_src)
+    depth_src = np.asarray(depth_src, np.float32)
     if depth_src.ndim != 2:
         raise RgbdError(f"depth_src must be a 2-D depth map (H x W metres), got shape {depth_src.shape}")
     if values is not None:
@@ -154,46 +154,50 @@ def reproject_depth(depth_src: np.ndarray, K_src, T_src_to_world: np.ndarray, K_
     T = np.linalg.inv(_pose_matrix(T_dst_to_world, "T_dst_to_world")) @ _pose_matrix(T_src_to_world, "T_src_to_world")
     out = np.zeros((h, w), np.float32)
     carried = None if values is None else np.zeros((h, w) + values.shape[2:], values.dtype)
-    v, u = np.nonzero(np.isfinite(depth_src) & (depth_src > 0))
-    if len(v) == 0:
+    # Homogeneous destination pixel of source pixel (u, v) at depth z: z * (Kd R) ray(u, v) + Kd t,
+    # ray = inv(Ks) (u, v, 1); its third row is the destination depth (Kd's last row is 0 0 1).
+    z = torch.from_numpy(depth_src).reshape(-1)
+    keep = torch.isfinite(z) & (z > 0)
+    if not bool(keep.any()):
         return out if values is None else (out, carried)
-    z = depth_src[v, u].astype(np.float64)
-    pts = np.stack([(u - Ks[0, 2]) * z / Ks[0, 0], (v - Ks[1, 2]) * z / Ks[1, 1], z], 1)
-    q = pts @ T[:3, :3].T + T[:3, 3]
-    pix = q @ Kd.T
-    zd = q[:, 2]
-    front = zd > 0
-    ud = np.rint(pix[:, 0] / np.where(front, zd, 1.0))
-    vd = np.rint(pix[:, 1] / np.where(front, zd, 1.0))
-    inside = front & (ud >= 0) & (ud < w) & (vd >= 0) & (vd < h)
-    lin = (vd[inside] * w + ud[inside]).astype(np.int64)
-    zk = torch.from_numpy(zd[inside].astype(np.float32))
-    li = torch.from_numpy(lin)
-    zbuf = torch.full((h * w,), float("inf")).scatter_reduce_(0, li, zk, "amin")
-    win = zk <= zbuf[li]  # the nearest point(s) of each pixel; ties hold equal depths
-    lw = li[win].numpy()
+    A = torch.from_numpy((Kd @ T[:3, :3]).astype(np.float32))
+    b = torch.from_numpy((Kd @ T[:3, 3]).astype(np.float32))
+    q = (A @ _pixel_rays(Ks, depth_src.shape)) * z + b[:, None]  # every pixel: no masked copies
+    zd = q[2]
+    ud, vd = torch.round(q[0] / zd), torch.round(q[1] / zd)
+    inside = keep & (zd > 0) & (ud >= 0) & (ud < w) & (vd >= 0) & (vd < h)
+    lin = torch.where(inside, vd * w + ud, float(h * w)).long()  # h*w: a bin for the points that miss
+    zk = torch.where(inside, zd, float("inf"))
+    zbuf = torch.full((h * w + 1,), float("inf")).scatter_reduce_(0, lin, zk, "amin")
+    win = (inside & (zk <= zbuf[lin])).nonzero().squeeze(1)  # the nearest point(s) of each pixel; ties hold equal depths
+    lw = lin[win].numpy()
     out.reshape(-1)[lw] = zk[win].numpy()
     if values is None:
         return out
-    src = values[v[inside], u[inside]][win.numpy()]
-    carried.reshape((h * w,) + values.shape[2:])[lw] = src
+    carried.reshape((h * w,) + values.shape[2:])[lw] = values.reshape((-1,) + values.shape[2:])[win.numpy()]
     return out, carried
-    z = depth_src[v, u].astype(np.float64)
-    pts = np.stack([(u - Ks[0, 2]) * z / Ks[0, 0], (v - Ks[1, 2]) * z / Ks[1, 1], z], 1)
-    q = pts @ T[:3, :3].T + T[:3, 3]
-    front = q[:, 2] > 0
-    q = q[front]
-    pix = q @ Kd.T
-    zd = q[:, 2]
-    ud = np.rint(pix[:, 0] / zd)
-    vd = np.rint(pix[:, 1] / zd)
-    inside = (ud >= 0) & (ud < w) & (vd >= 0) & (vd < h)
-    lin, zd = (vd[inside] * w + ud[inside]).astype(np.int64), zd[inside]
-    order = np.argsort(zd, kind="stable")  # nearest first: np.unique keeps each pixel's first, the nearest
-    lin, zd = lin[order], zd[order]
-    first_lin, first = np.unique(lin, return_index=True)
-    out.reshape(-1)[first_lin] = zd[first]
-    return out
+
+
+_RAYS: dict = {}
+
+
+def _pixel_rays(K: np.ndarray, shape: tuple[int, int]):
+    """((u - cx) / fx, (v - cy) / fy, 1) for every pixel of an (h, w) image, a 3 x h*w float32 tensor, cached per
+    camera and size (a sequence warps between frames of one camera)."""
+    import torch
+
+    key = (tuple(shape), tuple(np.round(K[:2].ravel(), 9)))
+    rays = _RAYS.get(key)
+    if rays is None:
+        h, w = shape
+        v, u = np.mgrid[0:h, 0:w]
+        xy = np.stack([(u.ravel() - K[0, 2]) / K[0, 0],
+                       (v.ravel() - K[1, 2]) / K[1, 1], np.ones(h * w)])
+        rays = torch.from_numpy(xy.astype(np.float32))
+        if len(_RAYS) > 8:
+            _RAYS.clear()
+        _RAYS[key] = rays
+    return rays
 
 
 def write_ply(path: str | os.PathLike, points: np.ndarray, colors: np.ndarray | None = None) -> None:

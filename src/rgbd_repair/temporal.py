@@ -106,7 +106,9 @@ class TemporalRepairer:
             win = (2 * self.check_px + 1,) * 2
             num = cv2.boxFilter(rel, -1, win, normalize=False, borderType=cv2.BORDER_CONSTANT)
             den = cv2.boxFilter(both.astype(np.float32), -1, win, normalize=False, borderType=cv2.BORDER_CONSTANT)
-            local = np.where(den > 5, num / np.maximum(den, 1.0), float(np.median(rel[both])))
+            sub = rel[::4, ::4][both[::4, ::4]]  # the frame's typical disagreement, where too few pixels agree locally
+            typical = float(np.median(sub if sub.size >= 100 else rel[both]))
+            local = np.where(den > 5, num / np.maximum(den, 1.0), typical)
             have &= local <= self.check_rel
         return np.where(have, warped, 0.0).astype(np.float32)
 
