@@ -39,9 +39,12 @@ from pathlib import Path
 
 import numpy as np
 
-METHODS = ("telea", "nearest", "default", "realtime", "default+temporal", "realtime+temporal")
+METHODS = ("telea", "nearest", "default", "realtime", "default+temporal", "realtime+temporal",
+           "default+temporal+refine", "realtime+temporal+refine")
 LABELS = {"telea": "OpenCV Telea", "nearest": "nearest", "default": "default", "realtime": "realtime",
-          "default+temporal": "default --temporal", "realtime+temporal": "realtime --temporal"}
+          "default+temporal": "default --temporal", "realtime+temporal": "realtime --temporal",
+          "default+temporal+refine": "default --temporal --refine-poses",
+          "realtime+temporal+refine": "realtime --temporal --refine-poses"}
 SOURCES = ("tum_fr1_xyz", "7scenes_redkitchen")
 
 
@@ -71,7 +74,7 @@ def _method(name: str):
     if temporal:
         from rgbd_repair.temporal import TemporalRepairer
 
-        seq = TemporalRepairer(rep)
+        seq = TemporalRepairer(rep, refine_pose=temporal == "temporal+refine")
 
         def run(f, depth):
             res = seq.repair(f.rgb, depth, f.intrinsics, f.pose)

@@ -467,3 +467,11 @@ def test_temporal_repair_of_a_sequence_with_poses(tmp_path, frames, weights, cli
     rc, _, err = cli("repair", "--rgb", tmp_path / "a.png", "--depth", tmp_path / "b.png", "--out", tmp_path / "c.png",
                      "--temporal")
     one_line_error(rc, err, "--temporal needs a sequence")
+    # --refine-poses: the TUM poses refined by Open3D odometry; without --temporal one clear line
+    rc, out, err = cli("repair", "--input", root, "--out", f"{tmp_path / 'refined'}/", "--weights", weights,
+                       "--temporal", "--refine-poses", "--quiet")
+    assert rc == 0, err
+    assert "% of the fills smoothed" in out and len(list(open_recording(tmp_path / "refined"))) == N
+    rc, _, err = cli("repair", "--input", root, "--out", f"{tmp_path / 'r2'}/", "--weights", weights, "--refine-poses")
+    one_line_error(rc, err, "add --temporal")
+    assert not (tmp_path / "r2").exists()

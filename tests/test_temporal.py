@@ -224,3 +224,22 @@ def test_odometry_tracks_a_sequence_without_poses(random_weights):
     np.testing.assert_array_equal(second.depth[measured], f.depth_raw[measured])
     # the same fill blended with itself re-projected through the identity: unchanged where smoothed
     assert np.median(np.abs(second.depth - first.depth)[second.filled]) < 1e-3
+
+
+def test_refine_pose_corrects_a_given_motion_the_frames_contradict():
+    """External poses off by 3 cm (the camera did not move; the poses say it did): with
+    ``refine_pose`` Open3D's odometry, started at the given motion, finds the frames' own."""
+    pytest.importorskip("open3d", reason="the 'mesh' extra (open3d) is not installed")
+    from rgbd_repair.synthetic import demo_frame
+    from rgbd_repair.temporal import TemporalRepairer
+
+    f = demo_frame(160, 120, seed=0)
+    wrong = pose(t=(0.03, 0.0, 0.0))
+    for refine, moved, tol in ((False, 0.03, 1e-9), (True, 0.0, 0.01)):
+        seq = TemporalRepairer(ConstantFill([1.0, 1.0]), refine_pose=refine)
+        seq.repair(f.rgb, f.depth_raw, f.intrinsics, EYE)
+        seq.repair(f.rgb, f.depth_raw, f.intrinsics, wrong)
+        assert seq.stats["refine_failed"] == 0 and seq.stats["restarts"] == 0
+        # the pose the history was warped with: the given one, or the refined (3 cm off -> within 1 cm)
+        assert np.linalg.norm(seq._state.pose[:3, 3] - (moved, 0.0, 0.0)) < tol
+        assert np.array_equal(seq._state.given, wrong)

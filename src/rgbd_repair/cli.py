@@ -253,9 +253,9 @@ def cmd_frames(args) -> int:
         from .recordings import run_repair_command
 
         return run_repair_command(args)
-    if getattr(args, "temporal", False):
-        raise RgbdError("--temporal needs a sequence in order, with its camera: give it as --input (a recording or a "
-                        "TUM / 7-Scenes folder)")
+    if getattr(args, "temporal", False) or getattr(args, "refine_poses", False):
+        raise RgbdError("--temporal needs a sequence in order, with its camera (so does --refine-poses): give it "
+                        "as --input (a recording or a TUM / 7-Scenes folder)")
     if args.command in ("upsample",) and not args.scale:
         raise RgbdError("upsample needs --scale (2, 4 or 8)")
     if args.engine != "ray" and (args.address or args.num_gpus_per_worker):
@@ -762,6 +762,9 @@ def _recording_opts(sp, fuse: bool = False) -> None:
     sp.add_argument("--temporal", action="store_true",
                     help="sequences: smooth each frame's fills toward the previous output re-projected with the "
                          "poses (Open3D RGB-D odometry where the input has none); see docs/RECORDINGS.md")
+    sp.add_argument("--refine-poses", action="store_true",
+                    help="with --temporal: refine the input's poses frame to frame with Open3D RGB-D odometry "
+                         "started at them (external poses such as motion capture; slower)")
 
 
 def cmd_fuse(args) -> int:

@@ -52,11 +52,13 @@ def _fit_rgb(rgb: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
 
 
 def rgbd_odometry(rgb: np.ndarray, depth: np.ndarray, rgb_prev: np.ndarray, depth_prev: np.ndarray,
-                  intrinsics: Intrinsics, max_depth: float = 4.0) -> np.ndarray | None:
+                  intrinsics: Intrinsics, max_depth: float = 4.0, init: np.ndarray | None = None) -> np.ndarray | None:
     """Open3D's RGB-D odometry (hybrid photometric and geometric term) from the previous frame to
     this one: the 4x4 matrix that maps this camera's points into the previous camera's (so this
     frame's camera-to-world pose is ``pose_prev @ T``), or None where it does not converge.
-    Colour uint8 at the depth's size, depth metres (0 = missing)."""
+    Colour uint8 at the depth's size, depth metres (0 = missing); ``init``: the starting guess of
+    that matrix (default the identity; e.g. ``inv(pose_prev) @ pose`` from external poses, which
+    the odometry then refines)."""
     o3d = _open3d()
     h, w = depth.shape
     intr = intrinsics
@@ -66,7 +68,8 @@ def rgbd_odometry(rgb: np.ndarray, depth: np.ndarray, rgb_prev: np.ndarray, dept
     cur = _o3d_rgbd(o3d, _fit_rgb(rgb, (h, w)), depth, max_depth, True)
     prev = _o3d_rgbd(o3d, _fit_rgb(rgb_prev, depth_prev.shape), depth_prev, max_depth, True)
     ok, T, _ = o3d.pipelines.odometry.compute_rgbd_odometry(
-        cur, prev, K, np.eye(4), o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm(),
+        cur, prev, K, np.eye(4) if init is None else np.asarray(init, np.float64),
+        o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm(),
         o3d.pipelines.odometry.OdometryOption())
     return np.asarray(T) if ok else None
 

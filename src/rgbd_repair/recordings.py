@@ -1213,7 +1213,7 @@ def _out_is_folder(out: str) -> bool:
 
 def repair_recording(rec: Recording, out: str | os.PathLike, repairer, scale: int = 1, grid: str = "center",
                      keep_measured: bool = True, rerun: str | os.PathLike | None = None, progress: bool = False,
-                     limit: int | None = None, temporal: bool = False) -> dict:
+                     limit: int | None = None, temporal: bool = False, refine_poses: bool = False) -> dict:
     """Repair every frame of ``rec`` and write the result: a folder of 16-bit PNGs when ``out``
     ends in ``/``; else a bag of the input's kind (ROS 1 .bag; ROS 2 bag folder, .db3 or .mcap) with
     every message copied and the repaired depth on ``<depth topic>_repaired``, or for a RealSense
@@ -1221,13 +1221,16 @@ def repair_recording(rec: Recording, out: str | os.PathLike, repairer, scale: in
     before a fault in the input stay written (the bag is closed with them); the fault is then
     raised as :class:`RgbdError`. ``temporal``: the frames' fills are smoothed toward the
     previous output re-projected with the poses (:class:`rgbd_repair.temporal.TemporalRepairer`;
-    Open3D odometry where the recording has none). Returns a summary dict."""
+    Open3D odometry where the recording has none; ``refine_poses``: the given poses' motion refined
+    by that odometry). Returns a summary dict."""
     out_s = str(out)
     seq = None
+    if refine_poses and not temporal:
+        raise RgbdError("--refine-poses refines the poses --temporal warps with; add --temporal")
     if temporal:
         from .temporal import TemporalRepairer
 
-        seq = TemporalRepairer(repairer)
+        seq = TemporalRepairer(repairer, refine_pose=refine_poses)
     out = Path(out_s)
     if out.resolve() == rec.path.resolve():
         raise RgbdError(f"{out}: is the input; refusing to overwrite it, choose another --out")
@@ -1350,13 +1353,14 @@ def run_repair_command(args) -> int:
     t0 = time.time()
     info = repair_recording(rec, args.out, rep, scale=args.scale or 1, grid=args.lr_grid,
                             keep_measured=args.keep_measured, rerun=args.rerun, progress=not args.quiet,
-                            temporal=args.temporal)
+                            temporal=args.temporal, refine_poses=getattr(args, "refine_poses", False))
     dt = time.time() - t0
     extra = f", {info['skipped']} depth frames without a colour frame skipped" if info["skipped"] else ""
     if info["temporal"]:
         t = info["temporal"]
         extra += (f", temporal: {100 * t['smoothed_px'] / max(t['filled_px'], 1):.0f} % of the fills smoothed with the "
-                  f"history" + (f", {t['restarts']} restarts" if t["restarts"] else ""))
+                  f"history" + (f", {t['restarts']} restarts" if t["restarts"] else "")
+                  + (f", the odometry kept the given motion at {t['refine_failed']} frames" if t["refine_failed"] else ""))
     via = f" via {info['backend']}" if info.get("backend") else ""
     print(f"wrote {info['frames']} repaired frames of {rec.kind}{via} {args.input} to {args.out} "
           f"({info['frames'] / max(dt, 1e-9):.2f} frames/s{extra})" + (f"; Rerun log {args.rerun}" if args.rerun else ""))

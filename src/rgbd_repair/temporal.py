@@ -37,7 +37,8 @@ __all__ = ["TemporalRepairer"]
 class _State:
     depth: np.ndarray        # the previous output, metres
     intrinsics: Intrinsics   # the output's
-    pose: np.ndarray | None
+    pose: np.ndarray | None  # the pose the history is warped with (refined, when refine_pose)
+    given: np.ndarray | None  # the frame's own pose, as given
     rgb: np.ndarray          # the raw frame (at the depth's size), for odometry
     raw: np.ndarray
 
@@ -52,10 +53,15 @@ class TemporalRepairer:
     the measurement within ``check_rel`` (relative mean): the frame's own measurements confirm
     the warp there (where that square holds fewer than 6 such pixels, the frame's median stands
     in). ``odometry``: None tracks with Open3D's RGB-D odometry only where a frame has
-    no pose, True always, False never (a frame without a pose then starts a new history)."""
+    no pose, True always, False never (a frame without a pose then starts a new history).
+    ``refine_pose``: the motion between two frames with given poses is refined by that odometry,
+    started at it (external poses, e.g. motion capture, are registered to the depth only to a
+    centimetre or so; where the odometry does not converge the given motion stands,
+    ``stats["refine_failed"]``)."""
 
     def __init__(self, repairer, alpha: float = 0.2, delta: float = 0.5, edge_px: int = 3, check_px: int = 7,
-                 check_rel: float = 0.02, odometry: bool | None = None, max_depth: float = 10.0) -> None:
+                 check_rel: float = 0.02, odometry: bool | None = None, refine_pose: bool = False,
+                 max_depth: float = 10.0) -> None:
         if not 0.0 < alpha <= 1.0:
             raise RgbdError(f"alpha (the new fill's weight) must be in (0, 1], got {alpha}")
         if delta <= 0:
@@ -63,21 +69,30 @@ class TemporalRepairer:
         self.repairer = repairer
         self.alpha, self.delta, self.edge_px = float(alpha), float(delta), int(edge_px)
         self.check_px, self.check_rel = int(check_px), float(check_rel)
-        self.odometry = odometry
+        self.odometry, self.refine_pose = odometry, bool(refine_pose)
         self.max_depth = float(max_depth)
         self.reset()
 
     def reset(self) -> None:
         """Forget the history: the next frame is repaired on its own."""
         self._state: _State | None = None
-        self.stats = {"frames": 0, "smoothed_px": 0, "filled_px": 0, "restarts": 0, "odometry_lost": 0}
+        self.stats = {"frames": 0, "smoothed_px": 0, "filled_px": 0, "restarts": 0, "odometry_lost": 0,
+                      "refine_failed": 0}
 
     def _pose(self, rgb, depth, intrinsics, pose):
         """This frame's camera-to-world pose (its own, tracked by odometry, or None)."""
         st = self._state
         track = self.odometry if self.odometry is not None else pose is None
         if not track:
-            return pose
+            if not (self.refine_pose and pose is not None and st is not None and st.given is not None):
+                return pose
+            from .fusion import rgbd_odometry
+
+            given = np.linalg.inv(st.given) @ pose  # the motion the given poses say, refined by odometry
+            T = rgbd_odometry(rgb, depth, st.rgb, st.raw, intrinsics, self.max_depth, init=given)
+            if T is None:
+                self.stats["refine_failed"] += 1
+            return st.pose @ (given if T is None else T)
         if st is None or st.pose is None:
             return pose if pose is not None else np.eye(4)
         from .fusion import rgbd_odometry
@@ -127,7 +142,7 @@ class TemporalRepairer:
         res = self.repairer.repair(rgb, depth, scale=scale, keep_measured=keep_measured, grid=grid)
         t0 = time.perf_counter()
         rgb_lr = rgb if rgb.shape[:2] == depth.shape else cv2.resize(rgb, depth.shape[::-1], interpolation=cv2.INTER_AREA)
-        pose = self._pose(rgb_lr, depth, intrinsics, pose)
+        given, pose = pose, self._pose(rgb_lr, depth, intrinsics, pose)
         out_intr = intrinsics if scale == 1 else intrinsics.scaled(scale, grid)
         st = self._state
         if st is not None and pose is not None and st.pose is not None and st.depth.shape == res.depth.shape:
@@ -141,6 +156,6 @@ class TemporalRepairer:
             self.stats["restarts"] += 1
         self.stats["filled_px"] += int(res.filled.sum())
         self.stats["frames"] += 1
-        self._state = _State(res.depth.copy(), out_intr, pose, rgb_lr, depth)
+        self._state = _State(res.depth.copy(), out_intr, pose, given, rgb_lr, depth)
         res.timings_ms["temporal"] = 1e3 * (time.perf_counter() - t0)
         return res
