@@ -22,9 +22,11 @@ is (what a user of that dataset has). Usage:
         --source tum_fr1_xyz --limit 20 [--methods telea,default,default+temporal] [--holes protocol] [--json out.json]
 
 `NAME+temporal` repairs the frames in order with rgbd_repair.temporal.TemporalRepairer (the previous
-output re-projected with the poses starts each frame's fill). `--holes protocol` also hides the SPEC's
-evaluation holes in every frame (seeded by the frame's place) and reports the hidden pixels' RMSE
-against the measured depth.
+output re-projected with the poses starts each frame's fill); `NAME+temporal+refine` with the poses'
+frame-to-frame motion refined by Open3D's RGB-D odometry (`--refine-poses`), which also adds the raw
+floor under refined poses. Every consistency figure is measured with the given poses.
+`--holes protocol` also hides the SPEC's evaluation holes in every frame (seeded by the frame's
+place) and reports the hidden pixels' RMSE against the measured depth.
 """
 
 from __future__ import annotations
@@ -199,6 +201,17 @@ def main() -> int:
               file=sys.stderr, flush=True)
     raw_ok = [x for x in raw_rows if x is not None]
     raw_cm = 100 * float(np.mean(raw_ok)) if raw_ok else None
+    refined_cm = None
+    if any(m.endswith("+refine") for m in methods):  # the floor with the poses' motion refined by odometry
+        from rgbd_repair.fusion import rgbd_odometry
+
+        ref_rows = []
+        for a, b in pairs:
+            T = rgbd_odometry(b.rgb, b.depth, a.rgb, a.depth, b.intrinsics, 10.0, init=np.linalg.inv(a.pose) @ b.pose)
+            pb = a.pose @ (np.linalg.inv(a.pose) @ b.pose if T is None else T)
+            warped = reproject_depth(a.depth, a.intrinsics, a.pose, b.intrinsics, pb, b.depth.shape)
+            ref_rows.append(_median_abs(warped, b.depth, (warped > 0) & (b.depth > 0)))
+        refined_cm = 100 * float(np.mean([x for x in ref_rows if x is not None]))
 
     holes = float(np.mean([(inputs[b.index] <= 0).mean() for _, b in pairs]))
     print(f"\n{args.source}: {len(pairs)} consecutive pairs of shared frames ({pairs[0][0].name} .. {pairs[-1][1].name}), "
@@ -209,6 +222,8 @@ def main() -> int:
     print("| method | filled pixels of t (cm) | measured pixels of t: the floor (cm) |" + (" hidden-pixel RMSE (m) |" if prot else ""))
     print("|---|---|---|" + ("---|" if prot else ""))
     print(f"| measured (raw): the raw frames | - | {raw_cm:.2f} |" + (" - |" if prot else ""))
+    if refined_cm is not None:
+        print(f"| measured (raw), the poses' motion refined by odometry | - | {refined_cm:.2f} |" + (" - |" if prot else ""))
     for row in table:
         fc = "-" if row["filled_cm"] is None else f"{row['filled_cm']:.2f}"
         hr = "-" if row["hidden_rmse_m"] is None else f"{row['hidden_rmse_m']:.4f}"
@@ -216,7 +231,7 @@ def main() -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(
             {"source": args.source, "holes": args.holes, "pairs": [[a.name, b.name] for a, b in pairs], "missing_fraction": holes,
-             "raw_measured_cm": raw_cm, "raw_measured_m": raw_rows, "table": table, "per_pair": per_pair},
+             "raw_measured_cm": raw_cm, "raw_measured_m": raw_rows, "raw_refined_cm": refined_cm, "table": table, "per_pair": per_pair},
             indent=2) + "\n")
     return 0
 
