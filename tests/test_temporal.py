@@ -243,3 +243,28 @@ def test_refine_pose_corrects_a_given_motion_the_frames_contradict():
         # the pose the history was warped with: the given one, or the refined (3 cm off -> within 1 cm)
         assert np.linalg.norm(seq._state.pose[:3, 3] - (moved, 0.0, 0.0)) < tol
         assert np.array_equal(seq._state.given, wrong)
+
+
+def test_warp_step_2_gives_the_full_resolution_history_within_millimetres():
+    """Frames of 240 x 240 and more are warped on every 2nd pixel: on a tilted wall seen from a
+    camera 2 cm to the side the history agrees with the full-resolution warp's."""
+    from rgbd_repair.temporal import TemporalRepairer
+
+    h, w = 240, 320
+    K2 = Intrinsics(260.0, 260.0, 159.5, 119.5)
+    u = np.arange(w, dtype=np.float32)[None, :].repeat(h, 0)
+    depth = (1.5 + 0.002 * u).astype(np.float32)  # 1.5 m at the left, 2.14 m at the right
+    hole = np.zeros((h, w), bool)
+    hole[90:150, 120:200] = True
+    cur = np.where(hole, 0.0, depth).astype(np.float32)
+    rgb = np.zeros((h, w, 3), np.uint8)
+    priors = {}
+    for step in (1, 2):
+        seq = TemporalRepairer(ConstantFill([1.8]), warp_step=step)
+        seq.repair(rgb, depth, K2, EYE)
+        priors[step] = seq.warped_history(cur, K2, pose(t=(0.02, 0.0, 0.0)))
+    both = (priors[1] > 0) & (priors[2] > 0)
+    assert both[hole].mean() > 0.95
+    assert np.median(np.abs(priors[1] - priors[2])[both]) < 5e-3
+    with pytest.raises(RgbdError, match="warp_step"):
+        TemporalRepairer(ConstantFill([]), warp_step=0)

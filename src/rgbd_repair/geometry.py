@@ -166,10 +166,10 @@ def reproject_depth(depth_src: np.ndarray, K_src, T_src_to_world: np.ndarray, K_
     zd = q[2]
     ud, vd = torch.round(q[0] / zd), torch.round(q[1] / zd)
     inside = keep & (zd > 0) & (ud >= 0) & (ud < w) & (vd >= 0) & (vd < h)
-    lin = torch.where(inside, vd * w + ud, float(h * w)).long()  # h*w: a bin for the points that miss
+    lin = torch.where(inside, vd.mul_(w).add_(ud), float(h * w)).long()  # h*w: a bin for the points that miss
     zk = torch.where(inside, zd, float("inf"))
     zbuf = torch.full((h * w + 1,), float("inf")).scatter_reduce_(0, lin, zk, "amin")
-    win = (inside & (zk <= zbuf[lin])).nonzero().squeeze(1)  # the nearest point(s) of each pixel; ties hold equal depths
+    win = (zk <= zbuf[lin]).logical_and_(inside).nonzero().squeeze(1)  # the nearest point(s) of each pixel; ties hold equal depths
     lw = lin[win].numpy()
     out.reshape(-1)[lw] = zk[win].numpy()
     if values is None:

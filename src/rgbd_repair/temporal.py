@@ -43,6 +43,13 @@ class _State:
     raw: np.ndarray
 
 
+def _upsample2(a: np.ndarray, h: int, w: int, nearest: bool = False) -> np.ndarray:
+    """Every-2nd-pixel samples (``a[i, j]`` at pixel (2i, 2j)) to an h x w image: linearly between
+    neighbouring samples, or the nearest one (OpenCV's warpAffine; the last row and column repeated)."""
+    flags = (cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR) | cv2.WARP_INVERSE_MAP
+    return cv2.warpAffine(a, np.float32([[0.5, 0, 0], [0, 0.5, 0]]), (w, h), flags=flags, borderMode=cv2.BORDER_REPLICATE)
+
+
 class TemporalRepairer:
     """Wraps a :class:`rgbd_repair.repairer.Repairer` for a sequence; call :meth:`repair` on its
     frames in order. ``alpha``: the weight of the new fill (1: no smoothing); ``delta``: the
@@ -54,6 +61,7 @@ class TemporalRepairer:
     the warp there (where that square holds fewer than 6 such pixels, the frame's median stands
     in). ``odometry``: None tracks with Open3D's RGB-D odometry only where a frame has
     no pose, True always, False never (a frame without a pose then starts a new history).
+    ``warp_step``: 2 warps frames of at least 240 x 240 on every 2nd pixel, 1 on every pixel.
     ``refine_pose``: the motion between two frames with given poses is refined by that odometry,
     started at it (external poses, e.g. motion capture, are registered to the depth only to a
     centimetre or so; where the odometry does not converge the given motion stands,
@@ -61,7 +69,7 @@ class TemporalRepairer:
 
     def __init__(self, repairer, alpha: float = 0.2, delta: float = 0.5, edge_px: int = 3, check_px: int = 7,
                  check_rel: float = 0.02, odometry: bool | None = None, refine_pose: bool = False,
-                 max_depth: float = 10.0) -> None:
+                 warp_step: int = 2, max_depth: float = 10.0) -> None:
         if not 0.0 < alpha <= 1.0:
             raise RgbdError(f"alpha (the new fill's weight) must be in (0, 1], got {alpha}")
         if delta <= 0:
@@ -70,6 +78,9 @@ class TemporalRepairer:
         self.alpha, self.delta, self.edge_px = float(alpha), float(delta), int(edge_px)
         self.check_px, self.check_rel = int(check_px), float(check_rel)
         self.odometry, self.refine_pose = odometry, bool(refine_pose)
+        if warp_step not in (1, 2):
+            raise RgbdError(f"warp_step is 1 (every pixel) or 2 (every 2nd pixel), got {warp_step}")
+        self.warp_step = int(warp_step)
         self.max_depth = float(max_depth)
         self.reset()
 
@@ -106,26 +117,43 @@ class TemporalRepairer:
     def warped_history(self, depth: np.ndarray, intrinsics: Intrinsics, pose: np.ndarray) -> np.ndarray:
         """The previous output in this frame's camera (metres) beside this frame's ``depth`` (its
         input at the output's size, 0 = missing): 0 where none landed, near a warped depth
-        discontinuity, or where this frame's measurements around disagree with it."""
+        discontinuity, or where this frame's measurements around disagree with it. Frames of at
+        least 240 rows and columns are warped and checked on every 2nd pixel (``warp_step`` 2; the
+        windows halved) and interpolated linearly back, between valid samples only: a quarter of
+        the work."""
         st = self._state
-        warped = reproject_depth(st.depth, st.intrinsics, st.pose, intrinsics, pose, depth.shape)
+        h, w = depth.shape
+        s = self.warp_step if min(h, w) >= 240 else 1
+        src, k_src, d, k_dst = st.depth, st.intrinsics, depth, intrinsics
+        if s > 1:  # every s-th pixel from the first: the corner grid's intrinsics
+            src, k_src = st.depth[::s, ::s], st.intrinsics.scaled(1.0 / s, "corner")
+            d, k_dst = depth[::s, ::s], intrinsics.scaled(1.0 / s, "corner")
+        warped = reproject_depth(src, k_src, st.pose, k_dst, pose, d.shape)
         have = warped > 0
-        if self.edge_px > 0 and have.any():
-            k = np.ones((2 * self.edge_px + 1,) * 2, np.uint8)
-            lo = cv2.erode(np.where(have, warped, 1e9).astype(np.float32), k)
+        edge_px, check_px = -(-self.edge_px // s), -(-self.check_px // s)
+        if edge_px > 0 and have.any():
+            k = np.ones((2 * edge_px + 1,) * 2, np.uint8)
+            lo = cv2.erode(np.where(have, warped, np.float32(1e9)), k)
             hi = cv2.dilate(warped, k)
-            have &= hi <= lo * (1.0 + self.delta)
-        both = have & (depth > 0)
-        if self.check_px > 0 and both.any():
-            rel = np.where(both, np.abs(warped - depth) / np.maximum(depth, 1e-3), 0.0).astype(np.float32)
-            win = (2 * self.check_px + 1,) * 2
+            have &= hi <= lo * np.float32(1.0 + self.delta)
+        both = have & (d > 0)
+        if check_px > 0 and both.any():
+            rel = np.abs(warped - d)
+            rel /= np.maximum(d, np.float32(1e-3))
+            rel[~both] = 0.0
+            win = (2 * check_px + 1,) * 2
             num = cv2.boxFilter(rel, -1, win, normalize=False, borderType=cv2.BORDER_CONSTANT)
             den = cv2.boxFilter(both.astype(np.float32), -1, win, normalize=False, borderType=cv2.BORDER_CONSTANT)
             sub = rel[::4, ::4][both[::4, ::4]]  # the frame's typical disagreement, where too few pixels agree locally
             typical = float(np.median(sub if sub.size >= 100 else rel[both]))
-            local = np.where(den > 5, num / np.maximum(den, 1.0), typical)
+            local = np.where(den > 5, num / np.maximum(den, np.float32(1.0)), np.float32(typical))
             have &= local <= self.check_rel
-        return np.where(have, warped, 0.0).astype(np.float32)
+        prior = np.where(have, warped, np.float32(0.0))
+        if s > 1:  # linear between samples, on the pixels whose nearest sample is valid (an invalid
+            # neighbour stands in with the largest valid sample beside it: no zeros mixed in)
+            prior = _upsample2(np.where(have, prior, cv2.dilate(prior, np.ones((3, 3), np.uint8))), h, w)
+            prior *= _upsample2(have.view(np.uint8), h, w, nearest=True)
+        return prior
 
     def repair(self, rgb: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics, pose: np.ndarray | None = None,
                keep_measured: bool = True, scale: int = 1, grid: str = "center"):
