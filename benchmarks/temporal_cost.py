@@ -1,6 +1,6 @@
 """What --temporal costs a frame: repair alone against TemporalRepairer (known poses), interleaved.
 
-    python benchmarks/temporal_cost.py [--data ../shared/data] [--weights realtime] [--runs 10] [--refine-poses] [--warp-step 1]
+    python benchmarks/temporal_cost.py [--data ../shared/data] [--weights realtime] [--runs 10] [--refine-poses] [--warp-step 2]
 
 Consecutive 640x480 TUM fr1/xyz frames with their motion-capture poses (rgbd_repair.recordings):
 for each pair (t-1, t) the Repairer repairs t alone, and a TemporalRepairer that has just seen t-1
@@ -32,7 +32,7 @@ def main() -> None:
     ap.add_argument("--pairs", type=int, default=4)
     ap.add_argument("--runs", type=int, default=10)
     ap.add_argument("--refine-poses", action="store_true", help="also time TemporalRepairer(refine_pose=True)")
-    ap.add_argument("--warp-step", type=int, default=2, help="TemporalRepairer's warp_step (1: every pixel)")
+    ap.add_argument("--warp-step", type=int, default=1, help="TemporalRepairer's warp_step (2: every 2nd pixel)")
     a = ap.parse_args()
     frames = [f for f in itertools.islice(open_recording(Path(a.data) / "tum_fr1_xyz"), 2 * a.pairs + 2)
               if f.pose is not None]

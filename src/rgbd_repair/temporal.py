@@ -61,7 +61,8 @@ class TemporalRepairer:
     the warp there (where that square holds fewer than 6 such pixels, the frame's median stands
     in). ``odometry``: None tracks with Open3D's RGB-D odometry only where a frame has
     no pose, True always, False never (a frame without a pose then starts a new history).
-    ``warp_step``: 2 warps frames of at least 240 x 240 on every 2nd pixel, 1 on every pixel.
+    ``warp_step``: 1 warps every pixel; 2 warps frames of at least 240 x 240 on every 2nd pixel, at
+    half the cost and less consistent near depth edges (docs/RECORDINGS.md, "Cost").
     ``refine_pose``: the motion between two frames with given poses is refined by that odometry,
     started at it (external poses, e.g. motion capture, are registered to the depth only to a
     centimetre or so; where the odometry does not converge the given motion stands,
@@ -69,7 +70,7 @@ class TemporalRepairer:
 
     def __init__(self, repairer, alpha: float = 0.2, delta: float = 0.5, edge_px: int = 3, check_px: int = 7,
                  check_rel: float = 0.02, odometry: bool | None = None, refine_pose: bool = False,
-                 warp_step: int = 2, max_depth: float = 10.0) -> None:
+                 warp_step: int = 1, max_depth: float = 10.0) -> None:
         if not 0.0 < alpha <= 1.0:
             raise RgbdError(f"alpha (the new fill's weight) must be in (0, 1], got {alpha}")
         if delta <= 0:
@@ -119,7 +120,7 @@ class TemporalRepairer:
         input at the output's size, 0 = missing): 0 where none landed, near a warped depth
         discontinuity, or where this frame's measurements around disagree with it. Frames of at
         least 240 rows and columns are warped and checked on every 2nd pixel (``warp_step`` 2; the
-        windows halved) and interpolated linearly back, between valid samples only: a quarter of
+        windows' half-widths halved, rounded down) and interpolated linearly back, between valid samples only: a quarter of
         the work."""
         st = self._state
         h, w = depth.shape
@@ -130,7 +131,7 @@ class TemporalRepairer:
             d, k_dst = depth[::s, ::s], intrinsics.scaled(1.0 / s, "corner")
         warped = reproject_depth(src, k_src, st.pose, k_dst, pose, d.shape)
         have = warped > 0
-        edge_px, check_px = -(-self.edge_px // s), -(-self.check_px // s)
+        edge_px, check_px = (px if px <= 0 else max(1, px // s) for px in (self.edge_px, self.check_px))
         if edge_px > 0 and have.any():
             k = np.ones((2 * edge_px + 1,) * 2, np.uint8)
             lo = cv2.erode(np.where(have, warped, np.float32(1e9)), k)
