@@ -137,7 +137,8 @@ def reproject_depth(depth_src: np.ndarray, K_src, T_src_to_world: np.ndarray, K_
 
     ``values`` (H x W or H x W x C, the source's size): per-pixel attributes carried with the
     points (the winner's value at each destination pixel, 0 where none landed); the result is
-    then ``(depth, carried)``. The z-buffer is a scatter-min (``torch.Tensor.scatter_reduce``)."""
+    then ``(depth, carried)``. Float32 PyTorch over every source pixel (the pixel rays cached per
+    camera and size); the z-buffer is a scatter-min (``torch.Tensor.scatter_reduce``)."""
     import torch
 
     depth_src = np.asarray(depth_src, np.float32)
@@ -169,7 +170,8 @@ def reproject_depth(depth_src: np.ndarray, K_src, T_src_to_world: np.ndarray, K_
     lin = torch.where(inside, vd.mul_(w).add_(ud), float(h * w)).long()  # h*w: a bin for the points that miss
     zk = torch.where(inside, zd, float("inf"))
     zbuf = torch.full((h * w + 1,), float("inf")).scatter_reduce_(0, lin, zk, "amin")
-    win = (zk <= zbuf[lin]).logical_and_(inside).nonzero().squeeze(1)  # the nearest point(s) of each pixel; ties hold equal depths
+    # the nearest point(s) of each pixel; ties hold equal depths
+    win = (zk <= zbuf[lin]).logical_and_(inside).nonzero().squeeze(1)
     lw = lin[win].numpy()
     out.reshape(-1)[lw] = zk[win].numpy()
     if values is None:

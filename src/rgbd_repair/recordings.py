@@ -1360,7 +1360,8 @@ def run_repair_command(args) -> int:
         t = info["temporal"]
         extra += (f", temporal: {100 * t['smoothed_px'] / max(t['filled_px'], 1):.0f} % of the fills smoothed with the "
                   f"history" + (f", {t['restarts']} restarts" if t["restarts"] else "")
-                  + (f", the odometry kept the given motion at {t['refine_failed']} frames" if t["refine_failed"] else ""))
+                  + (f", the odometry kept the given motion at {t['refine_failed']} frames"
+                     if t["refine_failed"] else ""))
     via = f" via {info['backend']}" if info.get("backend") else ""
     print(f"wrote {info['frames']} repaired frames of {rec.kind}{via} {args.input} to {args.out} "
           f"({info['frames'] / max(dt, 1e-9):.2f} frames/s{extra})" + (f"; Rerun log {args.rerun}" if args.rerun else ""))

@@ -118,10 +118,10 @@ class TemporalRepairer:
     def warped_history(self, depth: np.ndarray, intrinsics: Intrinsics, pose: np.ndarray) -> np.ndarray:
         """The previous output in this frame's camera (metres) beside this frame's ``depth`` (its
         input at the output's size, 0 = missing): 0 where none landed, near a warped depth
-        discontinuity, or where this frame's measurements around disagree with it. Frames of at
-        least 240 rows and columns are warped and checked on every 2nd pixel (``warp_step`` 2; the
-        windows' half-widths halved, rounded down) and interpolated linearly back, between valid samples only: a quarter of
-        the work."""
+        discontinuity, or where this frame's measurements around disagree with it. With
+        ``warp_step`` 2, frames of at least 240 rows and columns are warped and checked on every
+        2nd pixel (the windows' half-widths halved, rounded down) and interpolated linearly back
+        between valid samples: a quarter of the work."""
         st = self._state
         h, w = depth.shape
         s = self.warp_step if min(h, w) >= 240 else 1
