@@ -36,6 +36,13 @@ def test_identity_pose_returns_the_input_on_valid_pixels():
     # the same relative pose, both cameras moved together, changes nothing
     T = pose(np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]]), (1.0, -2.0, 0.5))
     np.testing.assert_allclose(reproject_depth(depth, K.K, T, K.K, T, (H, W)), out, rtol=1e-6)
+    # NaN, infinite and negative depths are missing, not points (including the principal ray's column)
+    bad = depth.copy()
+    bad[0, :3], bad[1, :3], bad[2, :3] = np.nan, np.inf, -1.0
+    bad[:, 4] = np.inf
+    K0 = Intrinsics(20.0, 20.0, 4.0, 3.0)  # column 4 and row 3 are the principal ray's
+    out_bad = reproject_depth(bad, K0, EYE, K0, pose(t=(0.0, 0.0, 0.1)), (H, W))
+    assert np.isfinite(out_bad).all() and (out_bad >= 0).all()
 
 
 def test_translation_along_the_optical_axis_changes_depth_by_minus_t():
