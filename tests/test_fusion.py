@@ -33,6 +33,12 @@ def test_fuse_folder_with_poses_and_odometry(tmp_path, frames, weights, cli):  #
     assert rc == 2 and "PLY" in err
     rc, _, err = cli("fuse", "--input", root, "--out", tmp_path / "m.ply", "--no-repair", "--temporal", "--quiet")
     assert rc == 2 and "add --repair" in err
+    rc, stdout, err = cli("fuse", "--input", root, "--out", tmp_path / "r.ply", "--weights", weights, "--temporal",
+                          "--refine-poses", "--quiet")
+    assert rc == 0 and f"fused {N}" in stdout, err
+    rc, _, err = cli("fuse", "--input", root, "--out", tmp_path / "m.ply", "--weights", weights, "--refine-poses",
+                     "--quiet")
+    assert rc == 2 and "add --temporal" in err and not (tmp_path / "m.ply").exists()
     rc, _, err = cli("fuse", "--input", root, "--out", tmp_path / "m.ply", "--weights", weights, "--max-error", "0.05",
                      "--quiet")
     assert rc == 2 and "error head" in err  # the random test weights have none

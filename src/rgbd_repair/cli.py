@@ -253,9 +253,9 @@ def cmd_frames(args) -> int:
         from .recordings import run_repair_command
 
         return run_repair_command(args)
-    if getattr(args, "temporal", False) or getattr(args, "refine_poses", False):
-        raise RgbdError("--temporal needs a sequence in order, with its camera (so does --refine-poses): give it "
-                        "as --input (a recording or a TUM / 7-Scenes folder)")
+    if getattr(args, "temporal", False):
+        raise RgbdError("--temporal needs a sequence in order, with its camera: give it as --input (a recording or a "
+                        "TUM / 7-Scenes folder)")
     if args.command in ("upsample",) and not args.scale:
         raise RgbdError("upsample needs --scale (2, 4 or 8)")
     if args.engine != "ray" and (args.address or args.num_gpus_per_worker):
@@ -780,6 +780,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return EXIT_USAGE
     try:
+        if getattr(args, "refine_poses", False) and not args.temporal:  # repair and fuse alike
+            raise RgbdError("--refine-poses refines the poses --temporal warps with; add --temporal")
         return args.func(args)
     except RgbdError as e:
         if args.debug:

@@ -223,7 +223,7 @@ def run_fuse_command(args) -> int:
         if args.temporal:
             from .temporal import TemporalRepairer
 
-            rep = TemporalRepairer(rep)
+            rep = TemporalRepairer(rep, refine_pose=args.refine_poses)
     log = RerunLog(args.rerun) if args.rerun else None
     repaired: dict[int, tuple] = {}
 
