@@ -92,27 +92,21 @@ class TemporalRepairer:
                       "refine_failed": 0}
 
     def _pose(self, rgb, depth, intrinsics, pose):
-        """This frame's camera-to-world pose (its own, tracked by odometry, or None)."""
+        """This frame's camera-to-world pose (its own, tracked or refined by odometry, or None)."""
         st = self._state
         track = self.odometry if self.odometry is not None else pose is None
-        if not track:
-            if not (self.refine_pose and pose is not None and st is not None and st.given is not None):
-                return pose
-            from .fusion import rgbd_odometry
-
-            given = np.linalg.inv(st.given) @ pose  # the motion the given poses say, refined by odometry
-            T = rgbd_odometry(rgb, depth, st.rgb, st.raw, intrinsics, self.max_depth, init=given)
-            if T is None:
-                self.stats["refine_failed"] += 1
-            return st.pose @ (given if T is None else T)
+        refine = not track and self.refine_pose and pose is not None and st is not None and st.given is not None
+        if not (track or refine):
+            return pose
         if st is None or st.pose is None:
             return pose if pose is not None else np.eye(4)
         from .fusion import rgbd_odometry
 
-        T = rgbd_odometry(rgb, depth, st.rgb, st.raw, intrinsics, self.max_depth)
+        given = np.linalg.inv(st.given) @ pose if refine else None  # the motion the given poses say
+        T = rgbd_odometry(rgb, depth, st.rgb, st.raw, intrinsics, self.max_depth, init=given)
         if T is None:
-            self.stats["odometry_lost"] += 1
-            return None
+            self.stats["refine_failed" if refine else "odometry_lost"] += 1
+            return st.pose @ given if refine else None
         return st.pose @ T
 
     def warped_history(self, depth: np.ndarray, intrinsics: Intrinsics, pose: np.ndarray) -> np.ndarray:
