@@ -1,6 +1,6 @@
 """What --temporal costs a frame: repair alone against TemporalRepairer (known poses), interleaved.
 
-    python benchmarks/temporal_cost.py [--data ../shared/data] [--weights realtime] [--runs 10] [--refine-poses] [--warp-step 2]
+    python benchmarks/temporal_cost.py [--data ../shared/data] [--weights realtime] [--runs 10] [--refine-poses]
 
 Consecutive 640x480 TUM fr1/xyz frames with their motion-capture poses (rgbd_repair.recordings):
 for each pair (t-1, t) the Repairer repairs t alone, and a TemporalRepairer that has just seen t-1
@@ -32,15 +32,14 @@ def main() -> None:
     ap.add_argument("--pairs", type=int, default=4)
     ap.add_argument("--runs", type=int, default=10)
     ap.add_argument("--refine-poses", action="store_true", help="also time TemporalRepairer(refine_pose=True)")
-    ap.add_argument("--warp-step", type=int, default=1, help="TemporalRepairer's warp_step (2: every 2nd pixel)")
     a = ap.parse_args()
     frames = [f for f in itertools.islice(open_recording(Path(a.data) / "tum_fr1_xyz"), 2 * a.pairs + 2)
               if f.pose is not None]
     pairs = list(zip(frames, frames[1:]))[: a.pairs]
     print(f"matmul peak before: {measure_peak_gflops():.0f} GFLOP/s\n")
     rep = Repairer.from_pretrained(a.weights)
-    seq = TemporalRepairer(rep, warp_step=a.warp_step)
-    seqr = TemporalRepairer(rep, refine_pose=True, warp_step=a.warp_step) if a.refine_poses else None
+    seq = TemporalRepairer(rep)
+    seqr = TemporalRepairer(rep, refine_pose=True) if a.refine_poses else None
     alone, temporal, part, refined = [], [], [], []
     for prev, f in pairs:
         rep.repair(f.rgb, f.depth)  # warm
@@ -59,7 +58,6 @@ def main() -> None:
                 seqr.repair(prev.rgb, prev.depth, prev.intrinsics, prev.pose)
                 refined.append(seqr.repair(f.rgb, f.depth, f.intrinsics, f.pose).timings_ms["temporal"])
     w, c, p = np.median(alone), np.median(temporal), np.median(part)
-    print(f"warp_step {a.warp_step}")
     print(f"| weights | repair alone (ms) | with --temporal (ms) | the temporal part (ms) | ratio |\n|---|---|---|---|---|")
     print(f"| {a.weights} | {w:.1f} | {c:.1f} | {p:.1f} | {c / w:.2f} |")
     if refined:

@@ -252,26 +252,57 @@ def test_refine_pose_corrects_a_given_motion_the_frames_contradict():
         assert np.array_equal(seq._state.given, wrong)
 
 
-def test_warp_step_2_gives_the_full_resolution_history_within_millimetres():
-    """Frames of 240 x 240 and more are warped on every 2nd pixel: on a tilted wall seen from a
-    camera 2 cm to the side the history agrees with the full-resolution warp's."""
+def test_checks_on_every_2nd_pixel_keep_the_full_resolution_rule():
+    """Frames of 240 x 240 and more are checked on every 2nd pixel. Against the rule at full
+    resolution, computed here from its definition: the history is dropped wherever a warped
+    discontinuity of more than delta lies within edge_px, and over measurements that disagree with
+    it by more than check_rel; it is kept, the full-resolution warp itself, everywhere else two
+    pixels away from either."""
+    import cv2
+
     from rgbd_repair.temporal import TemporalRepairer
 
     h, w = 240, 320
     K2 = Intrinsics(260.0, 260.0, 159.5, 119.5)
-    u = np.arange(w, dtype=np.float32)[None, :].repeat(h, 0)
-    depth = (1.5 + 0.002 * u).astype(np.float32)  # 1.5 m at the left, 2.14 m at the right
-    hole = np.zeros((h, w), bool)
-    hole[90:150, 120:200] = True
-    cur = np.where(hole, 0.0, depth).astype(np.float32)
-    rgb = np.zeros((h, w, 3), np.uint8)
-    priors = {}
-    for step in (1, 2):
-        seq = TemporalRepairer(ConstantFill([1.8]), warp_step=step)
-        seq.repair(rgb, depth, K2, EYE)
-        priors[step] = seq.warped_history(cur, K2, pose(t=(0.02, 0.0, 0.0)))
-    both = (priors[1] > 0) & (priors[2] > 0)
-    assert both[hole].mean() > 0.95
-    assert np.median(np.abs(priors[1] - priors[2])[both]) < 5e-3
-    with pytest.raises(RgbdError, match="warp_step"):
-        TemporalRepairer(ConstantFill([]), warp_step=0)
+    depth = np.full((h, w), 2.0, np.float32)
+    depth[60:180, 100:160] = 1.0  # a box in front of a wall
+    moved = pose(t=(0.02, 0.0, 0.0))
+    warped = reproject_depth(depth, K2, EYE, K2, moved, (h, w))
+    have = warped > 0
+    cur = warped.copy()  # what the moved camera measures (its cracks and disocclusions missing)
+    cur[90:150, 180:260] = 0.0  # a hole on the wall
+    cur[190:, 230:] *= 1.05  # measurements that disagree with the history by 5 %
+    seq = TemporalRepairer(ConstantFill([1.8]))
+    seq.repair(np.zeros((h, w, 3), np.uint8), depth, K2, EYE)
+    prior = seq.warped_history(cur, K2, moved)
+
+    def near_edge(edge_px):  # a warped discontinuity of more than delta (0.5) within edge_px
+        k = np.ones((2 * edge_px + 1,) * 2, np.uint8)
+        return cv2.dilate(warped, k) > cv2.erode(np.where(have, warped, 1e9).astype(np.float32), k) * 1.5
+
+    assert not prior[~have | near_edge(3)].any()
+    disagree = np.zeros((h, w), bool)
+    disagree[190:, 230:] = True
+    near_disagree = cv2.dilate(disagree.view(np.uint8), np.ones((2 * 9 + 1,) * 2, np.uint8)).view(bool)
+    assert not prior[199:, 239:].any()  # check_px (7) and more inside the disagreeing measurements
+    keep = have & ~near_edge(5) & ~near_disagree
+    assert keep[90:150, 180:260].mean() > 0.95  # the hole on the wall
+    np.testing.assert_array_equal(prior[keep], warped[keep])
+
+
+def test_errors_on_either_thread_reach_the_caller_and_the_history_goes_on():
+    """The pose and warped history run on a second thread during the repair: an error of the
+    repairer, or of the history (here an unusable pose), is raised by repair() itself, and the
+    next frame is repaired as before."""
+    from rgbd_repair.temporal import TemporalRepairer
+
+    rgb, depth = wall_frame()
+    seq = TemporalRepairer(ConstantFill([WALL]))  # one fill: the second repair's pop fails
+    seq.repair(rgb, depth, KT, EYE)
+    with pytest.raises(IndexError):
+        seq.repair(rgb, depth, KT, EYE)
+    seq.repairer.fills = [WALL, WALL]
+    with pytest.raises(RgbdError, match="T_dst_to_world"):
+        seq.repair(rgb, depth, KT, np.full((4, 4), np.nan))
+    res = seq.repair(rgb, depth, KT, pose(t=(0.01, 0.0, 0.0)))
+    assert res.filled.any() and seq.stats["frames"] == 2 and seq.stats["smoothed_px"] > 0

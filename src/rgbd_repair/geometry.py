@@ -18,6 +18,7 @@ import os
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from .cameras import CAMERAS
@@ -137,8 +138,9 @@ def reproject_depth(depth_src: np.ndarray, K_src, T_src_to_world: np.ndarray, K_
 
     ``values`` (H x W or H x W x C, the source's size): per-pixel attributes carried with the
     points (the winner's value at each destination pixel, 0 where none landed); the result is
-    then ``(depth, carried)``. Float32 PyTorch over every source pixel (the pixel rays cached per
-    camera and size); the z-buffer is a scatter-min (``torch.Tensor.scatter_reduce``)."""
+    then ``(depth, carried)``. Float32 over every source pixel, no masked copies: a source
+    pixel's ray is separable (a term of its column plus one of its row), the projection is
+    NumPy's, the z-buffer PyTorch's scatter-max of inverse depth (``torch.Tensor.scatter_reduce``)."""
     import torch
 
     depth_src = np.asarray(depth_src, np.float32)
@@ -153,53 +155,43 @@ def reproject_depth(depth_src: np.ndarray, K_src, T_src_to_world: np.ndarray, K_
         raise RgbdError(f"shape_dst must be a positive (height, width), got {tuple(shape_dst)}")
     Ks, Kd = _K_matrix(K_src, "K_src"), _K_matrix(K_dst, "K_dst")
     T = np.linalg.inv(_pose_matrix(T_dst_to_world, "T_dst_to_world")) @ _pose_matrix(T_src_to_world, "T_src_to_world")
-    out = np.zeros((h, w), np.float32)
-    carried = None if values is None else np.zeros((h, w) + values.shape[2:], values.dtype)
     # Homogeneous destination pixel of source pixel (u, v) at depth z: z * (Kd R) ray(u, v) + Kd t,
-    # ray = inv(Ks) (u, v, 1); its third row is the destination depth (Kd's last row is 0 0 1).
-    z = torch.from_numpy(depth_src).reshape(-1)
-    keep = torch.isfinite(z) & (z > 0)
-    if not bool(keep.any()):
-        return out if values is None else (out, carried)
-    A = torch.from_numpy((Kd @ T[:3, :3]).astype(np.float32))
-    b = torch.from_numpy((Kd @ T[:3, 3]).astype(np.float32))
-    q = (A @ _pixel_rays(Ks, depth_src.shape)) * z + b[:, None]  # every pixel: no masked copies
-    zd = q[2]
-    ud, vd = torch.round(q[0] / zd), torch.round(q[1] / zd)
-    inside = keep & (zd > 0) & (ud >= 0) & (ud < w) & (vd >= 0) & (vd < h)
-    lin = torch.where(inside, vd.mul_(w).add_(ud), float(h * w)).long()  # h*w: a bin for the points that miss
-    zk = torch.where(inside, zd, float("inf"))
-    zbuf = torch.full((h * w + 1,), float("inf")).scatter_reduce_(0, lin, zk, "amin")
-    # the nearest point(s) of each pixel; ties hold equal depths
-    win = (zk <= zbuf[lin]).logical_and_(inside).nonzero().squeeze(1)
-    lw = lin[win].numpy()
-    out.reshape(-1)[lw] = zk[win].numpy()
+    # ray = ((u - cx) / fx, (v - cy) / fy, 1); its third row is the destination depth (Kd's last row is 0 0 1).
+    A, b = Kd @ T[:3, :3], Kd @ T[:3, 3]
+    hs, ws = depth_src.shape
+    xn, yn = (np.arange(ws) - Ks[0, 2]) / Ks[0, 0], (np.arange(hs) - Ks[1, 2]) / Ks[1, 1]
+
+    def row(i: int) -> np.ndarray:  # row i of the homogeneous destination pixel, every source pixel
+        q = (A[i, 0] * xn).astype(np.float32)[None, :] + (A[i, 1] * yn + A[i, 2]).astype(np.float32)[:, None]
+        q *= depth_src
+        q += np.float32(b[i])
+        return q
+
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        zd = row(2)
+        r = np.float32(1.0) / zd
+        ud, vd = row(0), row(1)
+        for q in (ud, vd):  # the nearest pixel, half to even (NaN and inf fail the bounds below)
+            q *= r
+            np.rint(q, out=q)
+        inside = (depth_src > 0) & (zd > 0) & (ud >= 0) & (ud < w) & (vd >= 0) & (vd < h)
+        if h * w >= 2 ** 24:  # the linear index beyond float32's exact integers
+            vd = vd.astype(np.float64)
+        vd *= w
+        vd += ud
+    lin = torch.from_numpy(np.where(inside, vd, np.float32(h * w)).astype(np.int64).reshape(-1))  # h*w: the misses' bin
+    # the z-buffer on inverse depth: the nearest surface has the largest, a pixel no point reached keeps 0
+    inv = torch.from_numpy(r.reshape(-1))
+    zbuf = torch.zeros(h * w + 1).scatter_reduce_(0, lin, inv, "amax")
+    near = zbuf[: h * w].numpy().reshape(h, w)
+    # depth = 1 / near; OpenCV gives inf where near is 0, and THRESH_TOZERO_INV turns inf to 0
+    out = cv2.threshold(cv2.divide(1.0, near), float(np.finfo(np.float32).max), 0, cv2.THRESH_TOZERO_INV)[1]
     if values is None:
         return out
-    carried.reshape((h * w,) + values.shape[2:])[lw] = values.reshape((-1,) + values.shape[2:])[win.numpy()]
+    carried = np.zeros((h, w) + values.shape[2:], values.dtype)
+    win = (inv >= zbuf[lin]).logical_and_(torch.from_numpy(inside.reshape(-1))).nonzero().squeeze(1)  # ties: equal depths
+    carried.reshape((h * w,) + values.shape[2:])[lin[win].numpy()] = values.reshape((-1,) + values.shape[2:])[win.numpy()]
     return out, carried
-
-
-_RAYS: dict = {}
-
-
-def _pixel_rays(K: np.ndarray, shape: tuple[int, int]):
-    """((u - cx) / fx, (v - cy) / fy, 1) for every pixel of an (h, w) image, a 3 x h*w float32 tensor, cached per
-    camera and size (a sequence warps between frames of one camera)."""
-    import torch
-
-    key = (tuple(shape), tuple(np.round(K[:2].ravel(), 9)))
-    rays = _RAYS.get(key)
-    if rays is None:
-        h, w = shape
-        v, u = np.mgrid[0:h, 0:w]
-        xy = np.stack([(u.ravel() - K[0, 2]) / K[0, 0],
-                       (v.ravel() - K[1, 2]) / K[1, 1], np.ones(h * w)])
-        rays = torch.from_numpy(xy.astype(np.float32))
-        if len(_RAYS) > 8:
-            _RAYS.clear()
-        _RAYS[key] = rays
-    return rays
 
 
 def write_ply(path: str | os.PathLike, points: np.ndarray, colors: np.ndarray | None = None) -> None:

@@ -22,6 +22,7 @@ repaired on its own and the history starts again from it (``stats["restarts"]``)
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -43,13 +44,6 @@ class _State:
     raw: np.ndarray
 
 
-def _upsample2(a: np.ndarray, h: int, w: int, nearest: bool = False) -> np.ndarray:
-    """Every-2nd-pixel samples (``a[i, j]`` at pixel (2i, 2j)) to an h x w image: linearly between
-    neighbouring samples, or the nearest one (OpenCV's warpAffine; the last row and column repeated)."""
-    flags = (cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR) | cv2.WARP_INVERSE_MAP
-    return cv2.warpAffine(a, np.float32([[0.5, 0, 0], [0, 0.5, 0]]), (w, h), flags=flags, borderMode=cv2.BORDER_REPLICATE)
-
-
 class TemporalRepairer:
     """Wraps a :class:`rgbd_repair.repairer.Repairer` for a sequence; call :meth:`repair` on its
     frames in order. ``alpha``: the weight of the new fill (1: no smoothing); ``delta``: the
@@ -59,10 +53,8 @@ class TemporalRepairer:
     measured in this frame within ``check_px`` (a (2 check_px + 1)-pixel square), it agrees with
     the measurement within ``check_rel`` (relative mean): the frame's own measurements confirm
     the warp there (where that square holds fewer than 6 such pixels, the frame's median stands
-    in). ``odometry``: None tracks with Open3D's RGB-D odometry only where a frame has
+    in; on frames of at least 240 x 240 the check runs on every 2nd pixel, :meth:`warped_history`). ``odometry``: None tracks with Open3D's RGB-D odometry only where a frame has
     no pose, True always, False never (a frame without a pose then starts a new history).
-    ``warp_step``: 1 warps every pixel; 2 warps frames of at least 240 x 240 on every 2nd pixel, at
-    half the cost and less consistent near depth edges (docs/RECORDINGS.md, "Cost").
     ``refine_pose``: the motion between two frames with given poses is refined by that odometry,
     started at it (external poses, e.g. motion capture, are registered to the depth only to a
     centimetre or so; where the odometry does not converge the given motion stands,
@@ -70,7 +62,7 @@ class TemporalRepairer:
 
     def __init__(self, repairer, alpha: float = 0.2, delta: float = 0.5, edge_px: int = 3, check_px: int = 7,
                  check_rel: float = 0.02, odometry: bool | None = None, refine_pose: bool = False,
-                 warp_step: int = 1, max_depth: float = 10.0) -> None:
+                 max_depth: float = 10.0) -> None:
         if not 0.0 < alpha <= 1.0:
             raise RgbdError(f"alpha (the new fill's weight) must be in (0, 1], got {alpha}")
         if delta <= 0:
@@ -79,10 +71,8 @@ class TemporalRepairer:
         self.alpha, self.delta, self.edge_px = float(alpha), float(delta), int(edge_px)
         self.check_px, self.check_rel = int(check_px), float(check_rel)
         self.odometry, self.refine_pose = odometry, bool(refine_pose)
-        if warp_step not in (1, 2):
-            raise RgbdError(f"warp_step is 1 (every pixel) or 2 (every 2nd pixel), got {warp_step}")
-        self.warp_step = int(warp_step)
         self.max_depth = float(max_depth)
+        self._worker = ThreadPoolExecutor(1, thread_name_prefix="rgbd-repair-temporal")  # see repair()
         self.reset()
 
     def reset(self) -> None:
@@ -112,43 +102,52 @@ class TemporalRepairer:
     def warped_history(self, depth: np.ndarray, intrinsics: Intrinsics, pose: np.ndarray) -> np.ndarray:
         """The previous output in this frame's camera (metres) beside this frame's ``depth`` (its
         input at the output's size, 0 = missing): 0 where none landed, near a warped depth
-        discontinuity, or where this frame's measurements around disagree with it. With
-        ``warp_step`` 2, frames of at least 240 rows and columns are warped and checked on every
-        2nd pixel (the windows' half-widths halved, rounded down) and interpolated linearly back
-        between valid samples: a quarter of the work."""
+        discontinuity, or where this frame's measurements around disagree with it. The warp and
+        the discontinuity check run at full resolution; on frames of at least 240 rows and columns
+        the measurement check runs on every 2nd pixel (a window of ``(check_px + 1) // 2``
+        samples each side; a local mean of at least 2 samples where the full-resolution rule asks
+        6 pixels) and each sample decides its 2 x 2 pixels: a quarter of its work."""
         st = self._state
         h, w = depth.shape
-        s = self.warp_step if min(h, w) >= 240 else 1
-        src, k_src, d, k_dst = st.depth, st.intrinsics, depth, intrinsics
-        if s > 1:  # every s-th pixel from the first: the corner grid's intrinsics
-            src, k_src = st.depth[::s, ::s], st.intrinsics.scaled(1.0 / s, "corner")
-            d, k_dst = depth[::s, ::s], intrinsics.scaled(1.0 / s, "corner")
-        warped = reproject_depth(src, k_src, st.pose, k_dst, pose, d.shape)
+        warped = reproject_depth(st.depth, st.intrinsics, st.pose, intrinsics, pose, (h, w))
         have = warped > 0
-        edge_px, check_px = (px if px <= 0 else max(1, px // s) for px in (self.edge_px, self.check_px))
-        if edge_px > 0 and have.any():
-            k = np.ones((2 * edge_px + 1,) * 2, np.uint8)
-            lo = cv2.erode(np.where(have, warped, np.float32(1e9)), k)
+        if self.edge_px > 0 and have.any():
+            k = np.ones((2 * self.edge_px + 1,) * 2, np.uint8)
+            lo = cv2.erode(cv2.add(warped, cv2.threshold(warped, 0, 1e9, cv2.THRESH_BINARY_INV)[1]), k)  # misses: 1e9
             hi = cv2.dilate(warped, k)
             have &= hi <= lo * np.float32(1.0 + self.delta)
-        both = have & (d > 0)
-        if check_px > 0 and both.any():
-            rel = np.abs(warped - d)
-            rel /= np.maximum(d, np.float32(1e-3))
-            rel[~both] = 0.0
-            win = (2 * check_px + 1,) * 2
+        s = 2 if min(h, w) >= 240 else 1
+        hq, wq, dq = (have, warped, depth) if s == 1 else (h_[::2, ::2] for h_ in (have, warped, depth))
+        both = hq & (dq > 0)
+        if self.check_px > 0 and both.any():
+            rel = np.abs(wq - dq)
+            rel /= np.maximum(dq, np.float32(1e-3))
+            rel *= both
+            half = self.check_px if s == 1 else (self.check_px + 1) // 2
+            win = (2 * half + 1,) * 2
             num = cv2.boxFilter(rel, -1, win, normalize=False, borderType=cv2.BORDER_CONSTANT)
-            den = cv2.boxFilter(both.astype(np.float32), -1, win, normalize=False, borderType=cv2.BORDER_CONSTANT)
-            sub = rel[::4, ::4][both[::4, ::4]]  # the frame's typical disagreement, where too few pixels agree locally
+            den = cv2.boxFilter(both.view(np.uint8), cv2.CV_16U, win, normalize=False, borderType=cv2.BORDER_CONSTANT)
+            e = 4 // s  # the frame's typical disagreement (every 4th pixel), where too few pixels agree locally
+            sub = rel[::e, ::e][both[::e, ::e]]
             typical = float(np.median(sub if sub.size >= 100 else rel[both]))
-            local = np.where(den > 5, num / np.maximum(den, np.float32(1.0)), np.float32(typical))
-            have &= local <= self.check_rel
-        prior = np.where(have, warped, np.float32(0.0))
-        if s > 1:  # linear between samples, on the pixels whose nearest sample is valid (an invalid
-            # neighbour stands in with the largest valid sample beside it: no zeros mixed in)
-            prior = _upsample2(np.where(have, prior, cv2.dilate(prior, np.ones((3, 3), np.uint8))), h, w)
-            prior *= _upsample2(have.view(np.uint8), h, w, nearest=True)
-        return prior
+            local = num / np.maximum(den, 1).astype(np.float32)
+            agree = np.where(den > (5 if s == 1 else 1), local <= self.check_rel, typical <= self.check_rel)
+            if s > 1:  # each sample decides its 2 x 2 pixels (an exact 2x nearest resize)
+                agree = cv2.resize(agree.view(np.uint8), (2 * agree.shape[1], 2 * agree.shape[0]),
+                                   interpolation=cv2.INTER_NEAREST)[:h, :w].view(bool)
+            have &= agree
+        warped *= have  # 0 where dropped (and where no point landed: 0 already)
+        return warped
+
+    def _history(self, rgb_lr, depth, intrinsics, pose, out_intr, out_shape, scale):
+        """This frame's pose and the warped history at the output's size (None where there is
+        none): everything the blend needs that does not depend on this frame's repair."""
+        pose = self._pose(rgb_lr, depth, intrinsics, pose)
+        st = self._state
+        if st is None or pose is None or st.pose is None or st.depth.shape != out_shape:
+            return pose, None
+        lr = depth if scale == 1 else cv2.resize(depth, out_shape[::-1], interpolation=cv2.INTER_NEAREST)
+        return pose, self.warped_history(lr, out_intr, pose)
 
     def repair(self, rgb: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics, pose: np.ndarray | None = None,
                keep_measured: bool = True, scale: int = 1, grid: str = "center"):
@@ -156,29 +155,45 @@ class TemporalRepairer:
         ``scale`` times larger; ``intrinsics`` of the depth; ``pose`` 4x4 camera-to-world or None).
         Returns the repairer's :class:`RepairResult` (``scale`` > 1: super-resolved on ``grid``,
         the history kept at the output's resolution) with the smoothed fills and
-        ``timings_ms["temporal"]``."""
+        ``timings_ms["temporal"]``: the wall time the history adds to the repair. The pose
+        (odometry where asked) and the warped history depend only on the input and the previous
+        output, so they are computed on a second thread while the repairer runs (NumPy, OpenCV
+        and the z-buffer's scatter release the GIL): on a machine with a core to spare for them,
+        what remains after the repair is the blend."""
         import time
 
         if intrinsics is None:
             raise RgbdError("temporal repair needs the camera intrinsics: give --camera NAME (or a recording with them)")
         depth = np.asarray(depth, np.float32)
-        res = self.repairer.repair(rgb, depth, scale=scale, keep_measured=keep_measured, grid=grid)
         t0 = time.perf_counter()
         rgb_lr = rgb if rgb.shape[:2] == depth.shape else cv2.resize(rgb, depth.shape[::-1], interpolation=cv2.INTER_AREA)
-        given, pose = pose, self._pose(rgb_lr, depth, intrinsics, pose)
         out_intr = intrinsics if scale == 1 else intrinsics.scaled(scale, grid)
-        st = self._state
-        if st is not None and pose is not None and st.pose is not None and st.depth.shape == res.depth.shape:
-            lr = depth if scale == 1 else cv2.resize(depth, res.depth.shape[::-1], interpolation=cv2.INTER_NEAREST)
-            prior = self.warped_history(lr, out_intr, pose)
-            fill = res.depth
-            use = res.filled & (prior > 0) & (np.abs(fill - prior) <= self.delta * fill)
-            res.depth = np.where(use, self.alpha * fill + (1.0 - self.alpha) * prior, fill).astype(np.float32)
-            self.stats["smoothed_px"] += int(use.sum())
-        elif st is not None:
+        out_shape = (depth.shape[0] * scale, depth.shape[1] * scale)
+        job = self._worker.submit(self._history, rgb_lr, depth, intrinsics, pose, out_intr, out_shape, scale)
+        t1 = time.perf_counter()
+        try:
+            res = self.repairer.repair(rgb, depth, scale=scale, keep_measured=keep_measured, grid=grid)
+        finally:
+            t2 = time.perf_counter()
+            given, (pose, prior) = pose, job.result()
+        if prior is not None and prior.shape == res.depth.shape:
+            out = np.array(res.depth, np.float32)  # a copy: the blend works on the filled pixels alone
+            flat = out.reshape(-1)
+            idx = np.flatnonzero(res.filled)
+            fill = flat[idx]
+            step = prior.reshape(-1)[idx] - fill  # toward the history: alpha * fill + (1 - alpha) * history
+            use = np.abs(step) <= self.delta * fill
+            if self.delta >= 1.0:  # a missing history (0) would pass
+                use &= step > -fill
+            step *= use
+            step *= np.float32(1.0 - self.alpha)
+            flat[idx] = fill + step
+            res.depth = out
+            self.stats["smoothed_px"] += int(np.count_nonzero(use))
+        elif self._state is not None:
             self.stats["restarts"] += 1
-        self.stats["filled_px"] += int(res.filled.sum())
+        self.stats["filled_px"] += int(np.count_nonzero(res.filled))
         self.stats["frames"] += 1
         self._state = _State(res.depth.copy(), out_intr, pose, given, rgb_lr, depth)
-        res.timings_ms["temporal"] = 1e3 * (time.perf_counter() - t0)
+        res.timings_ms["temporal"] = 1e3 * ((t1 - t0) + (time.perf_counter() - t2))
         return res
