@@ -282,3 +282,24 @@ def test_masked_loss_is_the_per_sample_rmse_of_the_evaluation():
         TrainConfig(task="completion", arch="completion", loss_norm="rmse").resolved()
     with pytest.raises(RgbdError, match="unknown loss_norm"):
         TrainConfig(task="completion", loss_norm="huber").resolved()
+
+
+def test_cli_resume_takes_the_runs_own_config_and_refuses_another_architecture(tiny_dataset, tmp_path):
+    """`rgbd-repair train ... --resume` without --config goes on with the run's config.json (not the
+    task's defaults); a config of another architecture is refused before anything is written."""
+    from rgbd_repair.cli import main
+
+    run = tmp_path / "run"
+    cfg_path = tmp_path / "guided.json"
+    cfg_path.write_text(json.dumps(dict(arch="completion_guided", steps=2, crop=32, batch=2, val_every=2,
+                                        val_frames=2, ckpt_every=1, log_every=1, threads=1)))
+    common = ["train", "completion", "--data", str(tiny_dataset), "--out", str(run), "--quiet"]
+    assert main(common + ["--config", str(cfg_path)]) == 0
+    assert main(common + ["--resume", "--steps", "3"]) == 0
+    assert json.loads((run / "config.json").read_text())["arch"] == "completion_guided"
+    assert torch.load(run / "checkpoint.pt", weights_only=False)["step"] == 3
+    other = tmp_path / "paper.json"
+    other.write_text(json.dumps(dict(arch="completion", steps=4)))
+    before = (run / "config.json").read_text()
+    assert main(common + ["--resume", "--config", str(other)]) == 2
+    assert (run / "config.json").read_text() == before

@@ -521,7 +521,10 @@ def cmd_export(args) -> int:
 def cmd_train(args) -> int:
     from .training import load_config, train
 
-    cfg = load_config(args.config, task=args.task, data=args.data, out=args.out, steps=args.steps)
+    config = args.config
+    if config is None and args.resume and (Path(args.out) / "config.json").is_file():
+        config = Path(args.out) / "config.json"  # the run's own
+    cfg = load_config(config, task=args.task, data=args.data, out=args.out, steps=args.steps)
     metrics = train(cfg, resume=args.resume, progress=not args.quiet)
     print(json.dumps({"run": cfg.out, "validation": metrics}))
     return 0
@@ -684,7 +687,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", required=True, help="run folder (config, checkpoint, log, best weights)")
     sp.add_argument("--config", help="JSON training config (see configs/)")
     sp.add_argument("--steps", type=int, help="override the number of steps")
-    sp.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
+    sp.add_argument("--resume", action="store_true", help="continue the run in --out exactly (with its own config.json unless --config)")
     sp.add_argument("--quiet", action="store_true")
     sp.set_defaults(func=cmd_train)
 

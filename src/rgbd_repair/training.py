@@ -560,7 +560,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         run.mkdir(parents=True, exist_ok=True)
         if not resume and ckpt_path.exists():
             raise RgbdError(f"{run}: already holds a run; pass --resume to continue it or choose another --out")
-        (run / "config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
+        if not resume:
+            (run / "config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
 
     torch.manual_seed(cfg.seed)
     model = build_model(cfg.arch, **cfg.model).to(device)
@@ -576,9 +577,15 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         if not ckpt_path.exists():
             raise RgbdError(f"{ckpt_path}: nothing to resume; start without --resume")
         ck = torch.load(ckpt_path, map_location=device, weights_only=False)
+        was = ck.get("config", {})
+        if (was.get("arch"), was.get("model")) not in ((None, None), (cfg.arch, cfg.model)):
+            raise RgbdError(f"{ckpt_path}: a {was.get('arch')} run with model {was.get('model')}, not the configured "
+                            f"{cfg.arch} {cfg.model}; resume with the run's own config (omit --config)")
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         start, elapsed, best = ck["step"], ck["elapsed_s"], ck.get("best", float("inf"))
+        if rank == 0:  # the configuration it goes on with (e.g. a longer max_minutes)
+            (run / "config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
         if ema is not None and "ema" in ck:
             ema.load_state_dict(ck["ema"])
         elif ema is not None:  # a run that had no average yet: it starts at the resumed weights
