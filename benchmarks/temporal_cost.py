@@ -4,8 +4,9 @@
 
 Consecutive 640x480 TUM fr1/xyz frames with their motion-capture poses (rgbd_repair.recordings):
 for each pair (t-1, t) the Repairer repairs t alone, and a TemporalRepairer that has just seen t-1
-repairs t (the warp of t-1's output, the seam and measurement checks, the blend); prints the medians,
-the temporal part alone (``timings_ms["temporal"]``), the ratio, and the matmul peak before and after
+repairs t (the warp of t-1's output, the seam and measurement checks, the blend; the pose and the
+warped history run on a second thread during the repair); prints the medians, the part left after
+the repair (``timings_ms["temporal"]``: the blend), the ratio, and the matmul peak before and after
 (the machine's speed moves by up to 3x: compare only within one table). Odometry (no poses) is not
 timed here: it is Open3D's RGB-D odometry, on top.
 """
@@ -56,12 +57,14 @@ def main() -> None:
             if seqr is not None:
                 seqr.reset()
                 seqr.repair(prev.rgb, prev.depth, prev.intrinsics, prev.pose)
-                refined.append(seqr.repair(f.rgb, f.depth, f.intrinsics, f.pose).timings_ms["temporal"])
+                t = time.perf_counter()
+                seqr.repair(f.rgb, f.depth, f.intrinsics, f.pose)
+                refined.append(1e3 * (time.perf_counter() - t))
     w, c, p = np.median(alone), np.median(temporal), np.median(part)
-    print(f"| weights | repair alone (ms) | with --temporal (ms) | the temporal part (ms) | ratio |\n|---|---|---|---|---|")
+    print(f"| weights | repair alone (ms) | with --temporal (ms) | after the repair (ms) | ratio |\n|---|---|---|---|---|")
     print(f"| {a.weights} | {w:.1f} | {c:.1f} | {p:.1f} | {c / w:.2f} |")
     if refined:
-        print(f"\nthe temporal part with --refine-poses (Open3D odometry a frame): {np.median(refined):.1f} ms")
+        print(f"\nwith --temporal --refine-poses (Open3D odometry a frame): {np.median(refined):.1f} ms ({np.median(refined) / w:.2f}x)")
     print(f"\n{len(pairs)} TUM pairs x {a.runs} runs, 640x480; matmul peak after: {measure_peak_gflops():.0f} GFLOP/s")
 
 
