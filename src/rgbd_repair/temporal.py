@@ -53,8 +53,9 @@ class TemporalRepairer:
     measured in this frame within ``check_px`` (a (2 check_px + 1)-pixel square), it agrees with
     the measurement within ``check_rel`` (relative mean): the frame's own measurements confirm
     the warp there (where that square holds fewer than 6 such pixels, the frame's median stands
-    in; on frames of at least 240 x 240 the check runs on every 2nd pixel, :meth:`warped_history`). ``odometry``: None tracks with Open3D's RGB-D odometry only where a frame has
-    no pose, True always, False never (a frame without a pose then starts a new history).
+    in; on frames of at least 240 x 240 the check runs on every 2nd pixel, :meth:`warped_history`).
+    ``odometry``: None tracks with Open3D's RGB-D odometry only where a frame has no pose, True
+    always, False never (a frame without a pose then starts a new history).
     ``refine_pose``: the motion between two frames with given poses is refined by that odometry,
     started at it (external poses, e.g. motion capture, are registered to the depth only to a
     centimetre or so; where the odometry does not converge the given motion stands,

@@ -560,8 +560,6 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         run.mkdir(parents=True, exist_ok=True)
         if not resume and ckpt_path.exists():
             raise RgbdError(f"{run}: already holds a run; pass --resume to continue it or choose another --out")
-        if not resume:
-            (run / "config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
 
     torch.manual_seed(cfg.seed)
     model = build_model(cfg.arch, **cfg.model).to(device)
@@ -584,14 +582,14 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         start, elapsed, best = ck["step"], ck["elapsed_s"], ck.get("best", float("inf"))
-        if rank == 0:  # the configuration it goes on with (e.g. a longer max_minutes)
-            (run / "config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
         if ema is not None and "ema" in ck:
             ema.load_state_dict(ck["ema"])
         elif ema is not None:  # a run that had no average yet: it starts at the resumed weights
             ema.update_parameters(model)
         if rank == 0:
             _truncate_log(log_path, start)
+    if rank == 0:  # the configuration the run starts or goes on with (written once a resumed checkpoint matches it)
+        (run / "config.json").write_text(json.dumps(asdict(cfg), indent=2) + "\n")
     scored = ema.module if ema is not None else model  # the network validated and saved
     ddp = DistributedDataParallel(model) if world > 1 else model
 
