@@ -159,26 +159,59 @@ def wall_frame(hole=(slice(16, 32), slice(24, 40))):
     return np.zeros((48, 64, 3), np.uint8), depth
 
 
+def hole_distance(depth):
+    """Pixels from each pixel to the nearest measured one, as the blend reads it (OpenCV's L2
+    distance transform, 3x3 mask), at least 1."""
+    import cv2
+
+    return np.maximum(cv2.distanceTransform((depth <= 0).astype(np.uint8), cv2.DIST_L2, 3), 1.0)
+
+
 def test_fills_blend_with_the_warped_history_by_the_formula():
     from rgbd_repair.temporal import TemporalRepairer
 
     rgb, depth = wall_frame()
-    seq = TemporalRepairer(ConstantFill([WALL, 2.4, 5.0]), alpha=0.2, delta=0.5)
+    a, r = 0.02, 0.008
+    seq = TemporalRepairer(ConstantFill([WALL, 2.4, 2.2]), fill_error=a, registration=r)
     seq.repair(rgb, depth, KT, EYE)  # frame 0: the hole filled with the wall's own depth
     moved = pose(t=(0.05, 0.0, 0.0))  # 5 cm sideways: the wall stays 2 m away, one pixel of shift
     r1 = seq.repair(rgb, depth, KT, moved)
     hole = depth <= 0
     inner = np.zeros_like(hole)
     inner[18:30, 26:38] = True  # away from the hole's border and the warp's seam
-    np.testing.assert_allclose(r1.depth[inner], 0.2 * 2.4 + 0.8 * WALL, rtol=1e-6)
+    # by the formula: v_fill = a^2 d (d: pixels to the nearest measurement); the history is frame 0's
+    # fill of the pixel one to the right (the camera moved right), its variance a^2 d there plus r^2
+    # (the warp agrees with every measurement: the registration term is its floor)
+    d = hole_distance(depth)
+    v_fill, v_hist = a * a * d, a * a * np.roll(d, -1, axis=1) + r * r
+    w_hist = v_fill / (v_fill + v_hist)
+    expect = 2.4 + w_hist * (WALL - 2.4)
+    np.testing.assert_allclose(r1.depth[inner], expect[inner], rtol=1e-5)
     np.testing.assert_array_equal(r1.depth[~hole], depth[~hole])  # measured pixels never change
     assert r1.filled[hole].all() and not r1.filled[~hole].any()
-    # a fill more than delta (relative) from the history is new evidence: it stands alone
+    # frame 2: the history now carries the blend's variance, v_fill v_hist / (v_fill + v_hist)
+    v1 = v_fill * v_hist / (v_fill + v_hist)
+    v_hist2 = v1 + r * r  # the camera did not move between frames 1 and 2: no shift
+    w2 = v_fill / (v_fill + v_hist2)
     r2 = seq.repair(rgb, depth, KT, moved)
-    assert abs(5.0 - (0.2 * 2.4 + 0.8 * WALL)) > 0.5 * 5.0
-    np.testing.assert_allclose(r2.depth[inner], 5.0)
+    np.testing.assert_allclose(r2.depth[inner], (2.2 + w2 * (r1.depth - 2.2))[inner], rtol=1e-5)
+    assert (w2[inner] > w_hist[inner]).all()  # a history that averaged two fills counts for more
     assert seq.stats["frames"] == 3 and seq.stats["restarts"] == 0 and seq.stats["smoothed_px"] >= inner.sum()
     assert "temporal" in r2.timings_ms
+
+
+def test_history_that_the_measurements_contradict_is_dropped():
+    """The scene moved (the wall now measured at 3 m): the warped 2 m history disagrees with every
+    measurement, so the new fill stands alone however large the difference."""
+    from rgbd_repair.temporal import TemporalRepairer
+
+    rgb, depth = wall_frame()
+    seq = TemporalRepairer(ConstantFill([WALL, 5.0]))
+    seq.repair(rgb, depth, KT, EYE)
+    moved = np.where(depth > 0, 3.0, 0.0).astype(np.float32)
+    r = seq.repair(rgb, moved, KT, EYE)
+    np.testing.assert_allclose(r.depth[depth <= 0], 5.0)
+    assert seq.stats["smoothed_px"] == 0
 
 
 def test_history_is_not_used_next_to_a_warped_depth_step():
@@ -189,15 +222,20 @@ def test_history_is_not_used_next_to_a_warped_depth_step():
     step[:, 32:] = 4.0  # the wall steps back to 4 m at column 32: measured whole in frame 0
     holed = step.copy()
     holed[16:32, 20:44] = 0.0  # frame 1 misses a patch across the step
-    seq = TemporalRepairer(ConstantFill([0.0, 3.0]), alpha=0.2, delta=0.5, edge_px=3)
+    a, r = 0.02, 0.008
+    seq = TemporalRepairer(ConstantFill([0.0, 3.0]), fill_error=a, registration=r, delta=0.5, edge_px=3)
     seq.repair(rgb, step, KT, EYE)
-    hist = seq.warped_history(holed, KT, EYE)
-    r = seq.repair(rgb, holed, KT, EYE)
+    hist, var = seq.warped_history(holed, KT, EYE)
+    res = seq.repair(rgb, holed, KT, EYE)
     # a pixel whose 7x7 window holds both sides (columns 29-34) has no history; the others do
     assert (hist[:, 29:35] == 0).all() and (hist[:, :29] == WALL).all() and (hist[:, 35:] == 4.0).all()
-    np.testing.assert_allclose(r.depth[20, 29:35], 3.0)  # the fill stands at the seam
-    np.testing.assert_allclose(r.depth[20, 35:44], 0.2 * 3.0 + 0.8 * 4.0)  # |3 - 4| <= 0.5 * 3: blended
-    np.testing.assert_allclose(r.depth[20, 20:29], 0.2 * 3.0 + 0.8 * WALL)
+    # measured in frame 0 (variance 0) and confirmed exactly by frame 1's measurements: r^2
+    np.testing.assert_allclose(var[hist > 0], r * r, rtol=1e-6)
+    np.testing.assert_allclose(res.depth[20, 29:35], 3.0)  # the fill stands at the seam
+    v_fill = a * a * hole_distance(holed)[20]
+    w = v_fill / (v_fill + r * r)
+    np.testing.assert_allclose(res.depth[20, 35:44], (3.0 + w * (4.0 - 3.0))[35:44], rtol=1e-6)
+    np.testing.assert_allclose(res.depth[20, 20:29], (3.0 + w * (WALL - 3.0))[20:29], rtol=1e-6)
 
 
 def test_a_frame_without_a_pose_restarts_the_history():
@@ -211,8 +249,8 @@ def test_a_frame_without_a_pose_restarts_the_history():
     assert seq.stats["restarts"] == 1
     with pytest.raises(RgbdError, match="intrinsics"):
         seq.repair(rgb, depth, None, EYE)
-    with pytest.raises(RgbdError, match="alpha"):
-        TemporalRepairer(ConstantFill([]), alpha=0.0)
+    with pytest.raises(RgbdError, match="fill_error"):
+        TemporalRepairer(ConstantFill([]), fill_error=0.0)
 
 
 def test_odometry_tracks_a_sequence_without_poses(random_weights):
@@ -274,7 +312,7 @@ def test_checks_on_every_2nd_pixel_keep_the_full_resolution_rule():
     cur[190:, 230:] *= 1.05  # measurements that disagree with the history by 5 %
     seq = TemporalRepairer(ConstantFill([1.8]))
     seq.repair(np.zeros((h, w, 3), np.uint8), depth, K2, EYE)
-    prior = seq.warped_history(cur, K2, moved)
+    prior, var = seq.warped_history(cur, K2, moved)
 
     def near_edge(edge_px):  # a warped discontinuity of more than delta (0.5) within edge_px
         k = np.ones((2 * edge_px + 1,) * 2, np.uint8)
@@ -288,6 +326,9 @@ def test_checks_on_every_2nd_pixel_keep_the_full_resolution_rule():
     keep = have & ~near_edge(5) & ~near_disagree
     assert keep[90:150, 180:260].mean() > 0.95  # the hole on the wall
     np.testing.assert_array_equal(prior[keep], warped[keep])
+    # frame 0 was measured whole (variance 0) and the measurements around agree exactly there: the
+    # history's variance is the registration floor's square
+    np.testing.assert_allclose(var[keep], seq.registration ** 2, rtol=1e-6)
 
 
 def test_errors_on_either_thread_reach_the_caller_and_the_history_goes_on():

@@ -138,9 +138,12 @@ def reproject_depth(depth_src: np.ndarray, K_src, T_src_to_world: np.ndarray, K_
 
     ``values`` (H x W or H x W x C, the source's size): per-pixel attributes carried with the
     points (the winner's value at each destination pixel, 0 where none landed); the result is
-    then ``(depth, carried)``. Float32 over every source pixel, no masked copies: a source
-    pixel's ray is separable (a term of its column plus one of its row), the projection is
-    NumPy's, the z-buffer PyTorch's scatter-max of inverse depth (``torch.Tensor.scatter_reduce``)."""
+    then ``(depth, carried)``; of points at equal depth on one pixel, the later in raster order
+    wins. Float32 over every source pixel, no masked copies: a source pixel's ray is separable (a
+    term of its column plus one of its row), the projection is NumPy's, the z-buffer PyTorch's
+    scatter-max of inverse depth (``torch.Tensor.scatter_reduce``); with ``values`` the maximum is
+    taken over int64 keys of inverse depth and source index, so it also names the winner (1 ms
+    more at 640x480, against 25-35 ms for a second pass that looked the winners up)."""
     import torch
 
     depth_src = np.asarray(depth_src, np.float32)
@@ -180,17 +183,25 @@ def reproject_depth(depth_src: np.ndarray, K_src, T_src_to_world: np.ndarray, K_
         vd *= w
         vd += ud
     lin = torch.from_numpy(np.where(inside, vd, np.float32(h * w)).astype(np.int64).reshape(-1))  # h*w: the misses' bin
-    # the z-buffer on inverse depth: the nearest surface has the largest, a pixel no point reached keeps 0
-    inv = torch.from_numpy(r.reshape(-1))
-    zbuf = torch.zeros(h * w + 1).scatter_reduce_(0, lin, inv, "amax")
-    near = zbuf[: h * w].numpy().reshape(h, w)
+    if values is None:
+        # the z-buffer on inverse depth: the nearest surface has the largest, a pixel no point reached keeps 0
+        zbuf = torch.zeros(h * w + 1).scatter_reduce_(0, lin, torch.from_numpy(r.reshape(-1)), "amax")
+        near = zbuf[: h * w].numpy().reshape(h, w)
+    else:
+        # the same z-buffer on int64 keys: inverse depth's float32 bits (positive floats order as their
+        # bits) above the source pixel's index, so that the maximum also names the winning point
+        key = r.reshape(-1).view(np.int32).astype(np.int64)
+        key <<= 32
+        key |= np.arange(key.size, dtype=np.int64)
+        zbuf = torch.zeros(h * w + 1, dtype=torch.int64).scatter_reduce_(0, lin, torch.from_numpy(key), "amax")
+        zk = zbuf[: h * w].numpy()
+        near = (zk >> 32).astype(np.int32).view(np.float32).reshape(h, w)
     # depth = 1 / near; OpenCV gives inf where near is 0, and THRESH_TOZERO_INV turns inf to 0
     out = cv2.threshold(cv2.divide(1.0, near), float(np.finfo(np.float32).max), 0, cv2.THRESH_TOZERO_INV)[1]
     if values is None:
         return out
-    carried = np.zeros((h, w) + values.shape[2:], values.dtype)
-    win = (inv >= zbuf[lin]).logical_and_(torch.from_numpy(inside.reshape(-1))).nonzero().squeeze(1)  # ties: equal depths
-    carried.reshape((h * w,) + values.shape[2:])[lin[win].numpy()] = values.reshape((-1,) + values.shape[2:])[win.numpy()]
+    carried = values.reshape((-1,) + values.shape[2:])[zk & 0xFFFFFFFF].reshape((h, w) + values.shape[2:])
+    carried[out <= 0] = 0  # where no point landed
     return out, carried
 
 

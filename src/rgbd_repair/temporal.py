@@ -1,20 +1,23 @@
 """Temporal repair of a sequence (``rgbd-repair repair --input ... --temporal``): each frame's fills
-are smoothed toward the previous output, re-projected into the frame with the camera poses (the
+are pulled toward the previous output, re-projected into the frame with the camera poses (the
 sequence's own, or Open3D's RGB-D odometry frame to frame where it has none).
 
-The rule is librealsense's temporal filter (an exponential moving average with a threshold),
-moved into 3-D and applied to filled pixels only: frame t is repaired on its own; the previous
-output is forward-warped into t (:func:`rgbd_repair.geometry.reproject_depth`, a z-buffer); at a
-pixel missing in t's input, where the warped value exists, is not within ``edge_px`` of a depth
-discontinuity of the warped map (a small pose or time-stamp error puts either side's depth on
-the other), agrees with t's own measurements around it (the warp is confirmed there) and agrees
-with t's fill within ``delta`` (relative), the output is
-``alpha * fill + (1 - alpha) * warped``. Elsewhere the fill stands: new evidence wins over the
-history. Measured pixels of t are never changed.
+Frame t is repaired on its own; the previous output is forward-warped into t
+(:func:`rgbd_repair.geometry.reproject_depth`, a z-buffer). At a pixel missing in t's input, where
+the warped value exists, is not within ``edge_px`` of a depth discontinuity of the warped map (a
+small pose or time-stamp error puts either side's depth on the other) and agrees with t's own
+measurements around it (the warp is confirmed there), the output is the two estimates weighted by
+the inverse of their expected squared relative errors: the fill's, ``fill_error**2`` times its
+distance in pixels from the nearest measured pixel of t (a fill's error grows with the square root
+of that distance), and the history's, the squared mean relative disagreement of the warp with t's
+measurements around the pixel (at least ``registration``). Elsewhere the fill stands. Measured
+pixels of t are never changed.
 
-Measured first and kept (SPEC "Temporal"): giving the warped previous output to the network as
-if measured made the hidden-pixel RMSE worse (a warped value is less accurate near the holes than
-the network's own fill from the frame's context), so the history only smooths.
+Measured first and kept (SPEC "Temporal"; docs/RECORDINGS.md): giving the warped previous output to
+the network as if measured made the hidden-pixel RMSE worse (a warped value is less accurate near
+the holes than the network's own fill from the frame's context), so the history only pulls the
+fill; a threshold on the disagreement between fill and history (librealsense's ``delta``) kept the
+fills that were most wrong and cost RMSE, so a scene that moved is left to the measurement check.
 
 Where a frame has no pose and odometry is off, or odometry does not converge, the frame is
 repaired on its own and the history starts again from it (``stats["restarts"]``).
@@ -42,18 +45,21 @@ class _State:
     given: np.ndarray | None  # the frame's own pose, as given
     rgb: np.ndarray          # the raw frame (at the depth's size), for odometry
     raw: np.ndarray
+    var: np.ndarray          # each output pixel's expected squared relative error (0 where measured)
 
 
 class TemporalRepairer:
     """Wraps a :class:`rgbd_repair.repairer.Repairer` for a sequence; call :meth:`repair` on its
-    frames in order. ``alpha``: the weight of the new fill (1: no smoothing); ``delta``: the
-    relative disagreement above which the new fill stands alone; ``edge_px``: the half-width of
-    the window in which a warped depth discontinuity (more than ``delta`` relative) disqualifies
-    the history. ``check_px``, ``check_rel``: the history is used only where, over the pixels
-    measured in this frame within ``check_px`` (a (2 check_px + 1)-pixel square), it agrees with
-    the measurement within ``check_rel`` (relative mean): the frame's own measurements confirm
-    the warp there (where that square holds fewer than 6 such pixels, the frame's median stands
-    in; on frames of at least 240 x 240 the check runs on every 2nd pixel, :meth:`warped_history`).
+    frames in order. ``fill_error``: the expected relative error of a fill one pixel from a
+    measurement (it grows with the square root of the distance); ``registration``: the least
+    expected relative error of the warped history; ``delta``, ``edge_px``: a relative step of more
+    than ``delta`` within ``edge_px`` pixels marks a depth discontinuity of the warped map, where
+    the history is not used. ``check_px``, ``check_rel``: the history is used only where, over the
+    pixels measured in this frame within ``check_px`` (a (2 check_px + 1)-pixel square), it agrees
+    with the measurement within ``check_rel`` (relative mean): the frame's own measurements confirm
+    the warp there, and that mean is the history's expected error (where that square holds fewer
+    than 6 such pixels, the frame's median stands in; on frames of at least 240 x 240 the check
+    runs on every 2nd pixel, :meth:`warped_history`).
     ``odometry``: None tracks with Open3D's RGB-D odometry only where a frame has no pose, True
     always, False never (a frame without a pose then starts a new history).
     ``refine_pose``: the motion between two frames with given poses is refined by that odometry,
@@ -61,15 +67,17 @@ class TemporalRepairer:
     centimetre or so; where the odometry does not converge the given motion stands,
     ``stats["refine_failed"]``)."""
 
-    def __init__(self, repairer, alpha: float = 0.2, delta: float = 0.5, edge_px: int = 3, check_px: int = 7,
-                 check_rel: float = 0.02, odometry: bool | None = None, refine_pose: bool = False,
-                 max_depth: float = 10.0) -> None:
-        if not 0.0 < alpha <= 1.0:
-            raise RgbdError(f"alpha (the new fill's weight) must be in (0, 1], got {alpha}")
+    def __init__(self, repairer, fill_error: float = 0.02, registration: float = 0.008, delta: float = 0.5,
+                 edge_px: int = 3, check_px: int = 7, check_rel: float = 0.02, odometry: bool | None = None,
+                 refine_pose: bool = False, max_depth: float = 10.0) -> None:
+        if not (fill_error > 0 and registration > 0):
+            raise RgbdError(f"fill_error and registration (expected relative errors) must be positive, "
+                            f"got {fill_error} and {registration}")
         if delta <= 0:
-            raise RgbdError(f"delta (relative agreement) must be positive, got {delta}")
+            raise RgbdError(f"delta (the relative depth step of a discontinuity) must be positive, got {delta}")
         self.repairer = repairer
-        self.alpha, self.delta, self.edge_px = float(alpha), float(delta), int(edge_px)
+        self.fill_error, self.registration = float(fill_error), float(registration)
+        self.delta, self.edge_px = float(delta), int(edge_px)
         self.check_px, self.check_rel = int(check_px), float(check_rel)
         self.odometry, self.refine_pose = odometry, bool(refine_pose)
         self.max_depth = float(max_depth)
@@ -100,23 +108,36 @@ class TemporalRepairer:
             return st.pose @ given if refine else None
         return st.pose @ T
 
-    def warped_history(self, depth: np.ndarray, intrinsics: Intrinsics, pose: np.ndarray) -> np.ndarray:
-        """The previous output in this frame's camera (metres) beside this frame's ``depth`` (its
-        input at the output's size, 0 = missing): 0 where none landed, near a warped depth
-        discontinuity, or where this frame's measurements around disagree with it. The warp and
-        the discontinuity check run at full resolution; on frames of at least 240 rows and columns
-        the measurement check runs on every 2nd pixel (a window of ``(check_px + 1) // 2``
-        samples each side; a local mean of at least 2 samples where the full-resolution rule asks
-        6 pixels) and each sample decides its 2 x 2 pixels: a quarter of its work."""
+    def fill_variance(self, depth: np.ndarray) -> np.ndarray:
+        """The expected squared relative error of a fill of ``depth``'s holes (0 = missing) at each
+        pixel: ``fill_error**2`` times the distance in pixels to the nearest measured pixel (at
+        least 1)."""
+        v = cv2.distanceTransform((depth <= 0).view(np.uint8), cv2.DIST_L2, 3)
+        np.maximum(v, np.float32(1.0), out=v)
+        v *= np.float32(self.fill_error ** 2)
+        return v
+
+    def warped_history(self, depth: np.ndarray, intrinsics: Intrinsics, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(warped, variance)``: the previous output in this frame's camera (metres) beside this
+        frame's ``depth`` (its input at the output's size, 0 = missing), 0 where none landed, near a
+        warped depth discontinuity, or where this frame's measurements around disagree with it; and
+        its expected squared relative error: the one it carried (0 where it was measured) plus the
+        square of the local mean relative disagreement with this frame's measurements (at least
+        ``registration``). The warp and the discontinuity check run at full resolution; on frames
+        of at least 240 rows and columns the measurement check runs on every 2nd pixel (a window
+        of ``(check_px + 1) // 2`` samples each side; a local mean of at least 2 samples where the
+        full-resolution rule asks 6 pixels) and each sample decides its 2 x 2 pixels: a quarter of
+        its work."""
         st = self._state
         h, w = depth.shape
-        warped = reproject_depth(st.depth, st.intrinsics, st.pose, intrinsics, pose, (h, w))
+        warped, carried = reproject_depth(st.depth, st.intrinsics, st.pose, intrinsics, pose, (h, w), values=st.var)
         have = warped > 0
         if self.edge_px > 0 and have.any():
             k = np.ones((2 * self.edge_px + 1,) * 2, np.uint8)
             lo = cv2.erode(cv2.add(warped, cv2.threshold(warped, 0, 1e9, cv2.THRESH_BINARY_INV)[1]), k)  # misses: 1e9
             hi = cv2.dilate(warped, k)
             have &= hi <= lo * np.float32(1.0 + self.delta)
+        reg = np.float32(self.registration)  # the history's expected relative error
         s = 2 if min(h, w) >= 240 else 1
         hq, wq, dq = (have, warped, depth) if s == 1 else (h_[::2, ::2] for h_ in (have, warped, depth))
         both = hq & (dq > 0)
@@ -132,23 +153,26 @@ class TemporalRepairer:
             sub = rel[::e, ::e][both[::e, ::e]]
             typical = float(np.median(sub if sub.size >= 100 else rel[both]))
             local = num / np.maximum(den, 1).astype(np.float32)
-            agree = np.where(den > (5 if s == 1 else 1), local <= self.check_rel, typical <= self.check_rel)
+            local = np.where(den > (5 if s == 1 else 1), local, np.float32(typical))
             if s > 1:  # each sample decides its 2 x 2 pixels (an exact 2x nearest resize)
-                agree = cv2.resize(agree.view(np.uint8), (2 * agree.shape[1], 2 * agree.shape[0]),
-                                   interpolation=cv2.INTER_NEAREST)[:h, :w].view(bool)
-            have &= agree
+                local = cv2.resize(local, (2 * local.shape[1], 2 * local.shape[0]), interpolation=cv2.INTER_NEAREST)[:h, :w]
+            have &= local <= self.check_rel
+            reg = np.maximum(local, reg)
         warped *= have  # 0 where dropped (and where no point landed: 0 already)
-        return warped
+        carried += reg * reg
+        return warped, carried
 
     def _history(self, rgb_lr, depth, intrinsics, pose, out_intr, out_shape, scale):
-        """This frame's pose and the warped history at the output's size (None where there is
-        none): everything the blend needs that does not depend on this frame's repair."""
+        """This frame's pose, its fills' expected error and the warped history at the output's size
+        (None where there is none): everything the blend needs that does not depend on this
+        frame's repair."""
         pose = self._pose(rgb_lr, depth, intrinsics, pose)
         st = self._state
-        if st is None or pose is None or st.pose is None or st.depth.shape != out_shape:
-            return pose, None
         lr = depth if scale == 1 else cv2.resize(depth, out_shape[::-1], interpolation=cv2.INTER_NEAREST)
-        return pose, self.warped_history(lr, out_intr, pose)
+        v_fill = self.fill_variance(lr)
+        if st is None or pose is None or st.pose is None or st.depth.shape != out_shape:
+            return pose, v_fill, None
+        return pose, v_fill, self.warped_history(lr, out_intr, pose)
 
     def repair(self, rgb: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics, pose: np.ndarray | None = None,
                keep_measured: bool = True, scale: int = 1, grid: str = "center"):
@@ -176,25 +200,29 @@ class TemporalRepairer:
             res = self.repairer.repair(rgb, depth, scale=scale, keep_measured=keep_measured, grid=grid)
         finally:
             t2 = time.perf_counter()
-            given, (pose, prior) = pose, job.result()
-        if prior is not None and prior.shape == res.depth.shape:
+            given, (pose, v_fill, prior) = pose, job.result()
+        idx = np.flatnonzero(res.filled)
+        var = np.zeros(res.depth.shape, np.float32)  # the output's expected squared relative error
+        vf = v_fill.reshape(-1)[idx] if v_fill.shape == res.depth.shape else np.full(idx.size, np.float32(self.fill_error ** 2))
+        if prior is not None and prior[0].shape == res.depth.shape:
+            warped, v_hist = prior
             out = np.array(res.depth, np.float32)  # a copy: the blend works on the filled pixels alone
             flat = out.reshape(-1)
-            idx = np.flatnonzero(res.filled)
             fill = flat[idx]
-            step = prior.reshape(-1)[idx] - fill  # toward the history: alpha * fill + (1 - alpha) * history
-            use = np.abs(step) <= self.delta * fill
-            if self.delta >= 1.0:  # a missing history (0) would pass
-                use &= step > -fill
-            step *= use
-            step *= np.float32(1.0 - self.alpha)
-            flat[idx] = fill + step
+            hist = warped.reshape(-1)[idx]
+            wh = vf / (vf + v_hist.reshape(-1)[idx])  # the history's weight: inverse variances
+            wh *= hist > 0  # 0 where it has none
+            hist -= fill
+            hist *= wh
+            flat[idx] = fill + hist
+            vf *= 1.0 - wh  # the blend's variance, v_fill v_hist / (v_fill + v_hist); v_fill where alone
             res.depth = out
-            self.stats["smoothed_px"] += int(np.count_nonzero(use))
+            self.stats["smoothed_px"] += int(np.count_nonzero(wh))
         elif self._state is not None:
             self.stats["restarts"] += 1
+        var.reshape(-1)[idx] = vf
         self.stats["filled_px"] += int(np.count_nonzero(res.filled))
         self.stats["frames"] += 1
-        self._state = _State(res.depth.copy(), out_intr, pose, given, rgb_lr, depth)
+        self._state = _State(res.depth.copy(), out_intr, pose, given, rgb_lr, depth, var)
         res.timings_ms["temporal"] = 1e3 * ((t1 - t0) + (time.perf_counter() - t2))
         return res
