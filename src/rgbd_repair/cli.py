@@ -763,8 +763,9 @@ def _recording_opts(sp, fuse: bool = False) -> None:
     sp.add_argument("--rerun", metavar="FILE.rrd", help="also log colour, raw and repaired depth and the camera "
                                                        "to a Rerun recording (needs the 'viewer' extra)")
     sp.add_argument("--temporal", action="store_true",
-                    help="sequences: smooth each frame's fills toward the previous output re-projected with the "
-                         "poses (Open3D RGB-D odometry where the input has none); see docs/RECORDINGS.md")
+                    help="sequences: weigh each frame's fills with the previous output re-projected with the poses "
+                         "(Open3D RGB-D odometry where the input has none), by their expected errors; see "
+                         "docs/RECORDINGS.md")
     sp.add_argument("--refine-poses", action="store_true",
                     help="with --temporal: refine the input's poses frame to frame with Open3D RGB-D odometry "
                          "started at them (external poses such as motion capture; slower)")
