@@ -12,6 +12,7 @@ from rgbd_repair.evaluation import evaluate_unseen
 from rgbd_repair.holes import (HOLE_VARIANTS, HoleGenerator, border_touching_holes, edge_band, large_holes,
                                own_band_holes, own_border_bands, variant_holes)
 from rgbd_repair.metrics import border_band, depth_edges, near
+from rgbd_repair.training import TrainConfig
 
 
 def _sensor_holes(h=120, w=160, seed=0):
@@ -114,6 +115,37 @@ def test_border_samples_touch_the_real_edge_and_leave_plain_samples_unchanged():
         assert all(np.array_equal(a[k].numpy(), c[k].numpy()) for k in a)   # an unused stream changes nothing
         differ += not np.array_equal(a["scored"].numpy(), b["scored"].numpy())
     assert differ >= 4
+
+
+def test_colour_dropout_greys_the_colour_and_leaves_the_rest_of_the_sample():
+    from rgbd_repair.data import FrameStore
+
+    class F:
+        def __init__(self, seed):
+            self.seed = seed
+
+        def load(self):
+            r = np.random.default_rng(self.seed)
+            d = np.full((96, 128), 1.5, np.float32) + r.uniform(0, 0.5, (96, 128)).astype(np.float32)
+            d[40:50, 60:80] = 0
+            return r.integers(0, 255, (96, 128, 3), dtype=np.uint8), d
+
+    stores = {"realsense_d435": FrameStore([F(0), F(1)])}
+    donors = [d <= 0 for d in stores["realsense_d435"].depth]
+    make = lambda p: GuidedCompletionPairs(stores, HoleGenerator(donors), donors, 64, grids={1: 1.0},  # noqa: E731
+                                           augment=True, colour_dropout=p)
+    plain, always, half = make(0.0), make(1.0), make(0.5)
+    greyed = 0
+    for n in range(12):
+        a, b, c = plain.sample(n), always.sample(n), half.sample(n)
+        assert (b["rgb"] == 128).all() and not (a["rgb"] == 128).all()
+        assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in a if k != "rgb")  # its own stream
+        grey = bool((c["rgb"] == 128).all())
+        assert np.array_equal(c["rgb"].numpy(), (b if grey else a)["rgb"].numpy())
+        greyed += grey
+    assert 2 <= greyed <= 10
+    with pytest.raises(RgbdError, match="colour_dropout is a probability"):
+        TrainConfig(task="completion", arch="completion_guided", colour_dropout=1.5).resolved()
 
 
 def test_evaluate_unseen_end_to_end(tiny_dataset, tmp_path, random_weights):

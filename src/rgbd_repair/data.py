@@ -484,6 +484,7 @@ class GuidedCompletionPairs:
     fill_step: int = 1  # > 1: ``base`` is the fill of the crop's every fill_step-th pixel (a GuidedCompletion with that step)
     border: float = 0.0  # the probability of a border sample (see the class)
     sensor: float = 0.0  # the probability of :func:`sensor_jitter` on a sample
+    colour_dropout: float = 0.0  # the probability that a sample's colour is a constant grey (no colour at all)
 
     def __post_init__(self) -> None:
         self.min_side = min(min(d.shape) for st in self.stores.values() for d in st.depth)
@@ -556,6 +557,8 @@ class GuidedCompletionPairs:
         raw, target, scored, rgb = (np.ascontiguousarray(a) for a in arrays)
         if aug is not None:
             rgb = photometric_jitter(rgb, aug)
+        if self.colour_dropout and np.random.default_rng([self.seed, n, s, 6]).random() < self.colour_dropout:
+            rgb = np.full(rgb.shape, 128.0, np.float32)  # its own stream: the rest of the sample stays the same
         k = self.fill_step
         base = initial_fill(raw[::k, ::k] if k > 1 else raw, "nearest")
         return {"depth": torch.from_numpy(raw)[None], "mask": torch.from_numpy((raw > 0).astype(np.float32))[None],

@@ -85,6 +85,7 @@ class TrainConfig:
     augment: bool = False           # completion_guided: border bands and colour jitter; sr_guided: colour jitter
     border: float = 0.0             # completion_guided: the probability of a border sample (GuidedCompletionPairs)
     sensor: float = 0.0             # completion_guided: the probability of data.sensor_jitter (range, quantisation, noise)
+    colour_dropout: float = 0.0     # completion_guided: the probability that a sample's colour is a constant grey
     holdout: str = ""               # completion_guided: a fold of data.COMPLETION_FOLDS neither trained nor validated on
     val_variants: list = field(default_factory=list)  # completion_guided: yardstick hole geometries added to validation
     corner_point: float = 0.0       # sr_guided: probability a corner-grid sample is every s-th pixel; 0: the mix (1/4)
@@ -104,13 +105,15 @@ class TrainConfig:
         if c.grids and c.arch not in ("completion_guided", "error_head"):
             raise RgbdError(f"grids (sampling steps a training step) are for completion_guided, not {c.arch}; remove it")
         completion_like = ("completion_guided", "error_head")
-        if (c.border or c.sensor or c.holdout or c.val_variants) and c.arch not in completion_like:
-            raise RgbdError(f"border, holdout and val_variants are for completion_guided, not {c.arch}; remove them")
+        if (c.border or c.sensor or c.colour_dropout or c.holdout or c.val_variants) and c.arch not in completion_like:
+            raise RgbdError(f"border, sensor, colour_dropout, holdout and val_variants are for completion_guided, "
+                            f"not {c.arch}; remove them")
         if c.task == "error" and not c.completion:
             raise RgbdError("task error needs the completion network whose errors it learns: set completion "
                             "to its .safetensors file")
-        if not 0.0 <= c.border <= 1.0:
-            raise RgbdError(f"border is a probability, got {c.border}; give 0..1")
+        for name in ("border", "sensor", "colour_dropout"):
+            if not 0.0 <= getattr(c, name) <= 1.0:
+                raise RgbdError(f"{name} is a probability, got {getattr(c, name)}; give 0..1")
         if set(c.val_variants) - set(HOLE_VARIANTS):
             raise RgbdError(f"unknown val_variants {sorted(set(c.val_variants) - set(HOLE_VARIANTS))}; "
                             f"use {', '.join(HOLE_VARIANTS)}")
@@ -606,7 +609,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         donors = completion_donors(stores)
         pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, cfg.crop, seed=cfg.seed,
                                       augment=cfg.augment, fill_step=int(getattr(frozen, "step", 1)),
-                                      border=cfg.border, sensor=cfg.sensor, grids=cfg.grids or {1: 1.0})
+                                      border=cfg.border, sensor=cfg.sensor, colour_dropout=cfg.colour_dropout,
+                                      grids=cfg.grids or {1: 1.0})
         validator = ErrorValidator(val_frames, donors, frozen, variants=tuple(cfg.val_variants)) if rank == 0 else None
     elif cfg.arch == "completion_guided":
         by_source, val_frames = completion_frames(cfg.data, cfg.holdout)
@@ -615,7 +619,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         grids = {"grids": cfg.grids} if cfg.grids else {}  # else the pairs' default
         pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, cfg.crop, seed=cfg.seed,
                                       augment=cfg.augment, fill_step=int(cfg.model.get("step", 1)),
-                                      border=cfg.border, sensor=cfg.sensor, **grids)
+                                      border=cfg.border, sensor=cfg.sensor, colour_dropout=cfg.colour_dropout, **grids)
         validator = CompletionValidator(val_frames, donors, completion_scale=cfg.val_completion_scale,
                                         variants=tuple(cfg.val_variants)) if rank == 0 else None
     elif guided:
