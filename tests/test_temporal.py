@@ -122,14 +122,25 @@ def test_bad_arguments_name_the_problem():
 def test_values_ride_with_their_points():
     rng = np.random.default_rng(1)
     depth = rng.uniform(0.5, 4.0, (H, W)).astype(np.float32)
-    vals = np.stack([np.arange(H * W, dtype=np.float32).reshape(H, W), depth * 10], -1)
+    vals = np.arange(H * W, dtype=np.float32).reshape(H, W) - 7.5  # negative values too
     out, carried = reproject_depth(depth, K, EYE, K, EYE, (H, W), values=vals)
+    np.testing.assert_array_equal(out, reproject_depth(depth, K, EYE, K, EYE, (H, W)))
     np.testing.assert_array_equal(carried, vals)
     Rz = np.diag([-1.0, -1.0, 1.0])  # a half turn: pixel (u, v) -> (W-1-u, H-1-v)
-    out, carried = reproject_depth(depth, K, EYE, K, pose(Rz), (H, W), values=vals[..., 0])
-    np.testing.assert_array_equal(carried, vals[::-1, ::-1, 0])
-    with pytest.raises(RgbdError, match="values must have the source depth's size"):
+    out, carried = reproject_depth(depth, K, EYE, K, pose(Rz), (H, W), values=vals)
+    np.testing.assert_array_equal(carried, vals[::-1, ::-1])
+    # the occlusion case: the nearer point's value wins, and none lands where no point does
+    d = np.zeros((H, W), np.float32)
+    d[3, 6], d[3, 5] = 1.0, 2.0  # both land on (3, 4) with the camera 0.1 m to the right
+    v = np.zeros((H, W), np.float32)
+    v[3, 6], v[3, 5] = 11.0, 22.0
+    out, carried = reproject_depth(d, K, EYE, K, pose(t=(0.1, 0, 0)), (H, W), values=v)
+    assert out[3, 4] == pytest.approx(1.0) and carried[3, 4] == 11.0
+    assert np.count_nonzero(carried) == 1
+    with pytest.raises(RgbdError, match="values must be one float per source pixel"):
         reproject_depth(depth, K, EYE, K, EYE, (H, W), values=vals[1:])
+    with pytest.raises(RgbdError, match="values must be one float per source pixel"):
+        reproject_depth(depth, K, EYE, K, EYE, (H, W), values=np.stack([vals, vals], -1))
 
 
 # ----------------------------------------------------------------------------- TemporalRepairer
@@ -161,10 +172,10 @@ def wall_frame(hole=(slice(16, 32), slice(24, 40))):
 
 def hole_distance(depth):
     """Pixels from each pixel to the nearest measured one, as the blend reads it (OpenCV's L2
-    distance transform, 3x3 mask), at least 1."""
+    distance transform, 3x3 mask)."""
     import cv2
 
-    return np.maximum(cv2.distanceTransform((depth <= 0).astype(np.uint8), cv2.DIST_L2, 3), 1.0)
+    return cv2.distanceTransform((depth <= 0).astype(np.uint8), cv2.DIST_L2, 3)
 
 
 def test_fills_blend_with_the_warped_history_by_the_formula():

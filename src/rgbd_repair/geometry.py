@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -136,23 +137,25 @@ def reproject_depth(depth_src: np.ndarray, K_src, T_src_to_world: np.ndarray, K_
     occluded in it, or a crack between splatted points where the destination sees the surface
     larger than the source did).
 
-    ``values`` (H x W or H x W x C, the source's size): per-pixel attributes carried with the
-    points (the winner's value at each destination pixel, 0 where none landed); the result is
-    then ``(depth, carried)``; of points at equal depth on one pixel, the later in raster order
-    wins. Float32 over every source pixel, no masked copies: a source pixel's ray is separable (a
-    term of its column plus one of its row), the projection is NumPy's, the z-buffer PyTorch's
-    scatter-max of inverse depth (``torch.Tensor.scatter_reduce``); with ``values`` the maximum is
-    taken over int64 keys of inverse depth and source index, so it also names the winner (1 ms
-    more at 640x480, against 25-35 ms for a second pass that looked the winners up)."""
+    ``values`` (H x W, the source's size, float32): a value carried with each point (the
+    winner's at each destination pixel, 0 where none landed); the result is then ``(depth,
+    carried)``; of points at equal depth on one pixel, one wins. Float32 over every source pixel, no
+    masked copies: a source pixel's ray is separable (a term of its column plus one of its row),
+    the projection is NumPy's, the z-buffer PyTorch's scatter-max of inverse depth
+    (``torch.Tensor.scatter_reduce``); with ``values`` the maximum is taken over int64 keys, inverse
+    depth's bits above the value's, so the one scatter carries the value (2 ms more than depth
+    alone at 640x480, where looking the winner up by its index cost 7 ms more and a second pass
+    30 ms)."""
     import torch
 
     depth_src = np.asarray(depth_src, np.float32)
     if depth_src.ndim != 2:
         raise RgbdError(f"depth_src must be a 2-D depth map (H x W metres), got shape {depth_src.shape}")
     if values is not None:
-        values = np.asarray(values)
-        if values.shape[:2] != depth_src.shape:
-            raise RgbdError(f"values must have the source depth's size {depth_src.shape}, got {values.shape[:2]}")
+        values = np.ascontiguousarray(values, np.float32)
+        if values.shape != depth_src.shape:
+            raise RgbdError(f"values must be one float per source pixel, the source depth's size {depth_src.shape}, "
+                            f"got {values.shape}")
     h, w = (int(x) for x in shape_dst[:2])
     if h <= 0 or w <= 0:
         raise RgbdError(f"shape_dst must be a positive (height, width), got {tuple(shape_dst)}")
@@ -182,27 +185,26 @@ def reproject_depth(depth_src: np.ndarray, K_src, T_src_to_world: np.ndarray, K_
             vd = vd.astype(np.float64)
         vd *= w
         vd += ud
-    lin = torch.from_numpy(np.where(inside, vd, np.float32(h * w)).astype(np.int64).reshape(-1))  # h*w: the misses' bin
+    lin = torch.from_numpy(vd.reshape(-1)).to(torch.int64).masked_fill_(torch.from_numpy(~inside.reshape(-1)), h * w)  # h*w: the misses' bin
     if values is None:
         # the z-buffer on inverse depth: the nearest surface has the largest, a pixel no point reached keeps 0
         zbuf = torch.zeros(h * w + 1).scatter_reduce_(0, lin, torch.from_numpy(r.reshape(-1)), "amax")
         near = zbuf[: h * w].numpy().reshape(h, w)
     else:
         # the same z-buffer on int64 keys: inverse depth's float32 bits (positive floats order as their
-        # bits) above the source pixel's index, so that the maximum also names the winning point
-        key = r.reshape(-1).view(np.int32).astype(np.int64)
-        key <<= 32
-        key |= np.arange(key.size, dtype=np.int64)
-        zbuf = torch.zeros(h * w + 1, dtype=torch.int64).scatter_reduce_(0, lin, torch.from_numpy(key), "amax")
-        zk = zbuf[: h * w].numpy()
-        near = (zk >> 32).astype(np.int32).view(np.float32).reshape(h, w)
+        # bits) in the high word, the value's in the low, so that the maximum carries the nearest
+        # point's value with it; the words are written and read in place (no shifts)
+        lo, hi = (0, 1) if sys.byteorder == "little" else (1, 0)
+        words = np.empty((hs * ws, 2), np.float32)
+        words[:, hi], words[:, lo] = r.reshape(-1), values.reshape(-1)
+        zbuf = torch.zeros(h * w + 1, dtype=torch.int64).scatter_reduce_(0, lin, torch.from_numpy(words.view(np.int64)[:, 0]), "amax")
+        zk = zbuf[: h * w].numpy().view(np.float32).reshape(h * w, 2)
+        near = np.ascontiguousarray(zk[:, hi]).reshape(h, w)
     # depth = 1 / near; OpenCV gives inf where near is 0, and THRESH_TOZERO_INV turns inf to 0
     out = cv2.threshold(cv2.divide(1.0, near), float(np.finfo(np.float32).max), 0, cv2.THRESH_TOZERO_INV)[1]
     if values is None:
         return out
-    carried = values.reshape((-1,) + values.shape[2:])[zk & 0xFFFFFFFF].reshape((h, w) + values.shape[2:])
-    carried[out <= 0] = 0  # where no point landed
-    return out, carried
+    return out, np.ascontiguousarray(zk[:, lo]).reshape(h, w)  # 0 where no point landed
 
 
 def write_ply(path: str | os.PathLike, points: np.ndarray, colors: np.ndarray | None = None) -> None:

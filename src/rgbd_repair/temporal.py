@@ -9,9 +9,11 @@ small pose or time-stamp error puts either side's depth on the other) and agrees
 measurements around it (the warp is confirmed there), the output is the two estimates weighted by
 the inverse of their expected squared relative errors: the fill's, ``fill_error**2`` times its
 distance in pixels from the nearest measured pixel of t (a fill's error grows with the square root
-of that distance), and the history's, the squared mean relative disagreement of the warp with t's
-measurements around the pixel (at least ``registration``). Elsewhere the fill stands. Measured
-pixels of t are never changed.
+of that distance), and the history's, the variance it carried from t-1 (0 where t-1 measured
+the pixel, the blend's where it was a fill) plus the squared mean relative disagreement of the warp
+with t's measurements around the pixel (at least ``registration``): a per-pixel Kalman update,
+whose variance goes on with the output. Elsewhere the fill stands. Measured pixels of t are never
+changed.
 
 Measured first and kept (SPEC "Temporal"; docs/RECORDINGS.md): giving the warped previous output to
 the network as if measured made the hidden-pixel RMSE worse (a warped value is less accurate near
@@ -110,10 +112,10 @@ class TemporalRepairer:
 
     def fill_variance(self, depth: np.ndarray) -> np.ndarray:
         """The expected squared relative error of a fill of ``depth``'s holes (0 = missing) at each
-        pixel: ``fill_error**2`` times the distance in pixels to the nearest measured pixel (at
-        least 1)."""
+        pixel: ``fill_error**2`` times the distance in pixels to the nearest measured pixel
+        (OpenCV's L2 distance transform, 3x3 mask: 0.955 for a pixel beside one), 0 at the
+        measured pixels."""
         v = cv2.distanceTransform((depth <= 0).view(np.uint8), cv2.DIST_L2, 3)
-        np.maximum(v, np.float32(1.0), out=v)
         v *= np.float32(self.fill_error ** 2)
         return v
 
@@ -123,7 +125,7 @@ class TemporalRepairer:
         warped depth discontinuity, or where this frame's measurements around disagree with it; and
         its expected squared relative error: the one it carried (0 where it was measured) plus the
         square of the local mean relative disagreement with this frame's measurements (at least
-        ``registration``). The warp and the discontinuity check run at full resolution; on frames
+        ``registration``; inf where that disagreement fails the check). The warp and the discontinuity check run at full resolution; on frames
         of at least 240 rows and columns the measurement check runs on every 2nd pixel (a window
         of ``(check_px + 1) // 2`` samples each side; a local mean of at least 2 samples where the
         full-resolution rule asks 6 pixels) and each sample decides its 2 x 2 pixels: a quarter of
@@ -154,25 +156,37 @@ class TemporalRepairer:
             typical = float(np.median(sub if sub.size >= 100 else rel[both]))
             local = num / np.maximum(den, 1).astype(np.float32)
             local = np.where(den > (5 if s == 1 else 1), local, np.float32(typical))
+            # the history's variance from the disagreement, inf where it fails the check (dropped below)
+            v_reg = np.maximum(local, reg)
+            v_reg *= v_reg
+            v_reg[local > self.check_rel] = np.inf
             if s > 1:  # each sample decides its 2 x 2 pixels (an exact 2x nearest resize)
-                local = cv2.resize(local, (2 * local.shape[1], 2 * local.shape[0]), interpolation=cv2.INTER_NEAREST)[:h, :w]
-            have &= local <= self.check_rel
-            reg = np.maximum(local, reg)
+                v_reg = cv2.resize(v_reg, (2 * v_reg.shape[1], 2 * v_reg.shape[0]), interpolation=cv2.INTER_NEAREST)[:h, :w]
+            carried += v_reg
+            have &= carried < np.inf
+        else:
+            carried += reg * reg
         warped *= have  # 0 where dropped (and where no point landed: 0 already)
-        carried += reg * reg
         return warped, carried
 
     def _history(self, rgb_lr, depth, intrinsics, pose, out_intr, out_shape, scale):
-        """This frame's pose, its fills' expected error and the warped history at the output's size
-        (None where there is none): everything the blend needs that does not depend on this
-        frame's repair."""
+        """Everything the blend needs that does not depend on this frame's repair, at the output's
+        size: ``(pose, variance, blend)``, this frame's pose, the expected squared relative error of
+        the output where the blend applies (the blend's, ``v_fill v_hist / (v_fill + v_hist)``;
+        ``v_fill`` where there is no history; 0 where measured), and ``(warped, weight)``, the
+        warped history and its weight ``v_fill / (v_fill + v_hist)`` (0 where there is none), or
+        None without a history."""
         pose = self._pose(rgb_lr, depth, intrinsics, pose)
         st = self._state
         lr = depth if scale == 1 else cv2.resize(depth, out_shape[::-1], interpolation=cv2.INTER_NEAREST)
         v_fill = self.fill_variance(lr)
         if st is None or pose is None or st.pose is None or st.depth.shape != out_shape:
             return pose, v_fill, None
-        return pose, v_fill, self.warped_history(lr, out_intr, pose)
+        warped, v_hist = self.warped_history(lr, out_intr, pose)
+        v_hist += v_fill
+        weight = np.divide(v_fill, v_hist, out=v_hist)  # the history's weight: inverse variances
+        weight *= warped > 0  # 0 where it has none
+        return pose, v_fill - v_fill * weight, (warped, weight)
 
     def repair(self, rgb: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics, pose: np.ndarray | None = None,
                keep_measured: bool = True, scale: int = 1, grid: str = "center"):
@@ -200,27 +214,23 @@ class TemporalRepairer:
             res = self.repairer.repair(rgb, depth, scale=scale, keep_measured=keep_measured, grid=grid)
         finally:
             t2 = time.perf_counter()
-            given, (pose, v_fill, prior) = pose, job.result()
-        idx = np.flatnonzero(res.filled)
-        var = np.zeros(res.depth.shape, np.float32)  # the output's expected squared relative error
-        vf = v_fill.reshape(-1)[idx] if v_fill.shape == res.depth.shape else np.full(idx.size, np.float32(self.fill_error ** 2))
-        if prior is not None and prior[0].shape == res.depth.shape:
-            warped, v_hist = prior
+            given, (pose, var, blend) = pose, job.result()
+        if blend is not None and blend[0].shape == res.depth.shape:
+            warped, weight = blend
             out = np.array(res.depth, np.float32)  # a copy: the blend works on the filled pixels alone
             flat = out.reshape(-1)
+            idx = np.flatnonzero(res.filled)
             fill = flat[idx]
             hist = warped.reshape(-1)[idx]
-            wh = vf / (vf + v_hist.reshape(-1)[idx])  # the history's weight: inverse variances
-            wh *= hist > 0  # 0 where it has none
+            w = weight.reshape(-1)[idx]
             hist -= fill
-            hist *= wh
-            flat[idx] = fill + hist
-            vf *= 1.0 - wh  # the blend's variance, v_fill v_hist / (v_fill + v_hist); v_fill where alone
+            hist *= w
+            hist += fill
+            flat[idx] = hist
             res.depth = out
-            self.stats["smoothed_px"] += int(np.count_nonzero(wh))
+            self.stats["smoothed_px"] += int(np.count_nonzero(w))
         elif self._state is not None:
             self.stats["restarts"] += 1
-        var.reshape(-1)[idx] = vf
         self.stats["filled_px"] += int(np.count_nonzero(res.filled))
         self.stats["frames"] += 1
         self._state = _State(res.depth.copy(), out_intr, pose, given, rgb_lr, depth, var)
