@@ -81,6 +81,26 @@ def test_folds_cover_every_test_source_once():
         fold_of("scannet")
 
 
+def _d435_stores(band_px: int):
+    """Two synthetic 96x128 frames as a D435 FrameStore (a hole in each, and an invalid band of
+    ``band_px`` columns along the left edge), and their hole maps as donors."""
+    from rgbd_repair.data import FrameStore
+
+    class F:
+        def __init__(self, seed):
+            self.seed = seed
+
+        def load(self):
+            r = np.random.default_rng(self.seed)
+            d = np.full((96, 128), 1.5, np.float32) + r.uniform(0, 0.5, (96, 128)).astype(np.float32)
+            d[:, :band_px] = 0
+            d[40:50, 60:80] = 0
+            return r.integers(0, 255, (96, 128, 3), dtype=np.uint8), d
+
+    stores = {"realsense_d435": FrameStore([F(0), F(1)])}
+    return stores, [d <= 0 for d in stores["realsense_d435"].depth]
+
+
 def test_border_samples_touch_the_real_edge_and_leave_plain_samples_unchanged():
     rng = np.random.default_rng(0)
     for _ in range(20):
@@ -91,21 +111,7 @@ def test_border_samples_touch_the_real_edge_and_leave_plain_samples_unchanged():
     m = border_sample_holes(ref, np.random.default_rng(2))
     assert m.any() and (m[0].any() or m[-1].any() or m[:, 6].any() or m[:, -1].any())
 
-    from rgbd_repair.data import FrameStore
-
-    class F:
-        def __init__(self, seed):
-            self.seed = seed
-
-        def load(self):
-            r = np.random.default_rng(self.seed)
-            d = np.full((96, 128), 1.5, np.float32) + r.uniform(0, 0.5, (96, 128)).astype(np.float32)
-            d[:, :8] = 0
-            d[40:50, 60:80] = 0
-            return r.integers(0, 255, (96, 128, 3), dtype=np.uint8), d
-
-    stores = {"realsense_d435": FrameStore([F(0), F(1)])}
-    donors = [d <= 0 for d in stores["realsense_d435"].depth]
+    stores, donors = _d435_stores(band_px=8)
     plain = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, 64, grids={1: 1.0})
     border = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, 64, grids={1: 1.0}, border=1.0)
     never = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, 64, grids={1: 1.0}, border=1e-9)
@@ -118,20 +124,7 @@ def test_border_samples_touch_the_real_edge_and_leave_plain_samples_unchanged():
 
 
 def test_colour_dropout_greys_the_colour_and_leaves_the_rest_of_the_sample():
-    from rgbd_repair.data import FrameStore
-
-    class F:
-        def __init__(self, seed):
-            self.seed = seed
-
-        def load(self):
-            r = np.random.default_rng(self.seed)
-            d = np.full((96, 128), 1.5, np.float32) + r.uniform(0, 0.5, (96, 128)).astype(np.float32)
-            d[40:50, 60:80] = 0
-            return r.integers(0, 255, (96, 128, 3), dtype=np.uint8), d
-
-    stores = {"realsense_d435": FrameStore([F(0), F(1)])}
-    donors = [d <= 0 for d in stores["realsense_d435"].depth]
+    stores, donors = _d435_stores(band_px=0)
     make = lambda p: GuidedCompletionPairs(stores, HoleGenerator(donors), donors, 64, grids={1: 1.0},  # noqa: E731
                                            augment=True, colour_dropout=p)
     plain, always, half = make(0.0), make(1.0), make(0.5)

@@ -125,11 +125,11 @@ class TemporalRepairer:
         warped depth discontinuity, or where this frame's measurements around disagree with it; and
         its expected squared relative error: the one it carried (0 where it was measured) plus the
         square of the local mean relative disagreement with this frame's measurements (at least
-        ``registration``; inf where that disagreement fails the check). The warp and the discontinuity check run at full resolution; on frames
-        of at least 240 rows and columns the measurement check runs on every 2nd pixel (a window
-        of ``(check_px + 1) // 2`` samples each side; a local mean of at least 2 samples where the
-        full-resolution rule asks 6 pixels) and each sample decides its 2 x 2 pixels: a quarter of
-        its work."""
+        ``registration``; inf where that disagreement fails the check). The warp and the
+        discontinuity check run at full resolution; on frames of at least 240 rows and columns the
+        measurement check runs on every 2nd pixel (a window of ``(check_px + 1) // 2`` samples each
+        side; a local mean of at least 2 samples where the full-resolution rule asks 6 pixels) and
+        each sample decides its 2 x 2 pixels: a quarter of its work."""
         st = self._state
         h, w = depth.shape
         warped, carried = reproject_depth(st.depth, st.intrinsics, st.pose, intrinsics, pose, (h, w), values=st.var)
