@@ -3,6 +3,10 @@ the temporal-consistency benchmark (benchmarks/temporal_consistency.py): hand-co
 
 from __future__ import annotations
 
+import os
+import threading
+import time
+
 import numpy as np
 import pytest
 
@@ -147,14 +151,16 @@ def test_values_ride_with_their_points():
 
 class ConstantFill:
     """A repairer of the Repairer interface whose fill is one value per call (the next of ``fills``):
-    the blend's reference values are then the formula's, by hand."""
+    the blend's reference values are then the formula's, by hand; ``seconds``: how long a repair
+    takes (a sleep, as a network's would leave the history thread time to run)."""
 
-    def __init__(self, fills):
-        self.fills = list(fills)
+    def __init__(self, fills, seconds=0.0):
+        self.fills, self.seconds = list(fills), seconds
 
     def repair(self, rgb, depth, scale=1, keep_measured=True, grid="center"):
         from rgbd_repair.repairer import RepairResult
 
+        time.sleep(self.seconds)
         hole = depth <= 0
         out = np.where(hole, self.fills.pop(0), depth).astype(np.float32)
         return RepairResult(out, rgb.copy(), hole, 1, {}, ~hole)
@@ -358,3 +364,92 @@ def test_errors_on_either_thread_reach_the_caller_and_the_history_goes_on():
         seq.repair(rgb, depth, KT, np.full((4, 4), np.nan))
     res = seq.repair(rgb, depth, KT, pose(t=(0.01, 0.0, 0.0)))
     assert res.filled.any() and seq.stats["frames"] == 2 and seq.stats["smoothed_px"] > 0
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux's scheduling policy")
+def test_the_history_thread_runs_at_idle_priority():
+    from rgbd_repair.temporal import TemporalRepairer
+
+    seq = TemporalRepairer(ConstantFill([WALL]))
+    assert seq._worker.submit(os.sched_getscheduler, 0).result() == os.SCHED_IDLE
+    assert os.sched_getscheduler(0) != os.SCHED_IDLE  # the caller's thread keeps its own
+
+
+def _starved_run(block):
+    """A reference output of a moved frame (twice), and a TemporalRepairer's where ``block`` keeps
+    its history thread from finishing that frame's history (the idle-priority thread starved)."""
+    from rgbd_repair.temporal import TemporalRepairer
+
+    rgb, depth = wall_frame()
+    moved = pose(t=(0.05, 0.0, 0.0))
+    ref = TemporalRepairer(ConstantFill([WALL, 2.4, 2.2], seconds=0.05))
+    ref.repair(rgb, depth, KT, EYE)
+    expect = [ref.repair(rgb, depth, KT, moved).depth for _ in range(2)]
+    assert ref.stats["history_inline"] == 0  # 50 ms of repair: the thread had its time
+    seq = TemporalRepairer(ConstantFill([WALL, 2.4, 2.2], seconds=0.05))
+    seq.repair(rgb, depth, KT, EYE)
+    gate = threading.Event()
+    first = seq._worker
+    block(seq, gate)
+    seq._history_cpu_s = 0.0
+    try:
+        out = seq.repair(rgb, depth, KT, moved).depth
+    finally:
+        gate.set()
+    assert seq.stats["history_inline"] == 1 and seq.stats["smoothed_px"] > 0
+    np.testing.assert_array_equal(out, expect[0])  # computed on the frame's own thread: the same
+    np.testing.assert_array_equal(seq.repair(rgb, depth, KT, moved).depth, expect[1])
+    assert seq.stats["history_inline"] == 1  # the next frame's history on the thread again
+    return seq, first
+
+
+def test_a_history_the_idle_thread_has_not_started_is_computed_by_the_frame_without_waiting():
+    """Where other work keeps every core busy the idle-priority thread may not have started the
+    history when the repair ends (here: it is busy): the frame cancels it and computes the history
+    itself at once, the same output, counted in ``stats["history_inline"]``."""
+    seq, first = _starved_run(lambda seq, gate: seq._worker.submit(gate.wait, 10))
+    assert seq._worker is first  # nothing was left running on it
+
+
+def test_a_history_started_then_starved_is_abandoned_after_twice_its_cpu_time():
+    """A history the thread started but does not finish within twice the last one's CPU time
+    (+5 ms) is abandoned to it, the frame computes its own, and the next frame uses a new thread."""
+    def block(seq, gate):
+        history = seq._history
+
+        def slow(*args):  # on the history thread: started, then held
+            if threading.current_thread() is not threading.main_thread():
+                gate.wait(10)
+            return history(*args)
+
+        seq._history = slow
+
+    seq, first = _starved_run(block)
+    assert seq._worker is not first
+
+
+def test_after_starving_on_most_recent_frames_the_history_runs_at_normal_priority():
+    """Where other processes keep the cores (here: the idle thread is held), a frame computes its
+    history itself; after about 3 such frames in a row the next ``NORMAL_FRAMES`` frames' histories
+    run on a thread of normal priority (its fair share of a busy machine), with the same output."""
+    from rgbd_repair.temporal import TemporalRepairer
+
+    rgb, depth = wall_frame()
+    moves = [pose(t=(0.01 * i, 0.0, 0.0)) for i in range(6)]
+    fills = [WALL, 2.4, 2.2, 2.3, 2.1, 2.5]
+    ref = TemporalRepairer(ConstantFill(fills, seconds=0.02))
+    expect = [ref.repair(rgb, depth, KT, m).depth for m in moves]
+    seq = TemporalRepairer(ConstantFill(fills, seconds=0.02))
+    gate = threading.Event()
+    seq._worker.submit(gate.wait, 10)  # the idle thread held: it starts nothing
+    try:
+        for i, m in enumerate(moves):
+            np.testing.assert_array_equal(seq.repair(rgb, depth, KT, m).depth, expect[i])
+            if i == 2:
+                assert seq.stats["history_inline"] == 3 and seq._normal_left == seq.NORMAL_FRAMES
+    finally:
+        gate.set()
+    assert seq.stats["history_inline"] == 3 and seq.stats["history_normal"] == 3
+    assert seq._normal_left == seq.NORMAL_FRAMES - 3
+    if hasattr(os, "SCHED_IDLE"):
+        assert seq._normal.submit(os.sched_getscheduler, 0).result() != os.SCHED_IDLE

@@ -27,6 +27,8 @@ repaired on its own and the history starts again from it (``stats["restarts"]``)
 
 from __future__ import annotations
 
+import os
+import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -37,6 +39,19 @@ from .errors import RgbdError
 from .geometry import Intrinsics, reproject_depth
 
 __all__ = ["TemporalRepairer"]
+
+
+def _idle_thread() -> None:
+    """The history thread's initializer: Linux's ``SCHED_IDLE`` policy (sched(7)) for it and the
+    threads it starts, so that it runs on the cycles the network's threads leave (their waits
+    between operations, the GIL) instead of taking a core from them: on 2 cores, at normal
+    priority its 20 ms a frame stalled the network's OpenMP team by about as much (1.26-1.31x
+    the repair alone), at idle priority 1.11-1.13x (docs/RECORDINGS.md). Elsewhere, or where the
+    system refuses, the thread keeps its priority."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):
+        pass
 
 
 @dataclass
@@ -67,7 +82,14 @@ class TemporalRepairer:
     ``refine_pose``: the motion between two frames with given poses is refined by that odometry,
     started at it (external poses, e.g. motion capture, are registered to the depth only to a
     centimetre or so; where the odometry does not converge the given motion stands,
-    ``stats["refine_failed"]``)."""
+    ``stats["refine_failed"]``). The second thread runs at idle priority (``SCHED_IDLE`` on
+    Linux); where other processes keep every core busy it may get no time at all, so a frame
+    whose history it has not started 2 ms after the repair computes the history itself, and
+    one whose history it started waits at most twice the CPU time the last warped history took
+    (+5 ms) before doing the same (``stats["history_inline"]``); once that happens on most recent
+    frames (about 3 in a row), the next ``NORMAL_FRAMES`` frames' histories run on a thread of
+    normal priority, which takes its fair share of a busy machine (``stats["history_normal"]``),
+    and then the idle one is tried again."""
 
     def __init__(self, repairer, fill_error: float = 0.02, registration: float = 0.008, delta: float = 0.5,
                  edge_px: int = 3, check_px: int = 7, check_rel: float = 0.02, odometry: bool | None = None,
@@ -83,32 +105,45 @@ class TemporalRepairer:
         self.check_px, self.check_rel = int(check_px), float(check_rel)
         self.odometry, self.refine_pose = odometry, bool(refine_pose)
         self.max_depth = float(max_depth)
-        self._worker = ThreadPoolExecutor(1, thread_name_prefix="rgbd-repair-temporal")  # see repair()
+        # the history's threads (see repair()): at idle priority, and at normal priority for the
+        # frames after the idle one starved on most recent frames (the machine busy elsewhere)
+        self._worker = self._new_worker()
+        self._normal = ThreadPoolExecutor(1, thread_name_prefix="rgbd-repair-temporal-normal")
+        self._history_cpu_s = 0.05  # the CPU time of the last warped history (before any: 50 ms)
+        self._starved = 0.0  # the recent share of frames on which the idle thread starved (a moving average)
+        self._normal_left = 0  # frames left on the normal-priority thread
         self.reset()
+
+    NORMAL_FRAMES = 30  # frames on the normal-priority thread once the idle one starves on most
+
+    @staticmethod
+    def _new_worker() -> ThreadPoolExecutor:
+        return ThreadPoolExecutor(1, thread_name_prefix="rgbd-repair-temporal", initializer=_idle_thread)
 
     def reset(self) -> None:
         """Forget the history: the next frame is repaired on its own."""
         self._state: _State | None = None
         self.stats = {"frames": 0, "smoothed_px": 0, "filled_px": 0, "restarts": 0, "odometry_lost": 0,
-                      "refine_failed": 0}
+                      "refine_failed": 0, "history_inline": 0, "history_normal": 0}
 
     def _pose(self, rgb, depth, intrinsics, pose):
-        """This frame's camera-to-world pose (its own, tracked or refined by odometry, or None)."""
+        """``(pose, lost)``: this frame's camera-to-world pose (its own, tracked or refined by
+        odometry, or None) and the ``stats`` key to count where odometry did not converge (or
+        None)."""
         st = self._state
         track = self.odometry if self.odometry is not None else pose is None
         refine = not track and self.refine_pose and pose is not None and st is not None and st.given is not None
         if not (track or refine):
-            return pose
+            return pose, None
         if st is None or st.pose is None:
-            return pose if pose is not None else np.eye(4)
+            return (pose if pose is not None else np.eye(4)), None
         from .fusion import rgbd_odometry
 
         given = np.linalg.inv(st.given) @ pose if refine else None  # the motion the given poses say
         T = rgbd_odometry(rgb, depth, st.rgb, st.raw, intrinsics, self.max_depth, init=given)
         if T is None:
-            self.stats["refine_failed" if refine else "odometry_lost"] += 1
-            return st.pose @ given if refine else None
-        return st.pose @ T
+            return (st.pose @ given if refine else None), "refine_failed" if refine else "odometry_lost"
+        return st.pose @ T, None
 
     def fill_variance(self, depth: np.ndarray) -> np.ndarray:
         """The expected squared relative error of a fill of ``depth``'s holes (0 = missing) at each
@@ -171,22 +206,27 @@ class TemporalRepairer:
 
     def _history(self, rgb_lr, depth, intrinsics, pose, out_intr, out_shape, scale):
         """Everything the blend needs that does not depend on this frame's repair, at the output's
-        size: ``(pose, variance, blend)``, this frame's pose, the expected squared relative error of
+        size: ``(pose, lost, variance, blend)``, this frame's pose and :meth:`_pose`'s ``lost``, the expected squared relative error of
         the output where the blend applies (the blend's, ``v_fill v_hist / (v_fill + v_hist)``;
         ``v_fill`` where there is no history; 0 where measured), and ``(warped, weight)``, the
         warped history and its weight ``v_fill / (v_fill + v_hist)`` (0 where there is none), or
-        None without a history."""
-        pose = self._pose(rgb_lr, depth, intrinsics, pose)
+        None without a history. It reads the state and writes only its own CPU time where it warped
+        (it may run on the second thread, or be abandoned there, :meth:`repair`)."""
+        c0 = time.thread_time()
+        pose, lost = self._pose(rgb_lr, depth, intrinsics, pose)
         st = self._state
         lr = depth if scale == 1 else cv2.resize(depth, out_shape[::-1], interpolation=cv2.INTER_NEAREST)
         v_fill = self.fill_variance(lr)
         if st is None or pose is None or st.pose is None or st.depth.shape != out_shape:
-            return pose, v_fill, None
-        warped, v_hist = self.warped_history(lr, out_intr, pose)
-        v_hist += v_fill
-        weight = np.divide(v_fill, v_hist, out=v_hist)  # the history's weight: inverse variances
-        weight *= warped > 0  # 0 where it has none
-        return pose, v_fill - v_fill * weight, (warped, weight)
+            out = pose, lost, v_fill, None
+        else:
+            warped, v_hist = self.warped_history(lr, out_intr, pose)
+            v_hist += v_fill
+            weight = np.divide(v_fill, v_hist, out=v_hist)  # the history's weight: inverse variances
+            weight *= warped > 0  # 0 where it has none
+            out = pose, lost, v_fill - v_fill * weight, (warped, weight)
+            self._history_cpu_s = time.thread_time() - c0  # a frame without a warp leaves it
+        return out
 
     def repair(self, rgb: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics, pose: np.ndarray | None = None,
                keep_measured: bool = True, scale: int = 1, grid: str = "center"):
@@ -199,8 +239,6 @@ class TemporalRepairer:
         output, so they are computed on a second thread while the repairer runs (NumPy, OpenCV
         and the z-buffer's scatter release the GIL): on a machine with a core to spare for them,
         what remains after the repair is the blend."""
-        import time
-
         if intrinsics is None:
             raise RgbdError("temporal repair needs the camera intrinsics: give --camera NAME (or a recording with them)")
         depth = np.asarray(depth, np.float32)
@@ -208,13 +246,39 @@ class TemporalRepairer:
         rgb_lr = rgb if rgb.shape[:2] == depth.shape else cv2.resize(rgb, depth.shape[::-1], interpolation=cv2.INTER_AREA)
         out_intr = intrinsics if scale == 1 else intrinsics.scaled(scale, grid)
         out_shape = (depth.shape[0] * scale, depth.shape[1] * scale)
-        job = self._worker.submit(self._history, rgb_lr, depth, intrinsics, pose, out_intr, out_shape, scale)
+        args = rgb_lr, depth, intrinsics, pose, out_intr, out_shape, scale
+        idle = self._normal_left == 0
+        if not idle:
+            self._normal_left -= 1
+            self.stats["history_normal"] += 1
+        job = (self._worker if idle else self._normal).submit(self._history, *args)
         t1 = time.perf_counter()
         try:
             res = self.repairer.repair(rgb, depth, scale=scale, keep_measured=keep_measured, grid=grid)
         finally:
             t2 = time.perf_counter()
-            given, (pose, var, blend) = pose, job.result()
+            hist = None
+            if not idle:
+                hist = job.result()
+            else:
+                start_by = t2 + 0.002  # the repair's threads have let the cores go: an idle core starts it at once
+                while not (job.running() or job.done()) and time.perf_counter() < start_by:
+                    time.sleep(0.0002)
+                if not job.cancel():  # cancelled: not started, other work keeps every core
+                    try:
+                        hist = job.result(timeout=2 * self._history_cpu_s + 0.005)
+                    except TimeoutError:  # started, then starved: abandon it
+                        self._worker.shutdown(wait=False, cancel_futures=True)
+                        self._worker = self._new_worker()
+                self._starved = 0.75 * self._starved + 0.25 * (hist is None)
+                if self._starved > 0.5:  # starved on 3 frames in a row or so: other work keeps the cores
+                    self._starved, self._normal_left = 0.0, self.NORMAL_FRAMES
+            if hist is None:  # computed here, on the frame's own thread
+                self.stats["history_inline"] += 1
+                hist = self._history(*args)
+        given, (pose, lost, var, blend) = pose, hist
+        if lost is not None:
+            self.stats[lost] += 1
         if blend is not None and blend[0].shape == res.depth.shape:
             warped, weight = blend
             out = np.array(res.depth, np.float32)  # a copy: the blend works on the filled pixels alone
