@@ -45,9 +45,9 @@ def _idle_thread() -> None:
     """The history thread's initializer: Linux's ``SCHED_IDLE`` policy (sched(7)) for it and the
     threads it starts, so that it runs on the cycles the network's threads leave (their waits
     between operations, the GIL) instead of taking a core from them: on 2 cores, at normal
-    priority its 20 ms a frame stalled the network's OpenMP team by about as much (1.26-1.31x
-    the repair alone), at idle priority 1.11-1.13x (docs/RECORDINGS.md). Elsewhere, or where the
-    system refuses, the thread keeps its priority."""
+    priority its 20 ms a frame stalled the network's OpenMP team by about as much
+    (docs/RECORDINGS.md, "Cost"). Elsewhere, or where the system refuses, the thread keeps its
+    priority."""
     try:
         os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
     except (AttributeError, OSError):
@@ -206,12 +206,13 @@ class TemporalRepairer:
 
     def _history(self, rgb_lr, depth, intrinsics, pose, out_intr, out_shape, scale):
         """Everything the blend needs that does not depend on this frame's repair, at the output's
-        size: ``(pose, lost, variance, blend)``, this frame's pose and :meth:`_pose`'s ``lost``, the expected squared relative error of
-        the output where the blend applies (the blend's, ``v_fill v_hist / (v_fill + v_hist)``;
-        ``v_fill`` where there is no history; 0 where measured), and ``(warped, weight)``, the
-        warped history and its weight ``v_fill / (v_fill + v_hist)`` (0 where there is none), or
-        None without a history. It reads the state and writes only its own CPU time where it warped
-        (it may run on the second thread, or be abandoned there, :meth:`repair`)."""
+        size: ``(pose, lost, variance, blend)``, this frame's pose and :meth:`_pose`'s ``lost``,
+        the expected squared relative error of the output where the blend applies (the blend's,
+        ``v_fill v_hist / (v_fill + v_hist)``; ``v_fill`` where there is no history; 0 where
+        measured), and ``(warped, weight)``, the warped history and its weight ``v_fill / (v_fill
+        + v_hist)`` (0 where there is none), or None without a history. It reads the state and
+        writes only its own CPU time where it warped (it may run on the second thread, or be
+        abandoned there, :meth:`repair`)."""
         c0 = time.thread_time()
         pose, lost = self._pose(rgb_lr, depth, intrinsics, pose)
         st = self._state
@@ -261,7 +262,7 @@ class TemporalRepairer:
             if not idle:
                 hist = job.result()
             else:
-                start_by = t2 + 0.002  # the repair's threads have let the cores go: an idle core starts it at once
+                start_by = t2 + 0.002  # the repair's threads let the cores go: an idle one starts it at once
                 while not (job.running() or job.done()) and time.perf_counter() < start_by:
                     time.sleep(0.0002)
                 if not job.cancel():  # cancelled: not started, other work keeps every core
