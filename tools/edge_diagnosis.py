@@ -13,8 +13,8 @@ import argparse
 
 import numpy as np
 
-from rgbd_repair.evaluation import COMPLETION_BASELINES, _frames, _hole_donors
-from rgbd_repair.holes import HOLE_VARIANTS, fit_mask, variant_holes
+from rgbd_repair.evaluation import COMPLETION_BASELINES, spread_frames, unseen_cases
+from rgbd_repair.holes import HOLE_VARIANTS
 from rgbd_repair.repairer import Repairer
 
 BINS = (0, 2, 4, 8, 16, 48)
@@ -28,25 +28,16 @@ def main() -> None:
     ap.add_argument("--data", default="../shared/data")
     ap.add_argument("--limit", type=int, default=8)
     a = ap.parse_args()
-    frames = _frames(a.data, a.split, [a.source], a.limit)
-    donors = _hole_donors(a.data, "test", 0)
+    frames = spread_frames(a.data, a.split, [a.source], a.limit)
     rep = Repairer.from_pretrained(a.weights)
     telea = COMPLETION_BASELINES["opencv_telea"]
     acc: dict[tuple[str, int], np.ndarray] = {}
-    for i, f in enumerate(frames):
-        rgb, gt = f.load()
-        h, w = min(rgb.shape[0], gt.shape[0]), min(rgb.shape[1], gt.shape[1])
-        rgb, gt = np.ascontiguousarray(rgb[:h, :w]), np.ascontiguousarray(gt[:h, :w])
-        own = gt <= 0
-        if own.mean() < 0.005 and donors:
-            own = fit_mask(donors[int(np.random.default_rng([0, i]).integers(len(donors)))], gt.shape)
+    for _, rgb, gt, hiddens in unseen_cases(a.data, frames, HOLE_VARIANTS):
+        h, w = gt.shape
         yy, xx = np.mgrid[:h, :w]
         sides = {"top": yy, "bottom": h - 1 - yy, "left": xx, "right": w - 1 - xx}
         nearest_edge = np.minimum.reduce(list(sides.values()))
-        for v, variant in enumerate(HOLE_VARIANTS):
-            hidden = variant_holes(variant, own, np.random.default_rng([0, i, v])) & (gt > 0)
-            if not hidden.any() or hidden.sum() == (gt > 0).sum():
-                continue
+        for _, hidden in hiddens:
             raw = np.where(hidden, 0, gt).astype(np.float32)
             en = (rep.repair(rgb, raw).depth - gt) ** 2
             et = (telea(rgb, raw) - gt) ** 2

@@ -31,7 +31,8 @@ from .metrics import (depth_errors, middlebury_disparity_rmse, normalised_mae, p
                       rmse_cm_cropped, summarise)
 from .sampling import DOWNSAMPLERS, downsample
 
-__all__ = ["evaluate_completion", "evaluate_sr", "evaluate_unseen", "task_sources", "run_evaluate", "COMPLETION_SOURCES", "SR_SOURCES"]
+__all__ = ["evaluate_completion", "evaluate_sr", "evaluate_unseen", "spread_frames", "task_sources", "unseen_cases",
+           "run_evaluate", "COMPLETION_SOURCES", "SR_SOURCES"]
 
 COMPLETION_SOURCES = ("nyuv2", "tum_fr1_xyz", "sun3d", "redwood")
 SR_SOURCES = ("nyuv2", "middlebury")
@@ -39,7 +40,9 @@ HOLE_DONORS = ("tum_fr1_xyz", "sun3d", "redwood")
 PANEL_FRAMES = 3
 
 
-def _frames(data: str | Path, split: str, sources, limit: int | None) -> list[Frame]:
+def spread_frames(data: str | Path, split: str, sources, limit: int | None) -> list[Frame]:
+    """The index's frames of ``sources`` in ``split``, at most ``limit`` a source spread evenly over
+    its sequence (every frame without ``limit``)."""
     frames = []
     for s in sources:
         fs = read_index(data, source=s, split=split)
@@ -143,7 +146,7 @@ def evaluate_completion(data, split: str = "test", sources=COMPLETION_SOURCES, l
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    frames = _frames(data, split, sources, limit)
+    frames = spread_frames(data, split, sources, limit)
     fns = dict(_ours_completion(weights, backend)) if weights else {}
     fns.update(COMPLETION_BASELINES)
     if methods:
@@ -280,7 +283,7 @@ def evaluate_sr(data, split: str = "test", sources=SR_SOURCES, scale: int = 4, d
     grid, method = ("center", "bicubic") if lit else ("corner", downsampler)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    frames = _frames(data, split, sources, limit)
+    frames = spread_frames(data, split, sources, limit)
     fns = dict(_ours_sr(weights, backend, grid)) if weights else {}
     fns.update(SR_BASELINES)
     if methods:
@@ -453,6 +456,31 @@ def _with_error(res) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     return res.depth if res.error_bound is None else (res.depth, res.error_bound)
 
 
+def unseen_cases(data, frames, variants, seed: int = 0):
+    """The unseen-frame yardstick's cases, frame by frame: for each of ``frames`` (the index
+    order, as :func:`evaluate_unseen` reads them), ``(frame, rgb, gt, [(variant, hidden), ...])``,
+    the colour and reference depth cut to their common size and the hidden pixels of each hole
+    geometry of ``variants`` (skipped where it hides nothing or every measured pixel). A frame
+    without holes of its own borrows a test sensor frame's hole map (seeded by ``seed`` and its
+    position)."""
+    from .holes import fit_mask, variant_holes
+
+    donors = _hole_donors(data, "test", seed)
+    for i, f in enumerate(frames):
+        rgb, gt = f.load()
+        h, w = min(rgb.shape[0], gt.shape[0]), min(rgb.shape[1], gt.shape[1])
+        rgb, gt = np.ascontiguousarray(rgb[:h, :w]), np.ascontiguousarray(gt[:h, :w])
+        own = gt <= 0
+        if own.mean() < 0.005 and donors:
+            own = fit_mask(donors[int(np.random.default_rng([seed, i]).integers(len(donors)))], gt.shape)
+        hiddens = []
+        for v, variant in enumerate(variants):
+            hidden = variant_holes(variant, own, np.random.default_rng([seed, i, v])) & (gt > 0)
+            if hidden.any() and hidden.sum() != (gt > 0).sum():
+                hiddens.append((variant, hidden))
+        yield f, rgb, gt, hiddens
+
+
 def evaluate_unseen(data, out: str | Path = "eval_unseen", weights: list[str] | tuple[str, ...] = ("default",),
                     fold_weights: dict[str, str] | None = None, sources=None, variants=None, limit: int | None = None,
                     methods: list[str] | None = None, backend: str = "torch", seed: int = 0,
@@ -472,14 +500,14 @@ def evaluate_unseen(data, out: str | Path = "eval_unseen", weights: list[str] | 
     the same frames. Writes ``results.json``, ``results.md`` and ``per_frame.csv`` in ``out``."""
     from tqdm import tqdm
 
-    from .holes import HOLE_VARIANTS, fit_mask, variant_holes
+    from .holes import HOLE_VARIANTS
     from .metrics import DEPTH_EDGE_PX, border_band, depth_edges, near
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     variants = list(variants or HOLE_VARIANTS)
     sources = tuple(sources or task_sources(data, "test", "completion"))
-    frames = _frames(data, "test", sources, limit)
+    frames = spread_frames(data, "test", sources, limit)
     base = methods or ["nearest", "opencv_telea"]
     unknown = set(base) - set(COMPLETION_BASELINES)
     if unknown:
@@ -489,22 +517,13 @@ def evaluate_unseen(data, out: str | Path = "eval_unseen", weights: list[str] | 
     fns = {m: (lambda rgb, d, source, f=COMPLETION_BASELINES[m]: f(rgb, d)) for m in base}
     ours, seen = _unseen_methods(list(weights), fold_weights, backend, sources)
     fns.update(ours)
-    donors = _hole_donors(data, "test", seed)
     rows: list[dict] = []
     predicted: dict[tuple[str, str], list[tuple[np.ndarray, np.ndarray]]] = {}  # (method, source) -> (error, |err|)
-    for i, f in enumerate(tqdm(frames, desc="unseen yardstick", unit="frame", disable=not progress)):
-        rgb, gt = f.load()
-        h, w = min(rgb.shape[0], gt.shape[0]), min(rgb.shape[1], gt.shape[1])
-        rgb, gt = np.ascontiguousarray(rgb[:h, :w]), np.ascontiguousarray(gt[:h, :w])
-        own = gt <= 0
-        if own.mean() < 0.005 and donors:
-            own = fit_mask(donors[int(np.random.default_rng([seed, i]).integers(len(donors)))], gt.shape)
+    cases = unseen_cases(data, tqdm(frames, desc="unseen yardstick", unit="frame", disable=not progress), variants, seed)
+    for f, rgb, gt, hiddens in cases:
         band = border_band(gt.shape)
         edge = near(depth_edges(gt), DEPTH_EDGE_PX)
-        for v, variant in enumerate(variants):
-            hidden = variant_holes(variant, own, np.random.default_rng([seed, i, v])) & (gt > 0)
-            if not hidden.any() or hidden.sum() == (gt > 0).sum():
-                continue
+        for variant, hidden in hiddens:
             regions = {"hidden": hidden, "border": hidden & band, "interior": hidden & ~band, "depth_edge": hidden & edge}
             raw = np.where(hidden, 0, gt).astype(np.float32)
             for m, fn in fns.items():

@@ -229,6 +229,27 @@ class TemporalRepairer:
             self._history_cpu_s = time.thread_time() - c0  # a frame without a warp leaves it
         return out
 
+    def _idle_result(self, job, repaired_at: float):
+        """The idle-priority thread's history ``job`` once the repair ended at ``repaired_at``
+        (``time.perf_counter()``), or None where the thread starved: not started 2 ms later
+        (cancelled), or started and not done within twice the last history's CPU time (+5 ms;
+        abandoned to it, the next frame gets a new thread). After about 3 starved frames in a row
+        the next ``NORMAL_FRAMES`` histories go to the normal-priority thread."""
+        start_by = repaired_at + 0.002  # the repair's threads let the cores go: an idle one starts it at once
+        while not (job.running() or job.done()) and time.perf_counter() < start_by:
+            time.sleep(0.0002)
+        hist = None
+        if not job.cancel():  # cancelled: not started, other work keeps every core
+            try:
+                hist = job.result(timeout=2 * self._history_cpu_s + 0.005)
+            except TimeoutError:  # started, then starved: abandon it
+                self._worker.shutdown(wait=False, cancel_futures=True)
+                self._worker = self._new_worker()
+        self._starved = 0.75 * self._starved + 0.25 * (hist is None)
+        if self._starved > 0.5:  # starved on 3 frames in a row or so: other work keeps the cores
+            self._starved, self._normal_left = 0.0, self.NORMAL_FRAMES
+        return hist
+
     def repair(self, rgb: np.ndarray, depth: np.ndarray, intrinsics: Intrinsics, pose: np.ndarray | None = None,
                keep_measured: bool = True, scale: int = 1, grid: str = "center"):
         """Repair one frame of the sequence (depth metres, 0 = missing; colour at its size or
@@ -258,22 +279,7 @@ class TemporalRepairer:
             res = self.repairer.repair(rgb, depth, scale=scale, keep_measured=keep_measured, grid=grid)
         finally:
             t2 = time.perf_counter()
-            hist = None
-            if not idle:
-                hist = job.result()
-            else:
-                start_by = t2 + 0.002  # the repair's threads let the cores go: an idle one starts it at once
-                while not (job.running() or job.done()) and time.perf_counter() < start_by:
-                    time.sleep(0.0002)
-                if not job.cancel():  # cancelled: not started, other work keeps every core
-                    try:
-                        hist = job.result(timeout=2 * self._history_cpu_s + 0.005)
-                    except TimeoutError:  # started, then starved: abandon it
-                        self._worker.shutdown(wait=False, cancel_futures=True)
-                        self._worker = self._new_worker()
-                self._starved = 0.75 * self._starved + 0.25 * (hist is None)
-                if self._starved > 0.5:  # starved on 3 frames in a row or so: other work keeps the cores
-                    self._starved, self._normal_left = 0.0, self.NORMAL_FRAMES
+            hist = self._idle_result(job, t2) if idle else job.result()
             if hist is None:  # computed here, on the frame's own thread
                 self.stats["history_inline"] += 1
                 hist = self._history(*args)
