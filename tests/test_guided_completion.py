@@ -334,3 +334,36 @@ def test_validation_frames_of_the_shared_data():
     assert len(val) >= 100 and len({f.source for f in val}) >= 3
     assert all(f.split == "train" for fs in train.values() for f in fs + val)
     assert not {f.key for fs in train.values() for f in fs} & {f.key for f in val}
+
+
+def test_upside_down_samples_and_their_validation_beside_the_key(tiny_dataset):
+    train, val = completion_frames(tiny_dataset)
+    stores = {s: FrameStore(fs) for s, fs in train.items()}
+    donors = [d <= 0 for st in stores.values() for d in st.depth if (d <= 0).any()]
+    make = lambda p: GuidedCompletionPairs(stores, HoleGenerator(donors), donors, crop=48, seed=2,  # noqa: E731
+                                           upside_down=p)
+    plain, always, half = make(0.0), make(1.0), make(0.5)
+    turned = 0
+    for n in range(12):
+        a, b, c = plain.sample(n), always.sample(n), half.sample(n)
+        assert all(torch.equal(a[k].flip(1), b[k]) for k in ("depth", "target", "scored", "rgb", "mask"))
+        flipped = not torch.equal(a["target"], c["target"])
+        assert all(torch.equal(c[k], (b if flipped else a)[k]) for k in a)   # its own stream
+        turned += flipped
+    assert 2 <= turned <= 10
+    torch.manual_seed(0)
+    net = GuidedCompletion(widths=(8, 16, 16, 16, 16), mid_blocks=1)
+    upright, both = CompletionValidator(val, donors), CompletionValidator(val, donors, upside_down=True)
+    a, b = upright(net, "cpu"), both(net, "cpu")
+    assert a[CompletionValidator.key] == b[CompletionValidator.key]          # the key is the upright frames'
+    assert a["border_ratio_to_telea"] == b["border_ratio_to_telea"]
+    assert "upside_down_ratio_to_telea" in b and "upside_down_ratio_to_telea" not in a
+    # the turned cases are the upright ones turned: the same reference and holes (Telea's march is not
+    # symmetric, so its RMSE moves a little)
+    up = [i for i in both.items if i[0].endswith("@upside_down")]
+    flat = [i for i in both.items if not i[0].endswith("@upside_down")]
+    assert len(up) == len(flat) == len(val)
+    assert np.array_equal(up[0][5], flat[0][5][::-1]) and np.array_equal(up[0][6], flat[0][6][::-1])
+    assert abs(up[0][7] - flat[0][7]) < 0.05 * flat[0][7]
+    with pytest.raises(RgbdError, match="upside_down is a probability"):
+        TrainConfig(task="completion", arch="completion_guided", upside_down=2.0).resolved()

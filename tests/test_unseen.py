@@ -9,8 +9,8 @@ import pytest
 from rgbd_repair.data import (COMPLETION_FOLDS, GuidedCompletionPairs, border_sample_holes, edge_crop, fold_of)
 from rgbd_repair.errors import RgbdError
 from rgbd_repair.evaluation import evaluate_unseen
-from rgbd_repair.holes import (HOLE_VARIANTS, HoleGenerator, border_touching_holes, edge_band, large_holes,
-                               own_band_holes, own_border_bands, variant_holes)
+from rgbd_repair.holes import (HOLE_VARIANTS, VALIDATION_VARIANTS, HoleGenerator, border_touching_holes, edge_band,
+                               full_bands, large_holes, own_band_holes, own_border_bands, variant_holes)
 from rgbd_repair.metrics import border_band, depth_edges, near
 from rgbd_repair.training import TrainConfig
 
@@ -121,6 +121,47 @@ def test_border_samples_touch_the_real_edge_and_leave_plain_samples_unchanged():
         assert all(np.array_equal(a[k].numpy(), c[k].numpy()) for k in a)   # an unused stream changes nothing
         differ += not np.array_equal(a["scored"].numpy(), b["scored"].numpy())
     assert differ >= 4
+
+
+def test_full_bands_span_whole_edges_and_widen_inward_in_validation_and_training():
+    shapes = set()
+    for seed in range(30):
+        m = full_bands((120, 160), np.random.default_rng(seed), 8, 20)
+        bands = own_border_bands(m)
+        assert 1 <= len(bands) <= 2 and all(8 <= k <= 20 for k in bands.values())
+        assert len(bands) == 1 or ({0, 1} & set(bands) and {2, 3} & set(bands))  # one row band, one column band
+        for edge, k in bands.items():   # the whole edge's length, ``k`` deep, nothing beyond
+            line = {0: m[k - 1], 1: m[-k], 2: m[:, k - 1], 3: m[:, -k]}[edge]
+            assert line.all()
+        shapes.add(len(bands))
+    assert shapes == {1, 2}
+    # the validation geometry: the map's own bands and the full ones, widened inward (``bands``)
+    holes = _sensor_holes()
+    assert "full_bands" in VALIDATION_VARIANTS and "full_bands" not in HOLE_VARIANTS   # the yardstick's stay five
+    v = variant_holes("full_bands", holes, np.random.default_rng(4))
+    assert len(own_border_bands(v)) >= 2 and v[:, :18].all()      # the left band (10) widened by at least 8
+    assert np.array_equal(v, variant_holes("full_bands", holes, np.random.default_rng(4)))
+    # a border sample with full bands: they and the frame's own band, widened, whatever else it draws
+    ref = np.full((120, 160), 2.0, np.float32)
+    ref[:, :6] = 0
+    fb = full_bands(ref.shape, np.random.default_rng(5), 8, 20)
+    for seed in range(4):
+        m = border_sample_holes(ref, np.random.default_rng(seed), 1, fb)
+        assert (m >= fb).all() and m[:, 6:14].all()   # the own 6-column band widened by at least 8
+    stores, donors = _d435_stores(band_px=8)
+    make = lambda p: GuidedCompletionPairs(stores, HoleGenerator(donors), donors, 64, grids={1: 1.0},  # noqa: E731
+                                           border=1.0, full_bands=p)
+    plain, never, always = make(0.0), make(1e-9), make(1.0)
+    differ = 0
+    for n in range(6):
+        a, b, c = plain.sample(n), never.sample(n), always.sample(n)
+        assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in a)   # its own stream
+        differ += not np.array_equal(a["scored"].numpy(), c["scored"].numpy())
+    assert differ >= 4
+    with pytest.raises(RgbdError, match="full_bands applies to border samples"):
+        TrainConfig(task="completion", arch="completion_guided", full_bands=0.5).resolved()
+    TrainConfig(task="completion", arch="completion_guided", border=0.5, full_bands=0.5,
+                val_variants=["bands", "full_bands"]).resolved()
 
 
 def test_colour_dropout_greys_the_colour_and_leaves_the_rest_of_the_sample():

@@ -16,7 +16,7 @@ import torch
 
 from .baselines import initial_fill, sr_base
 from .errors import RgbdError
-from .holes import HoleGenerator, border_touching_holes, fit_mask, grow_hole_map, own_band_holes
+from .holes import HoleGenerator, border_touching_holes, fit_mask, full_bands, grow_hole_map, own_band_holes
 from .io import Frame, read_depth, read_index, read_rgb
 from .sampling import DOWNSAMPLERS, downsample
 
@@ -428,12 +428,17 @@ def completion_holes(ref: np.ndarray, rng: np.random.Generator, donors: list[np.
                          max_shift_cells=max_shift_cells) & (ref > 0)
 
 
-def border_sample_holes(ref: np.ndarray, rng: np.random.Generator, s: int = 1) -> np.ndarray:
+def border_sample_holes(ref: np.ndarray, rng: np.random.Generator, s: int = 1,
+                        bands: np.ndarray | None = None) -> np.ndarray:
     """Holes against a frame's real edges, as the unseen-frame yardstick draws them on every
     ``s``-th pixel: half the time the frame's own border bands widened inward
     (:func:`rgbd_repair.holes.own_band_holes`), else a band on every edge
-    (:func:`rgbd_repair.holes.border_touching_holes`), 8-48 full-resolution pixels deep."""
+    (:func:`rgbd_repair.holes.border_touching_holes`), 8-48 full-resolution pixels deep. With
+    ``bands`` (full-length bands, :func:`rgbd_repair.holes.full_bands`), always those and the
+    frame's own bands, widened inward: a hole map of the kind a registered Kinect v1 leaves."""
     lo, hi = max(8 // s, 2), max(48 // s, 4)
+    if bands is not None:
+        return bands | own_band_holes((ref <= 0) | bands, rng, lo, hi)
     if rng.random() < 0.5:
         return own_band_holes(ref <= 0, rng, lo, hi)
     return border_touching_holes(ref.shape, rng, lo, hi)
@@ -469,7 +474,13 @@ class GuidedCompletionPairs:
     ``border`` a sample is a *border sample* (drawn from its own stream): the grown holes shift
     up to 8 cells instead of 3, holes against the frame's real edges are added
     (:func:`border_sample_holes`) and the crop lies against a real edge (:func:`edge_crop`), so the
-    network learns the frame's edge, with its sensor bands, and not only a crop's. ``sample(n, s)``:
+    network learns the frame's edge, with its sensor bands, and not only a crop's; with probability
+    ``full_bands`` a border sample's frame also loses full-length bands on one or two edges
+    (:func:`rgbd_repair.holes.full_bands`, 8-48 pixels), widened inward with its own bands, as
+    a registered Kinect v1's map has them and no train sensor's does; with probability
+    ``upside_down`` the sample is turned upside down, so that the network does not take for granted
+    that the floor lies at the bottom of the frame (a wrist or ceiling camera, a frame of a tabletop
+    close-up). ``sample(n, s)``:
     ``depth`` (1,c,c) metres (0 = missing), ``mask``, ``rgb`` (3,c,c) 0..255, ``base`` (1,c,c)
     the nearest-valid-pixel fill of the crop (metres), ``target`` (1,c,c) metres and ``scored``
     (1,c,c): hidden pixels with a measured reference."""
@@ -485,6 +496,8 @@ class GuidedCompletionPairs:
     border: float = 0.0  # the probability of a border sample (see the class)
     sensor: float = 0.0  # the probability of :func:`sensor_jitter` on a sample
     colour_dropout: float = 0.0  # the probability that a sample's colour is a constant grey (no colour at all)
+    full_bands: float = 0.0  # the probability that a border sample's frame has full-length bands (see the class)
+    upside_down: float = 0.0  # the probability that a sample is turned upside down (a camera mounted so)
 
     def __post_init__(self) -> None:
         self.min_side = min(min(d.shape) for st in self.stores.values() for d in st.depth)
@@ -530,7 +543,11 @@ class GuidedCompletionPairs:
         else:
             hidden = self.holes(ref, rgb, rng)
         if edge is not None:
-            hidden |= border_sample_holes(ref, edge, s)
+            bands = None  # full-length bands from a stream of their own: the rest stays the border sample's
+            fb = np.random.default_rng([self.seed, n, s, 7]) if self.full_bands else None
+            if fb is not None and fb.random() < self.full_bands:
+                bands = full_bands(ref.shape, fb, max(8 // s, 2), max(48 // s, 4))
+            hidden |= border_sample_holes(ref, edge, s, bands)
         hidden &= ref > 0
         h, w = ref.shape
         for _ in range(8):  # a crop with something measured and something to score
@@ -554,6 +571,8 @@ class GuidedCompletionPairs:
         arrays = [raw, target, hidden[win], rgb[win]]
         if rng.random() < 0.5:
             arrays = [a[:, ::-1] for a in arrays]
+        if self.upside_down and np.random.default_rng([self.seed, n, s, 8]).random() < self.upside_down:
+            arrays = [a[::-1] for a in arrays]  # its own stream: the rest of the sample stays the same
         raw, target, scored, rgb = (np.ascontiguousarray(a) for a in arrays)
         if aug is not None:
             rgb = photometric_jitter(rgb, aug)

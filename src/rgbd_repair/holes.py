@@ -18,7 +18,8 @@ import numpy as np
 
 __all__ = ["fit_mask", "grow_hole_map", "shadow_band_holes", "dark_glossy_holes", "far_range_holes", "blob_holes",
            "HoleGenerator", "evaluation_holes", "HOLE_VARIANTS", "own_border_bands", "edge_band",
-           "border_touching_holes", "own_band_holes", "large_holes", "variant_holes"]
+           "border_touching_holes", "own_band_holes", "full_bands", "large_holes", "variant_holes",
+           "VALIDATION_VARIANTS"]
 
 _K3 = np.ones((3, 3), np.uint8)
 
@@ -148,6 +149,9 @@ def evaluation_holes(real_holes: np.ndarray, rng: np.random.Generator) -> np.nda
 
 # hole geometries of the unseen-frame yardstick (SPEC "Generalisation"), beyond what training draws
 HOLE_VARIANTS = ("protocol", "shift8", "border", "bands", "large")
+# and for validation (training's, never the yardstick): ``full_bands``, a train frame's map given
+# the full-length bands of a registered Kinect v1 / Xtion frame, then the ``bands`` geometry
+VALIDATION_VARIANTS = HOLE_VARIANTS + ("full_bands",)
 
 
 def own_border_bands(real_holes: np.ndarray, min_fraction: float = 0.6, max_width: int = 96) -> dict[int, int]:
@@ -208,6 +212,20 @@ def own_band_holes(real_holes: np.ndarray, rng: np.random.Generator, min_width: 
     return m
 
 
+def full_bands(shape: tuple[int, int], rng: np.random.Generator, min_width: int = 8, max_width: int = 48) -> np.ndarray:
+    """Full-length invalid bands ``min_width`` to ``max_width`` pixels deep: on one top-or-bottom
+    and one left-or-right edge (70 %), else on one edge: the margins a registered Kinect v1 or
+    Xtion frame leaves (TUM, SUN3D and Redwood frames miss their top and right rows), which the
+    train sensors' hole maps (the D435, 7-Scenes) seldom hold."""
+    edges = [int(rng.integers(2)), 2 + int(rng.integers(2))]
+    if rng.random() >= 0.7:
+        edges = [edges[int(rng.integers(2))]]
+    m = np.zeros(shape, bool)
+    for edge in edges:
+        m |= edge_band(shape, edge, 0, int(rng.integers(min_width, max_width + 1)))
+    return m
+
+
 def large_holes(real_holes: np.ndarray, rng: np.random.Generator, lo: float = 0.3, hi: float = 0.7,
                 factor: int = 8) -> np.ndarray:
     """The frame's hole map shrunk ``factor`` x, shifted up to 8 cells and dilated until it covers
@@ -232,9 +250,13 @@ def variant_holes(variant: str, real_holes: np.ndarray, rng: np.random.Generator
     the SPEC's (:func:`evaluation_holes`, shifts up to 3 cells), ``shift8`` the same with shifts up
     to 8 cells, ``border`` that plus a hole against every edge (:func:`border_touching_holes`),
     ``bands`` the frame's own border bands widened (:func:`own_band_holes`) plus the protocol's
-    holes, ``large`` 30-70 % of the frame (:func:`large_holes`)."""
-    if variant not in HOLE_VARIANTS:
-        raise ValueError(f"unknown hole variant {variant!r}; one of {', '.join(HOLE_VARIANTS)}")
+    holes, ``large`` 30-70 % of the frame (:func:`large_holes`); for validation only
+    (``VALIDATION_VARIANTS``) ``full_bands``: the map given :func:`full_bands`, then ``bands``."""
+    if variant not in VALIDATION_VARIANTS:
+        raise ValueError(f"unknown hole variant {variant!r}; one of {', '.join(VALIDATION_VARIANTS)}")
+    if variant == "full_bands":
+        real_holes = real_holes | full_bands(real_holes.shape, rng)
+        variant = "bands"
     if variant == "protocol":
         return evaluation_holes(real_holes, rng)
     if variant == "large":

@@ -40,7 +40,7 @@ from .data import (OWN_HOLES_MIN, SR_GRID_PROTOCOL, SR_TRAIN_GRIDS, CompletionPa
                    collate, completion_donors, completion_frames, completion_holes, guided_sr_example,
                    guided_sr_frames, hole_bank, training_frames)
 from .errors import RgbdError
-from .holes import HOLE_VARIANTS, HoleGenerator, fit_mask, variant_holes
+from .holes import VALIDATION_VARIANTS, HoleGenerator, fit_mask, variant_holes
 from .io import read_depth, read_rgb
 from .repairer import COMPLETION_STEPS, Repairer
 from .metrics import border_band, depth_errors, rmse_cm_cropped
@@ -86,6 +86,9 @@ class TrainConfig:
     border: float = 0.0             # completion_guided: the probability of a border sample (GuidedCompletionPairs)
     sensor: float = 0.0             # completion_guided: the probability of data.sensor_jitter (range, quantisation, noise)
     colour_dropout: float = 0.0     # completion_guided: the probability that a sample's colour is a constant grey
+    full_bands: float = 0.0         # completion_guided: the probability that a border sample has full-length bands
+    upside_down: float = 0.0        # completion_guided: the probability that a sample is turned upside down
+    val_upside_down: bool = False   # completion_guided: also report validation on the frames turned upside down
     holdout: str = ""               # completion_guided: a fold of data.COMPLETION_FOLDS neither trained nor validated on
     val_variants: list = field(default_factory=list)  # completion_guided: yardstick hole geometries added to validation
     corner_point: float = 0.0       # sr_guided: probability a corner-grid sample is every s-th pixel; 0: the mix (1/4)
@@ -105,18 +108,23 @@ class TrainConfig:
         if c.grids and c.arch not in ("completion_guided", "error_head"):
             raise RgbdError(f"grids (sampling steps a training step) are for completion_guided, not {c.arch}; remove it")
         completion_like = ("completion_guided", "error_head")
-        if (c.border or c.sensor or c.colour_dropout or c.holdout or c.val_variants) and c.arch not in completion_like:
-            raise RgbdError(f"border, sensor, colour_dropout, holdout and val_variants are for completion_guided, "
+        if (c.border or c.sensor or c.colour_dropout or c.full_bands or c.upside_down or c.val_upside_down or c.holdout
+                or c.val_variants) \
+                and c.arch not in completion_like:
+            raise RgbdError(f"border, sensor, colour_dropout, full_bands, upside_down, holdout and val_variants are for "
+                            f"completion_guided, "
                             f"not {c.arch}; remove them")
         if c.task == "error" and not c.completion:
             raise RgbdError("task error needs the completion network whose errors it learns: set completion "
                             "to its .safetensors file")
-        for name in ("border", "sensor", "colour_dropout"):
+        if c.full_bands and not c.border:
+            raise RgbdError("full_bands applies to border samples: set border (their probability) above 0")
+        for name in ("border", "sensor", "colour_dropout", "full_bands", "upside_down"):
             if not 0.0 <= getattr(c, name) <= 1.0:
                 raise RgbdError(f"{name} is a probability, got {getattr(c, name)}; give 0..1")
-        if set(c.val_variants) - set(HOLE_VARIANTS):
-            raise RgbdError(f"unknown val_variants {sorted(set(c.val_variants) - set(HOLE_VARIANTS))}; "
-                            f"use {', '.join(HOLE_VARIANTS)}")
+        if set(c.val_variants) - set(VALIDATION_VARIANTS):
+            raise RgbdError(f"unknown val_variants {sorted(set(c.val_variants) - set(VALIDATION_VARIANTS))}; "
+                            f"use {', '.join(VALIDATION_VARIANTS)}")
         if c.augment and c.arch not in ("completion_guided", "sr_guided", "error_head"):
             raise RgbdError(f"augment is for completion_guided and sr_guided, not {c.arch}; remove it")
         if c.corner_point and c.arch != "sr_guided":
@@ -307,30 +315,39 @@ class CompletionValidator:
     selection key is the mean over sources of our RMSE divided by Telea's. ``completion_scale``
     > 1 scores the network as the Repairer runs it on every n-th pixel (``Repairer.complete``:
     the grid, its bilinear interpolation back, the depth floor), where a network meant for that
-    grid is chosen."""
+    grid is chosen. ``upside_down``: the same frames and holes turned upside down as well,
+    reported beside the key (``upside_down_ratio_to_telea``), never in it."""
 
     key = "ratio_to_telea"
 
-    def __init__(self, frames, donors, seed: int = 1, completion_scale: int = 1, variants=()) -> None:
+    def __init__(self, frames, donors, seed: int = 1, completion_scale: int = 1, variants=(),
+                 upside_down: bool = False) -> None:
         self.completion_scale = completion_scale
         self.items = []
         t = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
         for i, f in enumerate(frames):
             rgb, ref = f.load()
             cases = [(f.source, completion_holes(ref, np.random.default_rng([seed, i]), donors))]
+            if upside_down:  # the same frame and holes turned upside down: reported apart, not in the key
+                turned = (rgb[::-1], ref[::-1], cases[0][1][::-1])
+                self._add(f"{f.source}{TURNED}", *turned, t)
             if variants:  # the yardstick's hole geometries, each scored as a source of its own
                 own = ref <= 0
                 if own.mean() < OWN_HOLES_MIN:
                     own = fit_mask(donors[int(np.random.default_rng([seed, i, 99]).integers(len(donors)))], ref.shape)
                 cases += [(f"{f.source}@{v}", variant_holes(v, own, np.random.default_rng([seed, i, 100 + k])) & (ref > 0))
                           for k, v in enumerate(variants)]
-            band = border_band(ref.shape)
             for key, hidden in cases:
-                raw = np.where(hidden, 0, ref).astype(np.float32)
-                telea = initial_fill(raw)
-                self.items.append((key, t(raw)[None, None], t(raw > 0)[None, None], t(rgb).permute(2, 0, 1)[None],
-                                   t(initial_fill(raw, "nearest"))[None, None], ref, hidden,
-                                   _rmse(telea, ref, hidden), hidden & band, _rmse(telea, ref, hidden & band)))
+                self._add(key, rgb, ref, hidden, t)
+
+    def _add(self, key, rgb, ref, hidden, t) -> None:
+        band = border_band(ref.shape)
+        rgb, ref, hidden = (np.ascontiguousarray(a) for a in (rgb, ref, hidden))
+        raw = np.where(hidden, 0, ref).astype(np.float32)
+        telea = initial_fill(raw)
+        self.items.append((key, t(raw)[None, None], t(raw > 0)[None, None], t(rgb).permute(2, 0, 1)[None],
+                           t(initial_fill(raw, "nearest"))[None, None], ref, hidden,
+                           _rmse(telea, ref, hidden), hidden & band, _rmse(telea, ref, hidden & band)))
 
     @torch.no_grad()
     def __call__(self, model, device) -> dict[str, float]:
@@ -352,19 +369,25 @@ class CompletionValidator:
         in, ``base`` the nearest fill; an (H, W) array out), e.g. a :class:`rgbd_repair.Repairer`
         at another completion scale."""
         per: dict[str, list[tuple[float, float]]] = {}
+        turned: dict[str, list[tuple[float, float]]] = {}
         border = []
         for source, d, m, rgb, base, ref, hidden, telea, edge, telea_edge in self.items:
             pred = fn(d, m, rgb, base)
-            per.setdefault(source, []).append((_rmse(pred, ref, hidden), telea))
-            if edge.sum() >= BORDER_MIN_PIXELS:
+            (turned if source.endswith(TURNED) else per).setdefault(source, []).append((_rmse(pred, ref, hidden), telea))
+            if edge.sum() >= BORDER_MIN_PIXELS and not source.endswith(TURNED):
                 border.append((_rmse(pred, ref, edge), telea_edge))
         res = _ratio_table(per, "m", "telea")
         if border:  # hidden pixels near the image edge, over every frame and hole geometry
             res["border_ratio_to_telea"] = float(np.mean([a for a, _ in border]) / np.mean([b for _, b in border]))
+        if turned:  # the frames turned upside down: beside the key, never in it
+            up = _ratio_table(turned, "m", "telea")
+            res.update({k: v for k, v in up.items() if k != "ratio_to_telea"})
+            res["upside_down_ratio_to_telea"] = up["ratio_to_telea"]
         return res
 
 
 BORDER_MIN_PIXELS = 50  # a validation case enters the border score with at least this many hidden pixels there
+TURNED = "@upside_down"  # the key suffix of CompletionValidator's frames turned upside down
 
 
 def error_head_inputs(depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -610,6 +633,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, cfg.crop, seed=cfg.seed,
                                       augment=cfg.augment, fill_step=int(getattr(frozen, "step", 1)),
                                       border=cfg.border, sensor=cfg.sensor, colour_dropout=cfg.colour_dropout,
+                                      full_bands=cfg.full_bands, upside_down=cfg.upside_down,
                                       grids=cfg.grids or {1: 1.0})
         validator = ErrorValidator(val_frames, donors, frozen, variants=tuple(cfg.val_variants)) if rank == 0 else None
     elif cfg.arch == "completion_guided":
@@ -619,9 +643,11 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         grids = {"grids": cfg.grids} if cfg.grids else {}  # else the pairs' default
         pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, cfg.crop, seed=cfg.seed,
                                       augment=cfg.augment, fill_step=int(cfg.model.get("step", 1)),
-                                      border=cfg.border, sensor=cfg.sensor, colour_dropout=cfg.colour_dropout, **grids)
+                                      border=cfg.border, sensor=cfg.sensor, colour_dropout=cfg.colour_dropout,
+                                      full_bands=cfg.full_bands, upside_down=cfg.upside_down, **grids)
         validator = CompletionValidator(val_frames, donors, completion_scale=cfg.val_completion_scale,
-                                        variants=tuple(cfg.val_variants)) if rank == 0 else None
+                                        variants=tuple(cfg.val_variants), upside_down=cfg.val_upside_down) \
+            if rank == 0 else None
     elif guided:
         by_source, val_frames = guided_sr_frames(cfg.data)
         stores = {s: FrameStore(fs, progress and rank == 0) for s, fs in by_source.items()}
