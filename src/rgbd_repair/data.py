@@ -23,7 +23,8 @@ from .sampling import DOWNSAMPLERS, downsample
 __all__ = ["VAL_FRAMES", "training_frames", "hole_bank", "CompletionPairs", "SRPairs", "collate", "FrameStore",
            "guided_sr_frames", "GuidedSRPairs", "completion_frames", "completion_donors", "completion_holes",
            "border_band_holes", "photometric_jitter", "GuidedCompletionPairs", "COMPLETION_TRAIN",
-           "COMPLETION_FOLDS", "fold_of", "SOURCE_KINDS", "border_sample_holes", "edge_crop", "sensor_jitter"]
+           "COMPLETION_FOLDS", "fold_of", "SOURCE_KINDS", "border_sample_holes", "border_widths", "edge_crop",
+           "sensor_jitter"]
 
 VAL_FRAMES = 40
 REFERENCE_SOURCE = "nyuv2"        # dense (hole-filled) references
@@ -428,6 +429,12 @@ def completion_holes(ref: np.ndarray, rng: np.random.Generator, donors: list[np.
                          max_shift_cells=max_shift_cells) & (ref > 0)
 
 
+def border_widths(s: int = 1) -> tuple[int, int]:
+    """The depth range of the bands of a border sample on every ``s``-th pixel: 8-48
+    full-resolution pixels, at least 2-4 grid pixels."""
+    return max(8 // s, 2), max(48 // s, 4)
+
+
 def border_sample_holes(ref: np.ndarray, rng: np.random.Generator, s: int = 1,
                         bands: np.ndarray | None = None) -> np.ndarray:
     """Holes against a frame's real edges, as the unseen-frame yardstick draws them on every
@@ -436,7 +443,7 @@ def border_sample_holes(ref: np.ndarray, rng: np.random.Generator, s: int = 1,
     (:func:`rgbd_repair.holes.border_touching_holes`), 8-48 full-resolution pixels deep. With
     ``bands`` (full-length bands, :func:`rgbd_repair.holes.full_bands`), always those and the
     frame's own bands, widened inward: a hole map of the kind a registered Kinect v1 leaves."""
-    lo, hi = max(8 // s, 2), max(48 // s, 4)
+    lo, hi = border_widths(s)
     if bands is not None:
         return bands | own_band_holes((ref <= 0) | bands, rng, lo, hi)
     if rng.random() < 0.5:
@@ -546,7 +553,7 @@ class GuidedCompletionPairs:
             bands = None  # full-length bands from a stream of their own: the rest stays the border sample's
             fb = np.random.default_rng([self.seed, n, s, 7]) if self.full_bands else None
             if fb is not None and fb.random() < self.full_bands:
-                bands = full_bands(ref.shape, fb, max(8 // s, 2), max(48 // s, 4))
+                bands = full_bands(ref.shape, fb, *border_widths(s))
             hidden |= border_sample_holes(ref, edge, s, bands)
         hidden &= ref > 0
         h, w = ref.shape

@@ -108,11 +108,10 @@ class TrainConfig:
         if c.grids and c.arch not in ("completion_guided", "error_head"):
             raise RgbdError(f"grids (sampling steps a training step) are for completion_guided, not {c.arch}; remove it")
         completion_like = ("completion_guided", "error_head")
-        if (c.border or c.sensor or c.colour_dropout or c.full_bands or c.upside_down or c.val_upside_down or c.holdout
-                or c.val_variants) \
-                and c.arch not in completion_like:
-            raise RgbdError(f"border, sensor, colour_dropout, full_bands, upside_down, holdout and val_variants are for "
-                            f"completion_guided, "
+        completion_only = ("border", "sensor", "colour_dropout", "full_bands", "upside_down", "val_upside_down",
+                           "holdout", "val_variants")
+        if any(getattr(c, k) for k in completion_only) and c.arch not in completion_like:
+            raise RgbdError(f"{', '.join(completion_only[:-1])} and {completion_only[-1]} are for completion_guided, "
                             f"not {c.arch}; remove them")
         if c.task == "error" and not c.completion:
             raise RgbdError("task error needs the completion network whose errors it learns: set completion "
@@ -324,13 +323,12 @@ class CompletionValidator:
                  upside_down: bool = False) -> None:
         self.completion_scale = completion_scale
         self.items = []
-        t = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
         for i, f in enumerate(frames):
             rgb, ref = f.load()
             cases = [(f.source, completion_holes(ref, np.random.default_rng([seed, i]), donors))]
             if upside_down:  # the same frame and holes turned upside down: reported apart, not in the key
                 turned = (rgb[::-1], ref[::-1], cases[0][1][::-1])
-                self._add(f"{f.source}{TURNED}", *turned, t)
+                self._add(f"{f.source}{TURNED}", *turned)
             if variants:  # the yardstick's hole geometries, each scored as a source of its own
                 own = ref <= 0
                 if own.mean() < OWN_HOLES_MIN:
@@ -338,9 +336,11 @@ class CompletionValidator:
                 cases += [(f"{f.source}@{v}", variant_holes(v, own, np.random.default_rng([seed, i, 100 + k])) & (ref > 0))
                           for k, v in enumerate(variants)]
             for key, hidden in cases:
-                self._add(key, rgb, ref, hidden, t)
+                self._add(key, rgb, ref, hidden)
 
-    def _add(self, key, rgb, ref, hidden, t) -> None:
+    def _add(self, key, rgb, ref, hidden) -> None:
+        """One validation case: the frame with ``hidden`` removed, its fills' inputs and Telea's scores."""
+        t = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))  # noqa: E731
         band = border_band(ref.shape)
         rgb, ref, hidden = (np.ascontiguousarray(a) for a in (rgb, ref, hidden))
         raw = np.where(hidden, 0, ref).astype(np.float32)
@@ -373,8 +373,9 @@ class CompletionValidator:
         border = []
         for source, d, m, rgb, base, ref, hidden, telea, edge, telea_edge in self.items:
             pred = fn(d, m, rgb, base)
-            (turned if source.endswith(TURNED) else per).setdefault(source, []).append((_rmse(pred, ref, hidden), telea))
-            if edge.sum() >= BORDER_MIN_PIXELS and not source.endswith(TURNED):
+            upside_down = source.endswith(TURNED)
+            (turned if upside_down else per).setdefault(source, []).append((_rmse(pred, ref, hidden), telea))
+            if edge.sum() >= BORDER_MIN_PIXELS and not upside_down:
                 border.append((_rmse(pred, ref, edge), telea_edge))
         res = _ratio_table(per, "m", "telea")
         if border:  # hidden pixels near the image edge, over every frame and hole geometry
