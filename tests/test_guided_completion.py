@@ -9,7 +9,7 @@ import torch
 from rgbd_repair import Repairer, RgbdError
 from rgbd_repair.baselines import initial_fill
 from rgbd_repair.data import (FrameStore, GuidedCompletionPairs, border_band_holes, completion_frames, completion_holes,
-                              photometric_jitter)
+                              photometric_jitter, zoom_frame)
 from rgbd_repair.export import Cascade, export_onnx
 from rgbd_repair.holes import HoleGenerator
 from rgbd_repair.models import GuidedCompletion, Refiner, push_pull_fill
@@ -367,3 +367,56 @@ def test_upside_down_samples_and_their_validation_beside_the_key(tiny_dataset):
     assert abs(up[0][7] - flat[0][7]) < 0.05 * flat[0][7]
     with pytest.raises(RgbdError, match="upside_down is a probability"):
         TrainConfig(task="completion", arch="completion_guided", upside_down=2.0).resolved()
+
+
+def test_zoom_frame_magnifies_without_making_depth_up():
+    h, w = 60, 80
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    rgb = np.dstack([xx * 3, yy * 4, xx + yy]).astype(np.uint8)
+    plane = (1.0 + 0.004 * xx + 0.002 * yy).astype(np.float32)
+    same_rgb, same = zoom_frame(rgb, plane, 1.0)
+    assert np.array_equal(same_rgb, rgb) and np.allclose(same, plane)
+    # a slanted plane magnified 2x about its centre: bilinear is exact on a plane, so the zoomed
+    # depth is the plane seen through the 40x30 window, to float precision (half-pixel centres)
+    _, z = zoom_frame(rgb, plane, 2.0)
+    y0, x0 = (h - 30) / 2, (w - 40) / 2
+    sy, sx = (yy + 0.5) / 2 - 0.5 + y0, (xx + 0.5) / 2 - 0.5 + x0
+    inner = (slice(2, -2), slice(2, -2))
+    assert np.allclose(z[inner], (1.0 + 0.004 * sx + 0.002 * sy)[inner], atol=1e-5)
+    # a step of 1 m and a hole: magnified, no depth between the two sides, holes stay holes
+    step = np.where(xx < 40, 1.0, 2.0).astype(np.float32)
+    step[20:30, 10:20] = 0
+    zr, zs = zoom_frame(rgb, step, 2.5, 0.2, 0.1)
+    assert zr.shape == rgb.shape and zs.shape == step.shape and zs.dtype == np.float32
+    assert np.isin(zs, [0.0, 1.0, 2.0]).all()
+    assert (zs == 0).any() and (zs == 1).any()
+
+
+def test_zoomed_samples_and_their_validation_beside_the_key(tiny_dataset):
+    train, val = completion_frames(tiny_dataset)
+    stores = {s: FrameStore(fs) for s, fs in train.items()}
+    donors = [d <= 0 for st in stores.values() for d in st.depth if (d <= 0).any()]
+    make = lambda p: GuidedCompletionPairs(stores, HoleGenerator(donors), donors, crop=48, seed=2, zoom=p)  # noqa: E731
+    plain, half = make(0.0), make(0.5)
+    zoomed = 0
+    for n in range(12):
+        a, c = plain.sample(n), half.sample(n)
+        same = all(torch.equal(a[k], c[k]) for k in a)
+        zoomed += not same
+        assert c["target"].shape == a["target"].shape
+    assert 2 <= zoomed <= 10   # the rest are the plain sampler's samples: zoom draws from its own stream
+    torch.manual_seed(0)
+    net = GuidedCompletion(widths=(8, 16, 16, 16, 16), mid_blocks=1)
+    flat, both = CompletionValidator(val, donors), CompletionValidator(val, donors, zoom=2.0)
+    a, b = flat(net, "cpu"), both(net, "cpu")
+    assert a[CompletionValidator.key] == b[CompletionValidator.key]          # the key is the frames as taken
+    assert a["border_ratio_to_telea"] == b["border_ratio_to_telea"]
+    assert "zoom_ratio_to_telea" in b and "zoom_ratio_to_telea" not in a
+    z = [i for i in both.items if i[0].endswith("@zoom")]
+    assert len(z) == len(val)
+    rgb, ref = val[0].load()
+    assert np.array_equal(z[0][5], zoom_frame(rgb, ref, 2.0)[1])
+    with pytest.raises(RgbdError, match="zoom is a probability"):
+        TrainConfig(task="completion", arch="completion_guided", zoom=1.5).resolved()
+    with pytest.raises(RgbdError, match="val_zoom is a magnification"):
+        TrainConfig(task="completion", arch="completion_guided", val_zoom=0.5).resolved()

@@ -6,10 +6,12 @@ completion alone), beside OpenCV Telea and the nearest valid pixel. This is wher
 settings are chosen; the test splits are only for the final tables.
 
     python tools/validate_completion.py --weights runs/completion_guided/best.safetensors \
-        --completion-scale 1 2 4 [--refine 0 3 5] [--flip] [--half-size] [--data ../shared/data] [--json out.json]
+        --completion-scale 1 2 4 [--refine 0 3 5] [--flip] [--half-size] [--zoom 2] [--data ../shared/data] [--json out.json]
 
 ``--half-size`` scores the same frames at half their size (colour area-averaged, depth every 2nd
 pixel, holes drawn at that size): the path of frames smaller than 640x480 (docs/METHOD.md, 21).
+``--zoom Z`` also scores each frame's centre magnified Z times (a narrow-field camera,
+``rgbd_repair.data.zoom_frame``), reported apart (``zoom_ratio_to_telea``), never in the key.
 """
 
 from __future__ import annotations
@@ -54,11 +56,12 @@ def main() -> None:
                     help="refiner windows to follow the completion with (0: completion alone)")
     ap.add_argument("--flip", action="store_true", help="also score each setting with flip_average")
     ap.add_argument("--half-size", action="store_true", help="score the frames at half their size")
+    ap.add_argument("--zoom", type=float, default=0.0, help="also score the frames magnified this much, apart")
     ap.add_argument("--json", help="also write the results here")
     a = ap.parse_args()
     train, val = completion_frames(a.data)
     own = {s: FrameStore(fs) for s, fs in train.items() if s in ("7scenes_redkitchen", "realsense_d435")}
-    validator = CompletionValidator([HalfSize(f) for f in val] if a.half_size else val, completion_donors(own))
+    validator = CompletionValidator([HalfSize(f) for f in val] if a.half_size else val, completion_donors(own), zoom=a.zoom)
     results = {"nearest": validator.score(lambda d, m, rgb, b: nearest_fill(None, _np(d)))}
     net = Repairer.from_pretrained(a.weights).modules["completion"]
     settings = [(s, win, flip) for s in a.completion_scale for win in a.refine
@@ -70,7 +73,7 @@ def main() -> None:
         t = time.perf_counter()
         results[name] = validator.score(lambda d, m, rgb, b: run(_np(rgb), _np(d)).depth)
         results[name]["s_per_frame"] = (time.perf_counter() - t) / len(val)
-    sources = sorted({k[: -len("_rmse_m")] for k in results["nearest"] if k.endswith("_rmse_m")})
+    sources = sorted({k[: -len("_rmse_m")] for k in results["nearest"] if k.endswith("_rmse_m") and "@" not in k})
     print(f"{len(val)} validation frames; hidden-pixel RMSE (m), mean over frames\n")
     print("| method | " + " | ".join(sources) + " | mean ratio to Telea |")
     print("|---|" + "---|" * (len(sources) + 1))
@@ -78,6 +81,11 @@ def main() -> None:
     print("| opencv_telea | " + " | ".join(f"{telea[f'{s}_telea_m']:.4f}" for s in sources) + " | 1.000 |")
     for name, r in results.items():
         print(f"| {name} | " + " | ".join(f"{r[f'{s}_rmse_m']:.4f}" for s in sources) + f" | {r['ratio_to_telea']:.3f} |")
+    if a.zoom:
+        print(f"\nmagnified {a.zoom:g}x (apart from the key): ratio to Telea")
+        for name, r in results.items():
+            per = ", ".join(f"{s} {r[f'{s}@zoom_rmse_m'] / r[f'{s}@zoom_telea_m']:.3f}" for s in sources)
+            print(f"| {name} | {r['zoom_ratio_to_telea']:.3f} | {per} |")
     if a.json:
         with open(a.json, "w") as fh:
             json.dump(results, fh, indent=1)

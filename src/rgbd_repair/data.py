@@ -24,7 +24,7 @@ __all__ = ["VAL_FRAMES", "training_frames", "hole_bank", "CompletionPairs", "SRP
            "guided_sr_frames", "GuidedSRPairs", "completion_frames", "completion_donors", "completion_holes",
            "border_band_holes", "photometric_jitter", "GuidedCompletionPairs", "COMPLETION_TRAIN",
            "COMPLETION_FOLDS", "fold_of", "SOURCE_KINDS", "border_sample_holes", "border_widths", "edge_crop",
-           "sensor_jitter"]
+           "sensor_jitter", "zoom_frame"]
 
 VAL_FRAMES = 40
 REFERENCE_SOURCE = "nyuv2"        # dense (hole-filled) references
@@ -417,6 +417,27 @@ def sensor_jitter(raw: np.ndarray, target: np.ndarray, rng: np.random.Generator,
     return raw, target.astype(np.float32)
 
 
+def zoom_frame(rgb: np.ndarray, ref: np.ndarray, z: float, cy: float = 0.5, cx: float = 0.5):
+    """``(rgb, ref)`` as a camera with a ``z`` times longer focal length would see the scene from
+    the same place: a window of ``1/z`` of each side (its centre at ``cy, cx`` of the room left,
+    0..1) magnified back to the frame's size (a narrow-field camera such as Middlebury's, about 3.6x
+    a Kinect's focal length). Colour bilinear; depth (metres, 0 = missing) bilinear where the four
+    samples are measured and agree (within 1 cm + 1 %), else the nearest sample, so that missing
+    pixels stay missing and no depth is made up across a discontinuity."""
+    import cv2
+
+    h, w = ref.shape
+    wh, ww = max(int(round(h / z)), 2), max(int(round(w / z)), 2)
+    y0, x0 = int(round(cy * (h - wh))), int(round(cx * (w - ww)))
+    d = np.ascontiguousarray(ref[y0 : y0 + wh, x0 : x0 + ww], dtype=np.float32)
+    rgb = cv2.resize(np.ascontiguousarray(rgb[y0 : y0 + wh, x0 : x0 + ww]), (w, h), interpolation=cv2.INTER_LINEAR)
+    near = cv2.resize(d, (w, h), interpolation=cv2.INTER_NEAREST)
+    lin = cv2.resize(d, (w, h), interpolation=cv2.INTER_LINEAR)
+    full = cv2.resize((d > 0).astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR) > 0.999
+    smooth = full & (np.abs(lin - near) <= 0.01 + 0.01 * near)
+    return rgb, np.where(smooth, lin, near).astype(np.float32)
+
+
 def completion_holes(ref: np.ndarray, rng: np.random.Generator, donors: list[np.ndarray], factor: int = 8,
                      max_shift_cells: int = 3) -> np.ndarray:
     """The pixels to hide in a frame, by the evaluation protocol (:func:`rgbd_repair.holes.
@@ -487,7 +508,8 @@ class GuidedCompletionPairs:
     a registered Kinect v1's map has them and no train sensor's does; with probability
     ``upside_down`` the sample is turned upside down, so that the network does not take for granted
     that the floor lies at the bottom of the frame (a wrist or ceiling camera, a frame of a tabletop
-    close-up). ``sample(n, s)``:
+    close-up); with probability ``zoom`` the frame is first magnified 1.25-3.5x about a random point
+    (:func:`zoom_frame`), as a camera with a longer focal length would see it. ``sample(n, s)``:
     ``depth`` (1,c,c) metres (0 = missing), ``mask``, ``rgb`` (3,c,c) 0..255, ``base`` (1,c,c)
     the nearest-valid-pixel fill of the crop (metres), ``target`` (1,c,c) metres and ``scored``
     (1,c,c): hidden pixels with a measured reference."""
@@ -505,6 +527,8 @@ class GuidedCompletionPairs:
     colour_dropout: float = 0.0  # the probability that a sample's colour is a constant grey (no colour at all)
     full_bands: float = 0.0  # the probability that a border sample's frame has full-length bands (see the class)
     upside_down: float = 0.0  # the probability that a sample is turned upside down (a camera mounted so)
+    zoom: float = 0.0  # the probability that a sample's frame is magnified (a narrow-field camera, see the class)
+    ZOOM_RANGE = (1.25, 3.5)  # the magnifications drawn (log-uniform)
 
     def __post_init__(self) -> None:
         self.min_side = min(min(d.shape) for st in self.stores.values() for d in st.depth)
@@ -536,6 +560,11 @@ class GuidedCompletionPairs:
         rng = np.random.default_rng([self.seed, n, s])
         store, k = draw_frame(rng, self.stores, COMPLETION_TRAIN)
         rgb, ref = store.rgb[k], store.depth[k]
+        if self.zoom:  # a narrow-field camera, from a stream of its own: the rest stays the plain sampler's
+            zr = np.random.default_rng([self.seed, n, s, 9])
+            if zr.random() < self.zoom:
+                z = float(np.exp(zr.uniform(*np.log(self.ZOOM_RANGE))))
+                rgb, ref = zoom_frame(rgb, ref, z, float(zr.random()), float(zr.random()))
         c = self.crop_at(s)
         if s > 1:
             oy, ox = (int(v) for v in rng.integers(0, s, 2))

@@ -38,7 +38,7 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from .baselines import initial_fill, sr_base
 from .data import (OWN_HOLES_MIN, SR_GRID_PROTOCOL, SR_TRAIN_GRIDS, CompletionPairs, FrameStore, GuidedCompletionPairs, GuidedSRPairs, SRPairs,
                    collate, completion_donors, completion_frames, completion_holes, guided_sr_example,
-                   guided_sr_frames, hole_bank, training_frames)
+                   guided_sr_frames, hole_bank, training_frames, zoom_frame)
 from .errors import RgbdError
 from .holes import VALIDATION_VARIANTS, HoleGenerator, fit_mask, variant_holes
 from .io import read_depth, read_rgb
@@ -89,6 +89,8 @@ class TrainConfig:
     full_bands: float = 0.0         # completion_guided: the probability that a border sample has full-length bands
     upside_down: float = 0.0        # completion_guided: the probability that a sample is turned upside down
     val_upside_down: bool = False   # completion_guided: also report validation on the frames turned upside down
+    zoom: float = 0.0               # completion_guided: the probability that a sample's frame is magnified 1.25-3.5x
+    val_zoom: float = 0.0           # completion_guided: also report validation on the frames magnified this much
     holdout: str = ""               # completion_guided: a fold of data.COMPLETION_FOLDS neither trained nor validated on
     val_variants: list = field(default_factory=list)  # completion_guided: yardstick hole geometries added to validation
     corner_point: float = 0.0       # sr_guided: probability a corner-grid sample is every s-th pixel; 0: the mix (1/4)
@@ -109,7 +111,7 @@ class TrainConfig:
             raise RgbdError(f"grids (sampling steps a training step) are for completion_guided, not {c.arch}; remove it")
         completion_like = ("completion_guided", "error_head")
         completion_only = ("border", "sensor", "colour_dropout", "full_bands", "upside_down", "val_upside_down",
-                           "holdout", "val_variants")
+                           "zoom", "val_zoom", "holdout", "val_variants")
         if any(getattr(c, k) for k in completion_only) and c.arch not in completion_like:
             raise RgbdError(f"{', '.join(completion_only[:-1])} and {completion_only[-1]} are for completion_guided, "
                             f"not {c.arch}; remove them")
@@ -118,9 +120,11 @@ class TrainConfig:
                             "to its .safetensors file")
         if c.full_bands and not c.border:
             raise RgbdError("full_bands applies to border samples: set border (their probability) above 0")
-        for name in ("border", "sensor", "colour_dropout", "full_bands", "upside_down"):
+        for name in ("border", "sensor", "colour_dropout", "full_bands", "upside_down", "zoom"):
             if not 0.0 <= getattr(c, name) <= 1.0:
                 raise RgbdError(f"{name} is a probability, got {getattr(c, name)}; give 0..1")
+        if c.val_zoom and c.val_zoom <= 1.0:
+            raise RgbdError(f"val_zoom is a magnification, got {c.val_zoom}; give more than 1 (e.g. 2), or 0 for none")
         if set(c.val_variants) - set(VALIDATION_VARIANTS):
             raise RgbdError(f"unknown val_variants {sorted(set(c.val_variants) - set(VALIDATION_VARIANTS))}; "
                             f"use {', '.join(VALIDATION_VARIANTS)}")
@@ -315,12 +319,14 @@ class CompletionValidator:
     > 1 scores the network as the Repairer runs it on every n-th pixel (``Repairer.complete``:
     the grid, its bilinear interpolation back, the depth floor), where a network meant for that
     grid is chosen. ``upside_down``: the same frames and holes turned upside down as well,
-    reported beside the key (``upside_down_ratio_to_telea``), never in it."""
+    reported beside the key (``upside_down_ratio_to_telea``), never in it; ``zoom`` > 0 likewise
+    each frame's centre magnified that much (:func:`rgbd_repair.data.zoom_frame`: a narrow-field
+    camera), its holes drawn on the magnified frame (``zoom_ratio_to_telea``)."""
 
     key = "ratio_to_telea"
 
     def __init__(self, frames, donors, seed: int = 1, completion_scale: int = 1, variants=(),
-                 upside_down: bool = False) -> None:
+                 upside_down: bool = False, zoom: float = 0.0) -> None:
         self.completion_scale = completion_scale
         self.items = []
         for i, f in enumerate(frames):
@@ -329,6 +335,10 @@ class CompletionValidator:
             if upside_down:  # the same frame and holes turned upside down: reported apart, not in the key
                 turned = (rgb[::-1], ref[::-1], cases[0][1][::-1])
                 self._add(f"{f.source}{TURNED}", *turned)
+            if zoom:  # the frame's centre magnified, its holes drawn there: reported apart, not in the key
+                zrgb, zref = zoom_frame(rgb, ref, zoom)
+                self._add(f"{f.source}{ZOOMED}", zrgb, zref,
+                          completion_holes(zref, np.random.default_rng([seed, i, 9]), donors))
             if variants:  # the yardstick's hole geometries, each scored as a source of its own
                 own = ref <= 0
                 if own.mean() < OWN_HOLES_MIN:
@@ -369,26 +379,29 @@ class CompletionValidator:
         in, ``base`` the nearest fill; an (H, W) array out), e.g. a :class:`rgbd_repair.Repairer`
         at another completion scale."""
         per: dict[str, list[tuple[float, float]]] = {}
-        turned: dict[str, list[tuple[float, float]]] = {}
+        apart: dict[str, dict[str, list[tuple[float, float]]]] = {}  # suffix -> source -> scores
         border = []
         for source, d, m, rgb, base, ref, hidden, telea, edge, telea_edge in self.items:
             pred = fn(d, m, rgb, base)
-            upside_down = source.endswith(TURNED)
-            (turned if upside_down else per).setdefault(source, []).append((_rmse(pred, ref, hidden), telea))
-            if edge.sum() >= BORDER_MIN_PIXELS and not upside_down:
+            suffix = next((a for a in APART if source.endswith(a)), None)
+            (apart.setdefault(suffix, {}) if suffix else per).setdefault(source, []).append(
+                (_rmse(pred, ref, hidden), telea))
+            if edge.sum() >= BORDER_MIN_PIXELS and not suffix:
                 border.append((_rmse(pred, ref, edge), telea_edge))
         res = _ratio_table(per, "m", "telea")
         if border:  # hidden pixels near the image edge, over every frame and hole geometry
             res["border_ratio_to_telea"] = float(np.mean([a for a, _ in border]) / np.mean([b for _, b in border]))
-        if turned:  # the frames turned upside down: beside the key, never in it
-            up = _ratio_table(turned, "m", "telea")
+        for suffix, scores in apart.items():  # the frames turned or magnified: beside the key, never in it
+            up = _ratio_table(scores, "m", "telea")
             res.update({k: v for k, v in up.items() if k != "ratio_to_telea"})
-            res["upside_down_ratio_to_telea"] = up["ratio_to_telea"]
+            res[f"{suffix[1:]}_ratio_to_telea"] = up["ratio_to_telea"]
         return res
 
 
 BORDER_MIN_PIXELS = 50  # a validation case enters the border score with at least this many hidden pixels there
 TURNED = "@upside_down"  # the key suffix of CompletionValidator's frames turned upside down
+ZOOMED = "@zoom"  # and of its frames magnified (data.zoom_frame)
+APART = (TURNED, ZOOMED)  # the cases scored beside the key, never in it
 
 
 def error_head_inputs(depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -634,7 +647,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, cfg.crop, seed=cfg.seed,
                                       augment=cfg.augment, fill_step=int(getattr(frozen, "step", 1)),
                                       border=cfg.border, sensor=cfg.sensor, colour_dropout=cfg.colour_dropout,
-                                      full_bands=cfg.full_bands, upside_down=cfg.upside_down,
+                                      full_bands=cfg.full_bands, upside_down=cfg.upside_down, zoom=cfg.zoom,
                                       grids=cfg.grids or {1: 1.0})
         validator = ErrorValidator(val_frames, donors, frozen, variants=tuple(cfg.val_variants)) if rank == 0 else None
     elif cfg.arch == "completion_guided":
@@ -645,9 +658,10 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, cfg.crop, seed=cfg.seed,
                                       augment=cfg.augment, fill_step=int(cfg.model.get("step", 1)),
                                       border=cfg.border, sensor=cfg.sensor, colour_dropout=cfg.colour_dropout,
-                                      full_bands=cfg.full_bands, upside_down=cfg.upside_down, **grids)
+                                      full_bands=cfg.full_bands, upside_down=cfg.upside_down, zoom=cfg.zoom, **grids)
         validator = CompletionValidator(val_frames, donors, completion_scale=cfg.val_completion_scale,
-                                        variants=tuple(cfg.val_variants), upside_down=cfg.val_upside_down) \
+                                        variants=tuple(cfg.val_variants), upside_down=cfg.val_upside_down,
+                                        zoom=cfg.val_zoom) \
             if rank == 0 else None
     elif guided:
         by_source, val_frames = guided_sr_frames(cfg.data)
