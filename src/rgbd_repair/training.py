@@ -123,6 +123,9 @@ class TrainConfig:
         for name in ("border", "sensor", "colour_dropout", "full_bands", "upside_down", "zoom"):
             if not 0.0 <= getattr(c, name) <= 1.0:
                 raise RgbdError(f"{name} is a probability, got {getattr(c, name)}; give 0..1")
+        if c.arch == "error_head" and (c.val_upside_down or c.val_zoom):
+            raise RgbdError("val_upside_down and val_zoom score a completion network's validation; the error "
+                            "head's validator has neither: remove them")
         if c.val_zoom and c.val_zoom <= 1.0:
             raise RgbdError(f"val_zoom is a magnification, got {c.val_zoom}; give more than 1 (e.g. 2), or 0 for none")
         if set(c.val_variants) - set(VALIDATION_VARIANTS):
