@@ -556,22 +556,28 @@ class GuidedCompletionPairs:
         p = np.array([self.grids[s] for s in steps])
         return int(np.random.default_rng([self.seed, step, 1]).choice(steps, p=p / p.sum()))
 
+    def _stream(self, n: int, s: int, k: int, p: float) -> np.random.Generator | None:
+        """Sample ``n``'s own random stream ``k`` when its first draw falls below ``p`` (an option
+        taken with probability ``p``; else None): an option draws from its stream only, so the
+        rest of the sample stays what the sampler without it draws."""
+        if not p:
+            return None
+        rng = np.random.default_rng([self.seed, n, s, k])
+        return rng if rng.random() < p else None
+
     def sample(self, n: int, s: int = 1) -> dict[str, torch.Tensor]:
         rng = np.random.default_rng([self.seed, n, s])
         store, k = draw_frame(rng, self.stores, COMPLETION_TRAIN)
         rgb, ref = store.rgb[k], store.depth[k]
-        if self.zoom:  # a narrow-field camera, from a stream of its own: the rest stays the plain sampler's
-            zr = np.random.default_rng([self.seed, n, s, 9])
-            if zr.random() < self.zoom:
-                z = float(np.exp(zr.uniform(*np.log(self.ZOOM_RANGE))))
-                rgb, ref = zoom_frame(rgb, ref, z, float(zr.random()), float(zr.random()))
+        zr = self._stream(n, s, 9, self.zoom)  # a narrow-field camera
+        if zr is not None:
+            z = float(np.exp(zr.uniform(*np.log(self.ZOOM_RANGE))))
+            rgb, ref = zoom_frame(rgb, ref, z, float(zr.random()), float(zr.random()))
         c = self.crop_at(s)
         if s > 1:
             oy, ox = (int(v) for v in rng.integers(0, s, 2))
             rgb, ref = rgb[oy::s, ox::s], ref[oy::s, ox::s]
-        # a border sample draws from its own stream: the rest stays the plain sampler's
-        edge = np.random.default_rng([self.seed, n, s, 3]) if self.border else None
-        edge = edge if edge is not None and edge.random() < self.border else None
+        edge = self._stream(n, s, 3, self.border)  # a border sample
         if (ref <= 0).mean() >= OWN_HOLES_MIN:
             hidden = completion_holes(ref, rng, self.donors, 8 // s, 8 if edge is not None else 3)
             if rng.random() < 0.5:
@@ -579,10 +585,8 @@ class GuidedCompletionPairs:
         else:
             hidden = self.holes(ref, rgb, rng)
         if edge is not None:
-            bands = None  # full-length bands from a stream of their own: the rest stays the border sample's
-            fb = np.random.default_rng([self.seed, n, s, 7]) if self.full_bands else None
-            if fb is not None and fb.random() < self.full_bands:
-                bands = full_bands(ref.shape, fb, *border_widths(s))
+            fb = self._stream(n, s, 7, self.full_bands)  # full-length bands
+            bands = full_bands(ref.shape, fb, *border_widths(s)) if fb is not None else None
             hidden |= border_sample_holes(ref, edge, s, bands)
         hidden &= ref > 0
         h, w = ref.shape
@@ -607,13 +611,13 @@ class GuidedCompletionPairs:
         arrays = [raw, target, hidden[win], rgb[win]]
         if rng.random() < 0.5:
             arrays = [a[:, ::-1] for a in arrays]
-        if self.upside_down and np.random.default_rng([self.seed, n, s, 8]).random() < self.upside_down:
-            arrays = [a[::-1] for a in arrays]  # its own stream: the rest of the sample stays the same
+        if self._stream(n, s, 8, self.upside_down) is not None:
+            arrays = [a[::-1] for a in arrays]
         raw, target, scored, rgb = (np.ascontiguousarray(a) for a in arrays)
         if aug is not None:
             rgb = photometric_jitter(rgb, aug)
-        if self.colour_dropout and np.random.default_rng([self.seed, n, s, 6]).random() < self.colour_dropout:
-            rgb = np.full(rgb.shape, 128.0, np.float32)  # its own stream: the rest of the sample stays the same
+        if self._stream(n, s, 6, self.colour_dropout) is not None:
+            rgb = np.full(rgb.shape, 128.0, np.float32)
         k = self.fill_step
         base = initial_fill(raw[::k, ::k] if k > 1 else raw, "nearest")
         return {"depth": torch.from_numpy(raw)[None], "mask": torch.from_numpy((raw > 0).astype(np.float32))[None],
