@@ -19,8 +19,7 @@ import numpy as np
 import torch
 
 from rgbd_repair import Repairer
-from rgbd_repair.bench import measure_peak_gflops
-from rgbd_repair.io import read_depth, read_index, read_rgb
+from rgbd_repair.bench import measure_peak_gflops, test_frames
 
 
 def main() -> None:
@@ -31,15 +30,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=5)
     ap.add_argument("--runs", type=int, default=20)
     a = ap.parse_args()
-    frames = {}
-    for f in read_index(a.data, split="test"):
-        if f.source.startswith("middlebury"):
-            continue
-        lst = frames.setdefault(f.source, [])
-        if len(lst) < a.frames:
-            rgb, depth = read_rgb(f.rgb_path), read_depth(f.depth_path, f.depth_format)
-            if depth.shape == (480, 640):
-                lst.append((rgb, depth))
+    frames = test_frames(a.data, a.frames)
     print(f"complete + refine, Repairer.repair, 640x480, {torch.get_num_threads()} threads, "
           f"median of {a.runs} runs after 3 warm-up calls; matmul peak before: {measure_peak_gflops():.0f} GFLOP/s\n")
     print("| weights | backend | source | frames | holes % | median ms | fps |")

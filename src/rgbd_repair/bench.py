@@ -92,6 +92,25 @@ class _PeakRss:
         self.extra_mb = self.peak - self.start
 
 
+def test_frames(data: str, per_source: int, sources=None, size: tuple[int, int] = (480, 640),
+                skip=("middlebury",)) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+    """Up to ``per_source`` real test frames ``(rgb, depth metres)`` of each source of
+    ``index.csv`` under ``data`` (only ``sources`` when given), of ``size`` (h, w), the
+    benchmarks' inputs; sources whose name starts with one of ``skip`` are left out."""
+    from .io import read_depth, read_index, read_rgb
+
+    frames: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+    for f in read_index(data, split="test"):
+        if (sources is not None and f.source not in sources) or f.source.startswith(tuple(skip)):
+            continue
+        lst = frames.setdefault(f.source, [])
+        if len(lst) < per_source:
+            rgb, depth = read_rgb(f.rgb_path), read_depth(f.depth_path, f.depth_format)
+            if depth.shape == size:
+                lst.append((rgb, depth))
+    return {k: v for k, v in frames.items() if v}
+
+
 def worst_case_frames(w: int, h: int, seed: int = 0) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Frames that stress content-dependent latency, beside the rendered demo frame: uniform
     noise depth (0.3-8 m) with random colour, the demo frame with 90% of its pixels missing,

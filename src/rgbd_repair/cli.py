@@ -63,7 +63,7 @@ pixel i is output pixel s*i (every s-th pixel), and measured pixels are kept the
   rgbd-repair evaluate --task sr --data ../shared/data --weights none --methods bicubic,joint_bilateral --out eval/b
 
 completion methods: ours_complete, ours_complete_refine (need --weights), nearest, push_pull, opencv_telea,
-  opencv_ns, ip_basic, colorization, realsense_left, realsense_farthest, realsense_nearest
+  opencv_ns, ip_basic, colorization, propagation, realsense_left, realsense_farthest, realsense_nearest
 super-resolution methods: ours (needs --weights), nearest, bilinear, bicubic, joint_bilateral, guided_filter
 sources: every source of the split in index.csv that fits the task (super-resolution: the dense ones)
   unless --source is given""",

@@ -522,6 +522,7 @@ class GuidedCompletionPairs:
     seed: int = 0
     augment: bool = False
     fill_step: int = 1  # > 1: ``base`` is the fill of the crop's every fill_step-th pixel (a GuidedCompletion with that step)
+    fill: str = "nearest"  # the fill ``base`` is (a GuidedCompletion's ``fill``: nearest, or nearest+propagation, 2 channels)
     border: float = 0.0  # the probability of a border sample (see the class)
     sensor: float = 0.0  # the probability of :func:`sensor_jitter` on a sample
     colour_dropout: float = 0.0  # the probability that a sample's colour is a constant grey (no colour at all)
@@ -619,7 +620,7 @@ class GuidedCompletionPairs:
         if self._stream(n, s, 6, self.colour_dropout) is not None:
             rgb = np.full(rgb.shape, 128.0, np.float32)
         k = self.fill_step
-        base = initial_fill(raw[::k, ::k] if k > 1 else raw, "nearest")
+        base = initial_fill(raw[::k, ::k] if k > 1 else raw, self.fill, rgb[::k, ::k] if k > 1 else rgb)
         return {"depth": torch.from_numpy(raw)[None], "mask": torch.from_numpy((raw > 0).astype(np.float32))[None],
-                "rgb": torch.from_numpy(rgb.astype(np.float32)).permute(2, 0, 1), "base": torch.from_numpy(base)[None],
+                "rgb": torch.from_numpy(rgb.astype(np.float32)).permute(2, 0, 1), "base": torch.from_numpy(base)[None] if base.ndim == 2 else torch.from_numpy(base).permute(2, 0, 1),
                 "target": torch.from_numpy(target)[None], "scored": torch.from_numpy(scored.astype(np.float32))[None]}

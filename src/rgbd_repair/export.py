@@ -6,7 +6,8 @@ Graphs (inputs -> outputs, batch 1 or more, any H and W):
   initial fill (``baselines.initial_fill``) -> ``depth``
 * ``completion_guided``: ``depth`` (B,1,H,W) metres, ``mask`` (B,1,H,W), ``rgb`` (B,3,H,W)
   0..255, ``base`` (B,1,H,W) the nearest fill (``baselines.initial_fill(d, "nearest")``; for a
-  network with ``step`` k > 1 the fill of its grid, ``initial_fill(d[::k, ::k], "nearest")``) -> ``depth``
+  network with ``step`` k > 1 the fill of its grid, ``initial_fill(d[::k, ::k], "nearest")``; (B,2,H,W)
+  for ``fill`` ``"nearest+propagation"``, ``initial_fill(d, net.fill, rgb)``) -> ``depth``
 * ``refiner``: ``depth`` (B,1,H,W) metres, ``rgb`` (B,3,H,W) 0..255 -> ``depth``
 * ``error_head``: ``rgb`` (B,3,H,W) 0..255, ``mask``, ``fill`` and ``nearest`` (B,1,H,W) metres,
   ``dist`` (B,1,H,W) pixels (``baselines.nearest_fill_distance``) -> ``error`` (B,2,H,W) metres
@@ -68,8 +69,8 @@ def _example(kind: str, model: nn.Module) -> tuple[tuple[Tensor, ...], list[str]
     if kind == "completion":
         return (d * m, m, d), ["depth", "mask", "base"], ["depth_out"]
     if kind == "completion_guided":  # a network with step > 1 reads its grid's fill
-        k = getattr(model, "step", 1)
-        return (d * m, m, rgb, d[:, :, ::k, ::k]), ["depth", "mask", "rgb", "base"], ["depth_out"]
+        k, c = getattr(model, "step", 1), getattr(model, "base_channels", 1)
+        return (d * m, m, rgb, d[:, :, ::k, ::k].repeat(1, c, 1, 1)), ["depth", "mask", "rgb", "base"], ["depth_out"]
     if kind == "refiner":
         return (d, rgb), ["depth", "rgb"], ["depth_out"]
     if kind == "error_head":
@@ -82,8 +83,8 @@ def _example(kind: str, model: nn.Module) -> tuple[tuple[Tensor, ...], list[str]
         return (torch.rand(1, 4, 16, 24), torch.rand(1, 4, 16 * s, 24 * s)), ["rgbd", "base"], ["rgbd_out"]
     if kind == "cascade":
         outs = ["depth_out"] + (["rgbd_out"] if getattr(model, "sr", None) is not None else [])
-        k = getattr(model.completion, "step", 1)  # base: as for completion_guided
-        return (d * m, rgb, d[:, :, ::k, ::k]), ["depth", "rgb", "base"], outs
+        k, c = getattr(model.completion, "step", 1), getattr(model.completion, "base_channels", 1)  # base: as for completion_guided
+        return (d * m, rgb, d[:, :, ::k, ::k].repeat(1, c, 1, 1)), ["depth", "rgb", "base"], outs
     raise ValueError(f"unknown graph kind {kind!r}")
 
 

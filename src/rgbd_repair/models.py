@@ -485,18 +485,29 @@ class GuidedCompletion(nn.Module):
     per-pixel correction of each block from a stride-k transposed convolution (``head``) of the
     trunk's last features. Both start at zero: ``init`` from a step-1 file computes exactly what
     that network computes on every k-th pixel.
+
+    ``fill="nearest+propagation"`` (docs/METHOD.md, departure 29): ``base`` is (B,2,H,W), the
+    nearest fill, which the network corrects, and the colour-affinity propagation of the grid it
+    reads (``initial_fill(depth, "nearest+propagation", rgb)``), an eighth input channel of the
+    first layer; ``init`` from a nearest-fill file starts that channel's weights at zero, so that
+    the network starts computing what the file's did.
     """
 
     graph_kind, fill, takes_rgb = "completion_guided", "nearest", True
 
-    def __init__(self, widths=(16, 32, 48, 64, 96), mid_blocks: int = 2, step: int = 1) -> None:
+    def __init__(self, widths=(16, 32, 48, 64, 96), mid_blocks: int = 2, step: int = 1, fill: str = "nearest") -> None:
         super().__init__()
         if step not in (1, 2, 4, 8):
             raise ValueError(f"step must be 1, 2, 4 or 8, got {step}")
+        if fill not in ("nearest", "nearest+propagation"):
+            raise ValueError(f"a GuidedCompletion reads the nearest fill or nearest+propagation, not {fill!r}")
         self.config = dict(widths=list(widths), mid_blocks=mid_blocks, step=step)
-        self.step = step
+        if fill != "nearest":  # (files before it name no fill: the nearest)
+            self.config["fill"] = fill
+        self.step, self.fill = step, fill
+        self.base_channels = 1 + fill.count("+")  # base's channels: the fill corrected, then the guides
         self.multiple = 2 ** (len(widths) - 1)
-        self.inp = nn.Conv2d(7, widths[0], 3, padding=1)
+        self.inp = nn.Conv2d(6 + self.base_channels, widths[0], 3, padding=1)
         self.down = nn.ModuleList(nn.Conv2d(a, b, 3, stride=2, padding=1) for a, b in zip(widths[:-1], widths[1:]))
         self.enc = nn.ModuleList(nn.Conv2d(c, c, 3, padding=1) for c in widths[2:-1])  # levels 1/4 .. 1/8
         self.mid = nn.ModuleList(nn.Conv2d(widths[-1], widths[-1], 3, padding=1) for _ in range(mid_blocks))
@@ -513,7 +524,7 @@ class GuidedCompletion(nn.Module):
     def trunk(self) -> "GuidedCompletion":
         """The network without ``stem`` and ``head``: a ``step`` 1 network of the same weights,
         for a grid finer than ``step`` (the Repairer's on frames smaller than 640x480)."""
-        net = GuidedCompletion(self.config["widths"], self.config["mid_blocks"])
+        net = GuidedCompletion(self.config["widths"], self.config["mid_blocks"], fill=self.fill)
         net.load_state_dict({k: v for k, v in self.state_dict().items() if not k.startswith(("stem.", "head."))})
         return net.to(next(self.parameters()).device).train(self.training)
 
@@ -565,8 +576,10 @@ class GuidedCompletion(nn.Module):
         smooth = push_pull_fill(depth * mask, mask)
         mu = _mean_measured(depth, mask) if mu is None else mu
         unit = 0.1 * mu
-        b = (base - mu) / unit
-        x = torch.cat([rgb / 255.0, mask, b, (smooth - mu) / unit, mask * (depth - mu) / unit], 1)
+        rel = (base - mu) / unit
+        b = rel[:, :1]  # the fill corrected; any further channels (guides) are read last
+        guides = [rel[:, 1:]] if self.base_channels > 1 else []
+        x = torch.cat([rgb / 255.0, mask, b, (smooth - mu) / unit, mask * (depth - mu) / unit, *guides], 1)
         ph, pw = (-h) % self.multiple, (-w) % self.multiple
         x = F.pad(x, (0, pw, 0, ph), mode="replicate")  # unconditional: an exported graph keeps it
         act = lambda t: F.leaky_relu(t, _SLOPE)  # noqa: E731

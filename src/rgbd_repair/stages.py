@@ -129,7 +129,8 @@ class Completion:
         gm = grid > 0
         seen = depth[::step, ::step] if step > 1 else grid  # the grid the network reads its fill on
         colour = (nchw(rgb[::s, ::s]),) if net.takes_rgb else ()
-        inputs = (nchw(grid * gm), nchw(gm), *colour, nchw(initial_fill(seen, net.fill)))
+        seen_rgb = rgb[::step, ::step] if step > 1 else rgb[::s, ::s]
+        inputs = (nchw(grid * gm), nchw(gm), *colour, nchw(initial_fill(seen, net.fill, seen_rgb)))
         pred = runner(*inputs)[0, 0]
         if self.flip_average:  # the mirrored frame's estimate, mirrored back, averaged in
             mirrored = runner(*(np.ascontiguousarray(a[..., ::-1]) for a in inputs))[0, 0]

@@ -186,12 +186,14 @@ def init_from(model: torch.nn.Module, arch: str, path: str | Path) -> list[str]:
     (``x + act(conv(x))``, such as ``GuidedCompletion``'s ``mid`` blocks) starts as the identity
     and the network computes what the file's did. A ``GuidedSR`` may also gain input channels
     (base ``"joint_bilateral+bicubic"`` from a ``"joint_bilateral"`` file): the first layer's
-    weights for them start at zero, so the network ignores them at first. A ``GuidedSR`` moved
+    weights for them start at zero, so the network ignores them at first; so does a
+    ``GuidedCompletion`` that reads the propagation fill beside the nearest (``fill``
+    ``"nearest+propagation"``) from a nearest-fill file. A ``GuidedSR`` moved
     to another corrected base (the up-sampled depth its output is added to) has its last layer
     started at zero instead, so that it starts at its new base exactly. Blocks named by the
     model's ``init_kept`` prefixes (``GuidedSR``'s full-resolution ``fine`` blocks, whose last
     convolution starts at zero) keep the model's own initialisation. Returns the names started
-    at zero, entirely or (``in0.weight``) in part."""
+    at zero, entirely or (``in0.weight``, ``inp.weight``) in part."""
     from .weights import read_metadata
 
     meta = read_metadata(path)
@@ -199,14 +201,16 @@ def init_from(model: torch.nn.Module, arch: str, path: str | Path) -> list[str]:
         raise RgbdError(f"{path}: holds a {meta['arch']} network, not {arch}; give weights of the same architecture")
     src, own = load_file(str(path)), model.state_dict()
     widened = []
-    w, mine = src.get("in0.weight"), own.get("in0.weight")
-    if hasattr(model, "base") and w is not None and w.shape[0] == mine.shape[0] and w.shape[1] < mine.shape[1]:
-        src["in0.weight"] = torch.cat([w, w.new_zeros(w.shape[0], mine.shape[1] - w.shape[1], *w.shape[2:])], 1)
-        widened = ["in0.weight"]
+    for name in ("in0.weight", "inp.weight"):  # GuidedSR's and GuidedCompletion's first layers
+        w, mine = src.get(name), own.get(name)
+        if (hasattr(model, "base") or hasattr(model, "fill")) and w is not None and mine is not None \
+                and w.shape[0] == mine.shape[0] and w.shape[1] < mine.shape[1]:
+            src[name] = torch.cat([w, w.new_zeros(w.shape[0], mine.shape[1] - w.shape[1], *w.shape[2:])], 1)
+            widened.append(name)
     bad = [k for k, v in src.items() if k not in own or own[k].shape != v.shape]
     if bad:
         raise RgbdError(f"{path}: tensors {bad[:4]} do not fit this network's configuration; "
-                        "the model may only add layers (or, for GuidedSR, input channels) to the file's")
+                        "the model may only add layers (or input channels) to the file's")
     if hasattr(model, "base") and corrected_base(model.base) != corrected_base(meta["arch_args"].get("base", "bicubic")):
         src = {k: v for k, v in src.items() if not k.startswith("out.")}
     # blocks whose last layer the model itself starts at zero keep their own initialisation (all
@@ -365,7 +369,8 @@ class CompletionValidator:
     @torch.no_grad()
     def __call__(self, model, device) -> dict[str, float]:
         model.eval()
-        if self.completion_scale > 1 or getattr(model, "step", 1) > 1:  # (a step net reads its grid's fill)
+        # a step net reads its grid's fill, a propagation net its own fill: the Repairer makes both
+        if self.completion_scale > 1 or getattr(model, "step", 1) > 1 or getattr(model, "fill", "nearest") != "nearest":
             # a copy: the Repairer's runner re-lays the weights out in place for inference
             rep = Repairer(copy.deepcopy(model), device=str(device), completion_scale=self.completion_scale,
                            completion_reference=None)  # that grid whatever the frame's size
@@ -648,7 +653,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         stores = {s: FrameStore(fs, progress and rank == 0) for s, fs in by_source.items()}
         donors = completion_donors(stores)
         pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, cfg.crop, seed=cfg.seed,
-                                      augment=cfg.augment, fill_step=int(getattr(frozen, "step", 1)),
+                                      augment=cfg.augment, fill_step=int(getattr(frozen, "step", 1)), fill=frozen.fill,
                                       border=cfg.border, sensor=cfg.sensor, colour_dropout=cfg.colour_dropout,
                                       full_bands=cfg.full_bands, upside_down=cfg.upside_down, zoom=cfg.zoom,
                                       grids=cfg.grids or {1: 1.0})
@@ -659,7 +664,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         donors = completion_donors(stores)
         grids = {"grids": cfg.grids} if cfg.grids else {}  # else the pairs' default
         pairs = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, cfg.crop, seed=cfg.seed,
-                                      augment=cfg.augment, fill_step=int(cfg.model.get("step", 1)),
+                                      augment=cfg.augment, fill_step=int(cfg.model.get("step", 1)), fill=model.fill,
                                       border=cfg.border, sensor=cfg.sensor, colour_dropout=cfg.colour_dropout,
                                       full_bands=cfg.full_bands, upside_down=cfg.upside_down, zoom=cfg.zoom, **grids)
         validator = CompletionValidator(val_frames, donors, completion_scale=cfg.val_completion_scale,
