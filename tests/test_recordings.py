@@ -362,6 +362,29 @@ def test_realsense_sdk_recording_plays_back_aligned(tmp_path, frames, weights, c
     one_line_error(rc, err, ".db3")
 
 
+def test_realsense_playback_waits_for_a_slow_reader(tmp_path, frames):
+    """A reader slower than the recording's frame rate (a repair a frame) still gets every frame:
+    the playback runs at the reader's pace, not the recording's (before, now and then it ran in
+    real time and the frames not yet read were dropped, leaving none)."""
+    pytest.importorskip("pyrealsense2", reason="the 'recordings' extra (pyrealsense2) is not installed")
+    import time
+
+    from rgbd_repair.recordings import RealSenseWriter, open_recording
+
+    K = frames[0][2]
+    path = tmp_path / "cam.db3"
+    wr = RealSenseWriter(path, K)
+    for i, (rgb, depth, _) in enumerate(frames):
+        wr.write(rgb, depth, 10.0 + i / 30.0)
+    wr.close()
+    for _ in range(4):
+        got = []
+        for f in open_recording(path):
+            got.append(f.meta["frame_number"])
+            time.sleep(0.3)  # ten frame periods at 30 fps
+        assert len(got) >= N - 1 and got == list(range(got[0], got[0] + len(got))), got
+
+
 def test_old_realsense_bag_in_the_sdk_layout(tmp_path, frames, weights, cli):
     pytest.importorskip("pyrealsense2", reason="the 'recordings' extra (pyrealsense2) is not installed")
     from rgbd_repair.recordings import open_recording

@@ -796,11 +796,15 @@ def _realsense_sdk_frames(rec: Recording, rs) -> Iterator[RecordedFrame]:
         fps = streams[rs.stream.depth].fps() or 30
         tol = max(PAIR_MIN_DT, 0.5 / fps)
         try:
-            pipe.start(cfg)
+            active = pipe.start(cfg)
         except RuntimeError as e:
             rec.sdk_error = _reason(e)
             raise _SdkCannotOpen() from None
         started = True
+        # again on the started device, as the SDK's examples do: set on the resolved device alone, the
+        # playback now and then ran in real time and dropped the frames a slow consumer had not read
+        playback = active.get_device().as_playback()
+        playback.set_real_time(False)
         while True:
             ok, fs = pipe.try_wait_for_frames(2000)
             if not ok:  # the end, or a busy machine: before the first frame give it 20 s
