@@ -19,22 +19,16 @@ import torch
 
 from rgbd_repair import Repairer
 from rgbd_repair.bench import measure_peak_gflops, test_frames, worst_case_frames
-from rgbd_repair.models import Refiner
-from rgbd_repair.weights import get_weight_set, load_module, parse_sr_key
+from rgbd_repair.weights import load_module
 
 
 def build(name: str, completion: str | None = None) -> Repairer:
     """The weight set ``name`` as ``Repairer.from_pretrained`` builds it, its completion network
-    replaced by the file ``completion`` when given."""
-    ws = get_weight_set(name)
-    mods = {k: load_module(wf.path, wf.sha256) for k, wf in ws.files.items()}
+    replaced by the file ``completion`` when given (before any call builds its runner)."""
+    rep = Repairer.from_pretrained(name)
     if completion:
-        mods["completion"] = load_module(completion)
-    keys = {k: parse_sr_key(k) for k in mods}
-    sr = {p[0]: mods[k] for k, p in keys.items() if p and p[1] == "center"}
-    corner = {p[0]: mods[k] for k, p in keys.items() if p and p[1] == "corner"}
-    return Repairer(mods["completion"], sr, Refiner(**ws.refiner), sr_corner=corner,
-                    error_head=mods.get("error_head"), **ws.settings)
+        rep.modules["completion"] = load_module(completion)
+    return rep
 
 
 def interleaved(reps: dict[str, Repairer], rgb: np.ndarray, depth: np.ndarray, runs: int, warm: int = 3) -> dict[str, list[float]]:

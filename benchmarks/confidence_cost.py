@@ -11,14 +11,12 @@ moves by up to 3x: compare only within one table).
 from __future__ import annotations
 
 import argparse
-import collections
 import time
 
 import numpy as np
 
 from rgbd_repair import Repairer
-from rgbd_repair.bench import measure_peak_gflops
-from rgbd_repair.io import read_depth, read_index, read_rgb
+from rgbd_repair.bench import measure_peak_gflops, test_frames
 
 SOURCES = ("tum_fr1_xyz", "sun3d", "redwood", "realsense_d435")
 
@@ -29,12 +27,7 @@ def main() -> None:
     ap.add_argument("--weights", default="default")
     ap.add_argument("--runs", type=int, default=10)
     a = ap.parse_args()
-    frames = collections.defaultdict(list)
-    for f in read_index(a.data, split="test"):
-        if f.source in SOURCES and len(frames[f.source]) < 2:
-            rgb, d = read_rgb(f.rgb_path), read_depth(f.depth_path, f.depth_format)
-            if d.shape == (480, 640):
-                frames[f.source].append((rgb, d))
+    frames = test_frames(a.data, 2, sources=SOURCES)
     print(f"matmul peak before: {measure_peak_gflops():.0f} GFLOP/s\n")
     reps = {"without": Repairer.from_pretrained(a.weights, confidence=False),
             "with": Repairer.from_pretrained(a.weights, confidence=True)}

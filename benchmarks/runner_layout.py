@@ -19,8 +19,7 @@ import numpy as np
 import torch
 
 from rgbd_repair import Repairer
-from rgbd_repair.bench import measure_peak_gflops
-from rgbd_repair.io import read_depth, read_index, read_rgb
+from rgbd_repair.bench import measure_peak_gflops, test_frames
 
 SOURCES = ("tum_fr1_xyz", "sun3d", "redwood", "realsense_d435")
 
@@ -31,12 +30,7 @@ def main() -> None:
     ap.add_argument("--weights", default="realtime,default")
     ap.add_argument("--runs", type=int, default=10)
     a = ap.parse_args()
-    frames = collections.defaultdict(list)
-    for f in read_index(a.data, split="test"):
-        if f.source in (*SOURCES, "nyuv2") and len(frames[f.source]) < 2:
-            rgb, d = read_rgb(f.rgb_path), read_depth(f.depth_path, f.depth_format)
-            if d.shape == (480, 640):
-                frames[f.source].append((rgb, d))
+    frames = collections.defaultdict(list, test_frames(a.data, 2, sources=(*SOURCES, "nyuv2")))
     print(f"matmul peak before: {measure_peak_gflops():.0f} GFLOP/s\n")
     print("| weights | call | contiguous ms | channels-last ms | speed-up |")
     print("|---|---|---|---|---|")

@@ -622,5 +622,5 @@ class GuidedCompletionPairs:
         k = self.fill_step
         base = initial_fill(raw[::k, ::k] if k > 1 else raw, self.fill, rgb[::k, ::k] if k > 1 else rgb)
         return {"depth": torch.from_numpy(raw)[None], "mask": torch.from_numpy((raw > 0).astype(np.float32))[None],
-                "rgb": torch.from_numpy(rgb.astype(np.float32)).permute(2, 0, 1), "base": torch.from_numpy(base)[None] if base.ndim == 2 else torch.from_numpy(base).permute(2, 0, 1),
+                "rgb": torch.from_numpy(rgb.astype(np.float32)).permute(2, 0, 1), "base": torch.from_numpy(np.atleast_3d(base)).permute(2, 0, 1),
                 "target": torch.from_numpy(target)[None], "scored": torch.from_numpy(scored.astype(np.float32))[None]}
