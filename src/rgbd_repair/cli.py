@@ -530,6 +530,33 @@ def cmd_train(args) -> int:
     return 0
 
 
+def cmd_adapt(args) -> int:
+    """Fine-tune a weight set's completion network on a folder of the user's own frames."""
+    import numpy as np
+
+    from .io import Frame
+    from .training import adapt
+
+    if not (args.associations or (args.rgb_dir and args.depth_dir)):
+        raise RgbdError("give the camera's frames as --rgb-dir and --depth-dir (paired by file stem) or --associations")
+    fmt = _depth_format(args)
+    nan = float("nan")
+    frames = [Frame(source="adapt", split="train", frame=stem, rgb_path=rgb, depth_path=depth, depth_format=fmt,
+                    fx=nan, fy=nan, cx=nan, cy=nan, registered=True, holes=True)
+              for stem, rgb, depth in _pairs_from_dirs(args)]
+    if args.limit:
+        frames = [frames[i] for i in np.linspace(0, len(frames) - 1, min(args.limit, len(frames))).round().astype(int)]
+    summary = adapt(args.weights, frames, args.out, steps=args.steps, threads=args.threads, progress=not args.quiet)
+    r = summary["held_out_ratio_to_telea"]
+    print(f"adapted {summary['adapted_from']} on {summary['frames']} frames ({summary['steps']} steps); on the "
+          f"{summary['held_out']} frames held out, hidden-pixel RMSE {r['before']:.3f}x -> {r['after']:.3f}x OpenCV "
+          f"Telea's (step {summary['best_step']}); use it with --weights {args.out}")
+    if summary["best_step"] == 0:
+        print("no step did better than the network it started from on the held-out frames: the folder holds that "
+              "network unchanged (more frames or --steps may help)")
+    return 0
+
+
 def cmd_formats(args) -> int:
     from .cameras import CAMERAS, FORMAT_NAMES
 
@@ -690,6 +717,20 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--resume", action="store_true", help="continue the run in --out exactly (with its own config.json unless --config)")
     sp.add_argument("--quiet", action="store_true")
     sp.set_defaults(func=cmd_train)
+
+    sp = add("adapt", "fine-tune the completion network on your camera's own frames (no ground truth needed)")
+    sp.add_argument("--rgb-dir", help="colour images of the camera, paired with depth by file stem")
+    sp.add_argument("--depth-dir", help="depth images as the camera took them, holes and all")
+    sp.add_argument("--associations", help="a TUM-style association file (ts rgb ts depth) instead of the folders")
+    camera_opts(sp)
+    sp.add_argument("--weights", default="default", help="the weight set (or .safetensors file or folder) to start from "
+                                                         "(default: default)")
+    sp.add_argument("--out", required=True, help="the adapted weight folder to write (then --weights FOLDER)")
+    sp.add_argument("--steps", type=int, default=400, help="fine-tuning steps (default 400: 4-5 min of default on 2 cores)")
+    sp.add_argument("--limit", type=int, help="use at most this many frames, spread over the folder")
+    sp.add_argument("--threads", type=int, default=0, help="CPU threads (default: PyTorch's)")
+    sp.add_argument("--quiet", action="store_true", help="no progress bar")
+    sp.set_defaults(func=cmd_adapt)
 
     sp = add("formats", "list the depth formats and camera presets")
     sp.set_defaults(func=cmd_formats)

@@ -252,7 +252,8 @@ class Repairer:
         """Load a shipped weight set by name, a single ``.safetensors`` file, or a folder of them
         (``completion.safetensors``, ``sr_x4.safetensors``, ``error_head.safetensors`` ...; a GuidedSR
         file trained on the corner grid only, ``sr_grid`` ``corner`` in its config, serves that grid;
-        a ``settings.json`` beside them holds Repairer arguments, e.g. ``{"fallback": true}``).
+        a ``settings.json`` beside them holds Repairer arguments, e.g. ``{"fallback": true}``, and
+        ``"refiner"``, the Refiner's, e.g. ``{"window": 9}``, as ``rgbd-repair adapt`` writes it).
         Nothing is downloaded.
         ``kwargs`` (``outliers``, ``progress``) go to the constructor."""
         from .weights import get_weight_set, load_module, read_metadata
@@ -281,6 +282,8 @@ class Repairer:
                 import json
 
                 settings = json.loads((p / "settings.json").read_text())
+                if "refiner" in settings:
+                    refiner = Refiner(**settings.pop("refiner"))
         else:
             ws = get_weight_set(str(name_or_path))
             for key, wf in ws.files.items():

@@ -589,9 +589,10 @@ def save_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig, step: int
     os.replace(tmp, path)
 
 
-def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_model: bool = False):
+def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_model: bool = False, frames=None):
     """Run (or resume) training as configured; returns the last validation metrics (or, with
-    ``return_model``, the trained module)."""
+    ``return_model``, the trained module). ``frames``: ``(train frames by source, validation
+    frames)`` in place of the shared data's (guided completion; :func:`adapt`)."""
     cfg = cfg.resolved()
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
@@ -659,7 +660,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
                                       grids=cfg.grids or {1: 1.0})
         validator = ErrorValidator(val_frames, donors, frozen, variants=tuple(cfg.val_variants)) if rank == 0 else None
     elif cfg.arch == "completion_guided":
-        by_source, val_frames = completion_frames(cfg.data, cfg.holdout)
+        by_source, val_frames = frames or completion_frames(cfg.data, cfg.holdout)
         stores = {s: FrameStore(fs, progress and rank == 0) for s, fs in by_source.items()}
         donors = completion_donors(stores)
         grids = {"grids": cfg.grids} if cfg.grids else {}  # else the pairs' default
@@ -793,3 +794,103 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
     if world > 1:
         dist.barrier()
     return model if return_model else last_val
+
+
+ADAPT_STEPS = 400  # the default fine-tuning length of :func:`adapt` (4-5 min of `default` on 2 cores)
+ADAPT_MIN_FRAMES = 8  # at least this many frames: every 8th is held out to choose the step
+
+
+def adapt(weights: str, frames: list, out: str | Path, steps: int = ADAPT_STEPS, lr: float = 1e-4,
+          threads: int = 0, progress: bool = True) -> dict:
+    """Fine-tune a weight set's completion network on a camera's own frames, without ground
+    truth (docs/METHOD.md, departure 30): the frames' measured pixels under the evaluation
+    protocol's grown holes are hidden and scored, as training treats every sensor frame, with the
+    network's own recipe (its file's training config: crop, batch, border samples, augmentation),
+    ``steps`` Adam steps from its weights (lr ``lr`` cosine to a tenth). Every 8th frame is held
+    out; the weights of the step with the lowest hidden-pixel RMSE on them (against OpenCV
+    Telea's, at step 0 and four times during the run) are kept. Writes ``out``: a weight folder for
+    ``Repairer.from_pretrained`` / ``--weights`` (``completion.safetensors``, the set's other
+    networks, its refiner and settings in ``settings.json``; no error head: its bound was fitted
+    on the original network's fills) and ``adapted.json`` (what was done and measured). The work
+    lies in ``<out>.partial`` until it is done, so ``out`` is never half-written."""
+    import shutil
+
+    from .data import OWN_HOLES_MIN
+    from .weights import get_weight_set, read_metadata
+
+    out = Path(out)
+    if out.exists():
+        raise RgbdError(f"{out}: already exists; choose another --out or remove it")
+    if len(frames) < ADAPT_MIN_FRAMES:
+        raise RgbdError(f"adapt needs at least {ADAPT_MIN_FRAMES} frames of the camera (got {len(frames)}); give more")
+    p = Path(weights)
+    others: dict[str, Path] = {}  # file name -> path of the set's other networks, copied beside the adapted one
+    refiner, settings = {}, {}
+    if p.suffix == ".safetensors" or p.is_dir():
+        files = sorted(p.glob("*.safetensors")) if p.is_dir() else [p]
+        completion = [f for f in files if read_metadata(f)["arch"] == "completion_guided"]
+        if not completion:
+            raise RgbdError(f"{p}: no GuidedCompletion network (.safetensors) to adapt")
+        source = completion[0]
+        others = {f.name: f for f in files if f != source and read_metadata(f)["arch"] == "sr_guided"}
+        if p.is_dir() and (p / "settings.json").is_file():
+            settings = json.loads((p / "settings.json").read_text())
+            refiner = settings.pop("refiner", {})
+        label = str(p)
+    else:
+        ws = get_weight_set(weights)
+        if "completion" not in ws.files:
+            raise RgbdError(f"weights {weights} have no completion network to adapt")
+        source = ws.files["completion"].path
+        others = {wf.path.name: wf.path for k, wf in ws.files.items() if k.startswith("sr_x")}
+        refiner, settings = dict(ws.refiner), dict(ws.settings)
+        label = f"{ws.name} v{ws.version}"
+    meta = read_metadata(source)
+    if meta["arch"] != "completion_guided":
+        raise RgbdError(f"{source}: a {meta['arch']} network; adapt fine-tunes a GuidedCompletion (the default and "
+                        "realtime sets)")
+    for k in ("bound_calibration", "confidence", "max_error", "camera_kind", "fallback"):  # the error head's
+        settings.pop(k, None)
+    known = {f.name for f in fields(TrainConfig)}
+    recipe = {k: v for k, v in (meta.get("config") or {}).items() if k in known}
+
+    held, used = frames[::8], [f for i, f in enumerate(frames) if i % 8]
+    if len(held) < 2:
+        held, used = frames[:2], frames[2:]
+    depths = {f.key: read_depth(f.depth_path, f.depth_format) for f in frames}
+    missing = {k: float((d <= 0).mean()) for k, d in depths.items()}
+    if not any(0.01 <= m <= 0.5 for m in missing.values()):
+        raise RgbdError("adapt learns from the camera's own holes: give frames as the camera took them, some of them "
+                        "missing 1-50 % of their depth (these miss "
+                        f"{min(missing.values()):.1%}-{max(missing.values()):.1%})")
+    side = min(min(d.shape) for d in depths.values())
+    crop = min(int(recipe.get("crop") or 384), side // 16 * 16)
+    if crop < 64:
+        raise RgbdError(f"frames of {side} pixels are too small to adapt on (at least 64)")
+    work = Path(f"{out}.partial")
+    if work.exists():
+        shutil.rmtree(work)
+    run = work / "run"
+    cfg = TrainConfig(**{**recipe, "task": "completion", "arch": "completion_guided", "init": str(source),
+                         "model": meta["arch_args"],
+                         "steps": steps, "lr": lr, "lr_schedule": "cosine", "lr_min_factor": 0.1, "ema": 0.0,
+                         "val_every": max(steps // 4, 1), "ckpt_every": max(steps // 4, 1), "log_every": 10,
+                         "threads": threads, "max_minutes": 0.0, "holdout": "", "crop": crop,
+                         "val_upside_down": False, "val_zoom": 0.0, "out": str(run)})
+    train(cfg, progress=progress, frames=({"adapt": used}, held))
+    vals = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+    vals = [v for v in vals if v.get("kind") == "val"]
+    best = min(vals, key=lambda v: v["ratio_to_telea"])
+    shutil.copyfile(run / "best.safetensors", work / "completion.safetensors")
+    for name, path in others.items():
+        shutil.copyfile(path, work / name)
+    (work / "settings.json").write_text(json.dumps({**settings, **({"refiner": refiner} if refiner else {})}, indent=2) + "\n")
+    own = float(np.mean([missing[f.key] >= OWN_HOLES_MIN for f in held]))
+    summary = {"adapted_from": label, "file": str(source), "frames": len(used), "held_out": len(held),
+               "held_out_with_own_holes": own, "steps": steps, "lr": lr, "crop": crop, "best_step": best["step"],
+               "held_out_ratio_to_telea": {"before": vals[0]["ratio_to_telea"], "after": best["ratio_to_telea"]},
+               "frames_used": [f.key for f in used], "frames_held_out": [f.key for f in held]}
+    (work / "adapted.json").write_text(json.dumps(summary, indent=2) + "\n")
+    shutil.rmtree(run)
+    os.replace(work, out)
+    return summary
