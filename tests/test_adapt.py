@@ -126,3 +126,24 @@ def test_adapt_cli_end_to_end(tmp_path, camera_frames, small_set):
     assert_one_line_error(rc, err, "already exists")
     rc, _, err = run("adapt", "--out", tmp_path / "x")
     assert_one_line_error(rc, err, "--rgb-dir")
+
+
+def test_adapt_reads_a_recording(tmp_path, small_set):
+    """--input: a TUM folder read through rgbd_repair.recordings, every --every-th frame up to --limit."""
+    from .test_recordings import _tum_folder
+
+    frames = []
+    for i in range(12):
+        f = demo_frame(128, 96, seed=i)
+        frames.append((np.roll(f.rgb, 4 * i, axis=1), np.roll(f.depth_raw, 4 * i, axis=1), None))
+    tum = _tum_folder(tmp_path / "tum", frames)
+    out = tmp_path / "mine"
+    rc, stdout, err = run("adapt", "--input", tum, "--every", 1, "--limit", 10, "--steps", 1, "--threads", 1,
+                          "--weights", small_set, "--out", out, "--quiet")
+    assert rc == 0, err
+    assert "on 8 frames (1 steps)" in stdout
+    summary = json.loads((out / "adapted.json").read_text())
+    assert summary["held_out"] == 2 and len(summary["frames_used"]) == 8
+    rc, stdout, err = run("adapt", "--input", tum, "--every", 2, "--steps", 1, "--threads", 1,
+                          "--weights", small_set, "--out", tmp_path / "few", "--quiet")
+    assert_one_line_error(rc, err, "at least 8 frames")  # 6 of the 12 frames

@@ -537,15 +537,28 @@ def cmd_adapt(args) -> int:
     from .io import Frame
     from .training import adapt
 
-    if not (args.associations or (args.rgb_dir and args.depth_dir)):
-        raise RgbdError("give the camera's frames as --rgb-dir and --depth-dir (paired by file stem) or --associations")
-    fmt = _depth_format(args)
-    nan = float("nan")
-    frames = [Frame(source="adapt", split="train", frame=stem, rgb_path=rgb, depth_path=depth, depth_format=fmt,
-                    fx=nan, fy=nan, cx=nan, cy=nan, registered=True, holes=True)
-              for stem, rgb, depth in _pairs_from_dirs(args)]
-    if args.limit:
+    if args.input:  # a recording: every --every-th frame, the first --limit of them
+        from .data import MemoryFrame
+        from .recordings import open_recording
+
+        rec = open_recording(args.input, depth_topic=args.depth_topic, rgb_topic=args.rgb_topic,
+                             info_topic=args.info_topic, camera=args.camera, depth_format=args.depth_format)
+        frames = []
+        for i, fr in enumerate(rec.frames()):
+            if i % max(args.every, 1) == 0:
+                frames.append(MemoryFrame("adapt", fr.name or f"{fr.index:06d}", fr.rgb, fr.depth))
+                if len(frames) >= args.limit:
+                    break
+    elif args.associations or (args.rgb_dir and args.depth_dir):  # a folder: --limit frames spread over it
+        fmt = _depth_format(args)
+        nan = float("nan")
+        frames = [Frame(source="adapt", split="train", frame=stem, rgb_path=rgb, depth_path=depth, depth_format=fmt,
+                        fx=nan, fy=nan, cx=nan, cy=nan, registered=True, holes=True)
+                  for stem, rgb, depth in _pairs_from_dirs(args)]
         frames = [frames[i] for i in np.linspace(0, len(frames) - 1, min(args.limit, len(frames))).round().astype(int)]
+    else:
+        raise RgbdError("give the camera's frames as --rgb-dir and --depth-dir (paired by file stem), --associations "
+                        "or --input RECORDING")
     summary = adapt(args.weights, frames, args.out, steps=args.steps, threads=args.threads, progress=not args.quiet)
     r = summary["held_out_ratio_to_telea"]
     print(f"adapted {summary['adapted_from']} on {summary['frames']} frames ({summary['steps']} steps); on the "
@@ -722,12 +735,19 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--rgb-dir", help="colour images of the camera, paired with depth by file stem")
     sp.add_argument("--depth-dir", help="depth images as the camera took them, holes and all")
     sp.add_argument("--associations", help="a TUM-style association file (ts rgb ts depth) instead of the folders")
+    sp.add_argument("--input", metavar="RECORDING", help="or a recording: a RealSense / ROS bag or a TUM / 7-Scenes "
+                                                         "folder (docs/RECORDINGS.md)")
+    sp.add_argument("--depth-topic", help="bags: the depth topic (default: the one in 16UC1/32FC1)")
+    sp.add_argument("--rgb-topic", help="bags: the colour topic (default: the one in rgb8/bgr8)")
+    sp.add_argument("--info-topic", help="bags: the CameraInfo topic (default: the one beside the depth)")
+    sp.add_argument("--every", type=int, default=10, help="a recording: use every N-th frame (default 10)")
     camera_opts(sp)
     sp.add_argument("--weights", default="default", help="the weight set (or .safetensors file or folder) to start from "
                                                          "(default: default)")
     sp.add_argument("--out", required=True, help="the adapted weight folder to write (then --weights FOLDER)")
     sp.add_argument("--steps", type=int, default=400, help="fine-tuning steps (default 400: 4-5 min of default on 2 cores)")
-    sp.add_argument("--limit", type=int, help="use at most this many frames, spread over the folder")
+    sp.add_argument("--limit", type=int, default=64, help="use at most this many frames (default 64): spread over a "
+                                                          "folder, the first of a recording")
     sp.add_argument("--threads", type=int, default=0, help="CPU threads (default: PyTorch's)")
     sp.add_argument("--quiet", action="store_true", help="no progress bar")
     sp.set_defaults(func=cmd_adapt)

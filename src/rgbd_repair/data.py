@@ -24,7 +24,7 @@ __all__ = ["VAL_FRAMES", "training_frames", "hole_bank", "CompletionPairs", "SRP
            "guided_sr_frames", "GuidedSRPairs", "completion_frames", "completion_donors", "completion_holes",
            "border_band_holes", "photometric_jitter", "GuidedCompletionPairs", "COMPLETION_TRAIN",
            "COMPLETION_FOLDS", "fold_of", "SOURCE_KINDS", "border_sample_holes", "border_widths", "edge_crop",
-           "sensor_jitter", "zoom_frame"]
+           "sensor_jitter", "zoom_frame", "MemoryFrame"]
 
 VAL_FRAMES = 40
 REFERENCE_SOURCE = "nyuv2"        # dense (hole-filled) references
@@ -189,6 +189,25 @@ def draw_frame(rng: np.random.Generator, stores: dict[str, "FrameStore"], weight
     p = np.array([weights.get(s, 1.0) for s in names], np.float64)
     store = stores[names[int(rng.choice(len(names), p=p / p.sum()))]]
     return store, int(rng.integers(len(store)))
+
+
+@dataclass
+class MemoryFrame:
+    """A frame already decoded (a recording's, :mod:`rgbd_repair.recordings`), standing in for an
+    index :class:`rgbd_repair.io.Frame` wherever frames are only loaded (:class:`FrameStore`,
+    :class:`rgbd_repair.training.CompletionValidator`, :func:`rgbd_repair.training.adapt`)."""
+
+    source: str
+    frame: str
+    rgb: np.ndarray  # uint8 HxWx3
+    depth: np.ndarray  # float32 metres, 0 = missing
+
+    @property
+    def key(self) -> str:
+        return f"{self.source}/{self.frame}"
+
+    def load(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.rgb, self.depth
 
 
 class FrameStore:

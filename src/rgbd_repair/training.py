@@ -802,7 +802,8 @@ ADAPT_MIN_FRAMES = 8  # at least this many frames: every 8th is held out to choo
 
 def adapt(weights: str, frames: list, out: str | Path, steps: int = ADAPT_STEPS, lr: float = 1e-4,
           threads: int = 0, progress: bool = True) -> dict:
-    """Fine-tune a weight set's completion network on a camera's own frames, without ground
+    """Fine-tune a weight set's completion network on a camera's own ``frames`` (index
+    :class:`rgbd_repair.io.Frame` s or :class:`rgbd_repair.data.MemoryFrame` s), without ground
     truth (docs/METHOD.md, departure 30): the frames' measured pixels under the evaluation
     protocol's grown holes are hidden and scored, as training treats every sensor frame, with the
     network's own recipe (its file's training config: crop, batch, border samples, augmentation),
@@ -857,7 +858,7 @@ def adapt(weights: str, frames: list, out: str | Path, steps: int = ADAPT_STEPS,
     held, used = frames[::8], [f for i, f in enumerate(frames) if i % 8]
     if len(held) < 2:
         held, used = frames[:2], frames[2:]
-    depths = {f.key: read_depth(f.depth_path, f.depth_format) for f in frames}
+    depths = {f.key: f.load()[1] for f in frames}
     missing = {k: float((d <= 0).mean()) for k, d in depths.items()}
     if not any(0.01 <= m <= 0.5 for m in missing.values()):
         raise RgbdError("adapt learns from the camera's own holes: give frames as the camera took them, some of them "
