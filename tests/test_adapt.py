@@ -141,7 +141,7 @@ def test_adapt_reads_a_recording(tmp_path, small_set):
     rc, stdout, err = run("adapt", "--input", tum, "--every", 1, "--limit", 10, "--steps", 1, "--threads", 1,
                           "--weights", small_set, "--out", out, "--quiet")
     assert rc == 0, err
-    assert "on 8 frames (1 steps)" in stdout
+    assert "on 8 frames (1 step)" in stdout
     summary = json.loads((out / "adapted.json").read_text())
     assert summary["held_out"] == 2 and len(summary["frames_used"]) == 8
     rc, stdout, err = run("adapt", "--input", tum, "--every", 2, "--steps", 1, "--threads", 1,

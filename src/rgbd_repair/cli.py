@@ -561,7 +561,8 @@ def cmd_adapt(args) -> int:
                         "or --input RECORDING")
     summary = adapt(args.weights, frames, args.out, steps=args.steps, threads=args.threads, progress=not args.quiet)
     r = summary["held_out_ratio_to_telea"]
-    print(f"adapted {summary['adapted_from']} on {summary['frames']} frames ({summary['steps']} steps); on the "
+    steps = f"{summary['steps']} step{'s' if summary['steps'] != 1 else ''}"
+    print(f"adapted {summary['adapted_from']} on {summary['frames']} frames ({steps}); on the "
           f"{summary['held_out']} frames held out, hidden-pixel RMSE {r['before']:.3f}x -> {r['after']:.3f}x OpenCV "
           f"Telea's (step {summary['best_step']}); use it with --weights {args.out}")
     if summary["best_step"] == 0:
