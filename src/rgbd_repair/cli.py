@@ -736,11 +736,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--rgb-dir", help="colour images of the camera, paired with depth by file stem")
     sp.add_argument("--depth-dir", help="depth images as the camera took them, holes and all")
     sp.add_argument("--associations", help="a TUM-style association file (ts rgb ts depth) instead of the folders")
-    sp.add_argument("--input", metavar="RECORDING", help="or a recording: a RealSense / ROS bag or a TUM / 7-Scenes "
-                                                         "folder (docs/RECORDINGS.md)")
-    sp.add_argument("--depth-topic", help="bags: the depth topic (default: the one in 16UC1/32FC1)")
-    sp.add_argument("--rgb-topic", help="bags: the colour topic (default: the one in rgb8/bgr8)")
-    sp.add_argument("--info-topic", help="bags: the CameraInfo topic (default: the one beside the depth)")
+    _input_opts(sp)
     sp.add_argument("--every", type=int, default=10, help="a recording: use every N-th frame (default 10)")
     camera_opts(sp)
     sp.add_argument("--weights", default="default", help="the weight set (or .safetensors file or folder) to start from "
@@ -814,14 +810,19 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _recording_opts(sp, fuse: bool = False) -> None:
-    """--input and its topic options (rgbd_repair.recordings), --rerun."""
-    sp.add_argument("--input", required=fuse, metavar="RECORDING",
+def _input_opts(sp, required: bool = False) -> None:
+    """--input and its topic options (rgbd_repair.recordings)."""
+    sp.add_argument("--input", required=required, metavar="RECORDING",
                     help="a RealSense .db3/.bag, a ROS 1 .bag, a ROS 2 bag (folder, .db3, .mcap) or a TUM / "
                          "7-Scenes folder with poses (told apart by content); see docs/RECORDINGS.md")
     sp.add_argument("--depth-topic", help="bags: the depth sensor_msgs/Image topic (default: the one in 16UC1/32FC1)")
     sp.add_argument("--rgb-topic", help="bags: the colour sensor_msgs/Image topic (default: the one in rgb8/bgr8)")
     sp.add_argument("--info-topic", help="bags: the sensor_msgs/CameraInfo topic (default: the one beside the depth)")
+
+
+def _recording_opts(sp, fuse: bool = False) -> None:
+    """--input and its topic options (:func:`_input_opts`), --rerun, --temporal."""
+    _input_opts(sp, required=fuse)
     sp.add_argument("--rerun", metavar="FILE.rrd", help="also log colour, raw and repaired depth and the camera "
                                                        "to a Rerun recording (needs the 'viewer' extra)")
     sp.add_argument("--temporal", action="store_true",

@@ -256,34 +256,17 @@ class Repairer:
         ``"refiner"``, the Refiner's, e.g. ``{"window": 9}``, as ``rgbd-repair adapt`` writes it).
         Nothing is downloaded.
         ``kwargs`` (``outliers``, ``progress``) go to the constructor."""
-        from .weights import get_weight_set, load_module, read_metadata
+        from .weights import folder_modules, get_weight_set, load_module
 
         p = Path(name_or_path)
         mods: dict[str, nn.Module] = {}
-        refiner, settings = None, {}
         if p.suffix == ".safetensors" or p.is_dir():
-            files = sorted(p.glob("*.safetensors")) if p.is_dir() else [p]
-            if not files:
-                raise RgbdError(f"{p}: no .safetensors files in this folder")
-            for f in files:
-                meta = read_metadata(f)
+            roles, settings, given = folder_modules(p)
+            for f, keys in roles.items():
                 m = load_module(f, device=device)
-                if meta["arch"] in ("completion", "completion_guided"):
-                    mods["completion"] = m
-                elif meta["arch"] == "error_head":
-                    mods["error_head"] = m
-                elif meta["arch"] == "sr_guided":  # one network for every scale
-                    grid = "corner" if meta["config"].get("sr_grid") == "corner" else "center"
-                    mods.update({sr_key(s, grid): m for s in (2, 4, 8)})
-                else:
-                    mods[sr_key(meta["arch_args"].get("scale", 4))] = m
+                mods.update({k: m for k in keys})
+            refiner = Refiner(**given) if given is not None else None
             label = str(p)
-            if p.is_dir() and (p / "settings.json").is_file():  # the folder's Repairer settings (fallback, ...)
-                import json
-
-                settings = json.loads((p / "settings.json").read_text())
-                if "refiner" in settings:
-                    refiner = Refiner(**settings.pop("refiner"))
         else:
             ws = get_weight_set(str(name_or_path))
             for key, wf in ws.files.items():

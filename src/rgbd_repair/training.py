@@ -817,7 +817,7 @@ def adapt(weights: str, frames: list, out: str | Path, steps: int = ADAPT_STEPS,
     import shutil
 
     from .data import OWN_HOLES_MIN
-    from .weights import get_weight_set, read_metadata
+    from .weights import folder_modules, get_weight_set, parse_sr_key, read_metadata
 
     out = Path(out)
     if out.exists():
@@ -825,18 +825,15 @@ def adapt(weights: str, frames: list, out: str | Path, steps: int = ADAPT_STEPS,
     if len(frames) < ADAPT_MIN_FRAMES:
         raise RgbdError(f"adapt needs at least {ADAPT_MIN_FRAMES} frames of the camera (got {len(frames)}); give more")
     p = Path(weights)
-    others: dict[str, Path] = {}  # file name -> path of the set's other networks, copied beside the adapted one
-    refiner, settings = {}, {}
+    # the set's completion file, and its super-resolution files (name -> path), copied beside the adapted one
     if p.suffix == ".safetensors" or p.is_dir():
-        files = sorted(p.glob("*.safetensors")) if p.is_dir() else [p]
-        completion = [f for f in files if read_metadata(f)["arch"] == "completion_guided"]
+        roles, settings, given = folder_modules(p)
+        completion = [f for f, keys in roles.items() if "completion" in keys]
         if not completion:
             raise RgbdError(f"{p}: no GuidedCompletion network (.safetensors) to adapt")
-        source = completion[0]
-        others = {f.name: f for f in files if f != source and read_metadata(f)["arch"] == "sr_guided"}
-        if p.is_dir() and (p / "settings.json").is_file():
-            settings = json.loads((p / "settings.json").read_text())
-            refiner = settings.pop("refiner", {})
+        source = completion[-1]  # the one Repairer.from_pretrained runs
+        others = {f.name: f for f, keys in roles.items() if any(parse_sr_key(k) for k in keys)}
+        refiner = given or {}
         label = str(p)
     else:
         ws = get_weight_set(weights)

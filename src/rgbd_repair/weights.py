@@ -29,7 +29,7 @@ from .errors import RgbdError
 from .models import build_model
 
 __all__ = ["WEIGHTS_DIR", "WeightFile", "WeightSet", "registry", "get_weight_set", "load_module", "sha256_of",
-           "sr_key", "parse_sr_key"]
+           "sr_key", "parse_sr_key", "folder_modules"]
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 _REGISTRY = WEIGHTS_DIR / "registry.json"
@@ -129,6 +129,31 @@ def read_metadata(path: str | Path) -> dict:
         raise RgbdError(f"{path}: safetensors file without 'arch' metadata; save it with rgbd-repair's training")
     return {"arch": meta["arch"], "arch_args": json.loads(meta.get("arch_args", "{}")),
             "metrics": json.loads(meta.get("metrics", "{}")), "config": json.loads(meta.get("config", "{}"))}
+
+
+def folder_modules(path: str | Path) -> tuple[dict[Path, list[str]], dict, dict | None]:
+    """A weight folder (or one ``.safetensors`` file): ``(files, settings, refiner)``, each file
+    with the module names it serves (``completion``, ``error_head``, ``sr_x4`` ...; a GuidedSR every
+    scale of its grid, ``sr_x4_corner`` where ``sr_grid`` is ``corner`` in its config), the folder's
+    ``settings.json`` (Repairer arguments) and its ``"refiner"`` (Refiner arguments; None: none given)."""
+    p = Path(path)
+    files = sorted(p.glob("*.safetensors")) if p.is_dir() else [p]
+    if not files:
+        raise RgbdError(f"{p}: no .safetensors files in this folder")
+    roles: dict[Path, list[str]] = {}
+    for f in files:
+        meta = read_metadata(f)
+        if meta["arch"] in ("completion", "completion_guided"):
+            roles[f] = ["completion"]
+        elif meta["arch"] == "error_head":
+            roles[f] = ["error_head"]
+        elif meta["arch"] == "sr_guided":  # one network for every scale
+            grid = "corner" if meta["config"].get("sr_grid") == "corner" else "center"
+            roles[f] = [sr_key(s, grid) for s in (2, 4, 8)]
+        else:
+            roles[f] = [sr_key(meta["arch_args"].get("scale", 4))]
+    settings = json.loads((p / "settings.json").read_text()) if p.is_dir() and (p / "settings.json").is_file() else {}
+    return roles, settings, settings.pop("refiner", None)
 
 
 def load_module(path: str | Path, expected_sha256: str | None = None, device: str = "cpu") -> torch.nn.Module:
