@@ -22,7 +22,8 @@ from rgbd_repair.synthetic import demo_frame
 
 W, H = 64, 48
 N = 8
-BLOCKED = "f005"  # the frame whose colour file is a FIFO
+BLOCKED = "f001"  # the frame whose colour file is a FIFO: the second batch of size 1, handed out at the start,
+# so the actor reading it is blocked on it whenever the test kills (the other actor has done 3 frames)
 
 
 def make_frames(root: Path, n: int = N, fifo: str | None = None) -> tuple[Path, Path, bytes]:
@@ -208,8 +209,7 @@ def test_actor_killed_without_retries_then_rerun_repairs_exactly_the_missing(tmp
     first = read_manifest(out)
     assert {f for f, r in first.items() if r["status"] == "failed"} == lost
     unblock(rgb_dir, data)
-    # the rerun is a new run, as a user reruns the command: its own local Ray (a second run in a
-    # driver whose actors were killed once stalled inside Ray Data)
+    # the rerun is a new run, as a user reruns the command: its own local Ray
     import ray
 
     ray.shutdown()
@@ -248,6 +248,22 @@ def test_bad_frame_reported_and_rerun_redoes_only_what_does_not_verify(tmp_path,
     assert_complete(out, n)
 
 
+def test_worker_that_cannot_start_stops_the_run_with_its_reason(tmp_path, ray_cluster):
+    """Weights every actor fails to load: the run stops at once (no actor is started again and
+    again), every frame is a failed record naming the reason, and the run exits 1."""
+    from rgbd_repair.batch import read_manifest, repair_dataset
+
+    rgb_dir, depth_dir, _ = make_frames(tmp_path, 4)
+    bad = tmp_path / "broken.safetensors"
+    bad.write_bytes(b"not a weight file")
+    t0 = time.time()
+    s = repair_dataset(tmp_path / "out", rgb_dir, depth_dir, weights=bad, workers=2, batch_size=1)
+    assert s.exit_status == 1 and s.written == 0 and len(s.failed) == 4, s
+    assert all("could not start" in msg and "rerun" in msg for _, msg in s.failed), s.failed
+    assert {r["status"] for r in read_manifest(tmp_path / "out").values()} == {"failed"}
+    assert time.time() - t0 < 120
+
+
 def _cli(*args, **kw):
     return subprocess.Popen([sys.executable, "-m", "rgbd_repair.cli", *map(str, args)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, **kw)
@@ -260,7 +276,7 @@ def test_cli_driver_killed_mid_run_leaves_a_valid_manifest_and_rerun_completes(t
     """The command line joins the test's cluster (--address); its driver is SIGKILLed mid-run; the
     rerun repairs exactly what the manifest does not hold, a corrupt frame gives exit status 1."""
     rgb_dir, depth_dir, data = make_frames(tmp_path, fifo=BLOCKED)
-    (depth_dir / "f001.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")
+    (depth_dir / "f003.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")
     out = tmp_path / "out"
     cmd = ("repair", "--rgb-dir", rgb_dir, "--depth-dir", depth_dir, "--out-dir", out, "--weights", "realtime",
            "--quiet", "--engine", "ray", "--address", ray_cluster)
@@ -287,13 +303,13 @@ def test_cli_driver_killed_mid_run_leaves_a_valid_manifest_and_rerun_completes(t
     assert f"{N - 1 - len(before)} of {N} frames written" in stdout, stdout
     assert (f"{len(before)} already complete" in stdout) == bool(before), stdout
     lines = stderr.strip().splitlines()  # folder mode's report of the bad frame, and nothing of Ray's
-    assert len(lines) == 3 and lines[0].startswith("skipped f001: ") and lines[1] == "1 failed:", stderr
-    assert lines[2].startswith("  f001: ") and "f001.png" in lines[2], stderr
+    assert len(lines) == 3 and lines[0].startswith("skipped f003: ") and lines[1] == "1 failed:", stderr
+    assert lines[2].startswith("  f003: ") and "f003.png" in lines[2], stderr
     from rgbd_repair.batch import read_manifest, verify_record
 
     last = read_manifest(out)
-    assert sorted(last) == [f"f{i:03d}" for i in range(N)] and last["f001"]["status"] == "failed"
-    assert all(verify_record(out, r) for f, r in last.items() if f != "f001")
+    assert sorted(last) == [f"f{i:03d}" for i in range(N)] and last["f003"]["status"] == "failed"
+    assert all(verify_record(out, r) for f, r in last.items() if f != "f003")
     assert_no_partial_files(out)
 
 

@@ -8,9 +8,9 @@ Python::
     from rgbd_repair.batch import repair_dataset
     summary = repair_dataset("repaired/", rgb_dir="rgb/", depth_dir="depth/", weights="realtime")
 
-The frame list is folder mode's (paired folders or a TUM association file), read by Ray Data
-(``from_items``); ``map_batches`` with a callable class runs a fixed pool of actors, each of which
-loads the weights once and repairs frames with folder mode's own code (reading, the network,
+The frame list is folder mode's (paired folders or a TUM association file), cut into batches that
+the driver hands to a fixed pool of Ray actors (Ray Core: ``ray.remote`` on a class, one batch in
+flight per actor); each actor loads the weights once and repairs frames with folder mode's own code (reading, the network,
 writing: every file atomically, a temporary file then a rename). The driver appends one JSON line
 per finished frame to ``rgbd-repair-manifest.jsonl`` in the output folder and fsyncs it after every
 batch, so a crash of the driver leaves a valid manifest of what finished (a torn last line is
@@ -23,7 +23,7 @@ inputs and every output on disk still has that size and hash (the actor checks, 
 spread over the cluster like the work); every other frame is repaired again. A frame that cannot
 be repaired (a corrupt file, a size mismatch) gets a ``failed`` record with the reason and the run
 goes on; exit status 1 as in folder mode. An actor that dies (killed, out of memory, a node lost)
-is restarted by Ray and its batch retried (``retries`` times); a batch that still fails is reported
+is replaced by a new one and its batch retried (``retries`` times); a batch that still fails is reported
 frame by frame as failed, the rest of the run goes on, and a rerun repairs exactly what is missing.
 """
 
@@ -31,16 +31,13 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import gc
 import hashlib
 import json
 import logging
-import math
 import os
 import socket
 import sys
 import time
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -190,8 +187,8 @@ def _settings_id(settings: dict) -> str:
 
 class FrameRepairer:
     """One Ray actor: loads the weights once, then repairs batches of frames with folder mode's code.
-    A batch is columns ``frame``, ``rgb``, ``depth``, ``previous`` (the frame's last manifest record
-    as JSON when it may be skipped, else ""); it returns one JSON record per frame."""
+    A batch is a list of rows ``frame``, ``rgb``, ``depth``, ``previous`` (the frame's last manifest
+    record as JSON when it may be skipped, else ""); :meth:`repair` returns one record per frame."""
 
     def __init__(self, args: dict, threads: int, device: str = "cpu") -> None:
         import torch
@@ -232,12 +229,8 @@ class FrameRepairer:
         return {**base, "status": "ok", "settings": self.settings, "inputs": inputs, "outputs": outputs,
                 "ms": round(1e3 * (time.perf_counter() - t0), 1)}
 
-    def __call__(self, batch: dict) -> dict:
-        import numpy as np
-
-        recs = [json.dumps(self._one(str(f), Path(str(r)), Path(str(d)), str(p)))
-                for f, r, d, p in zip(batch["frame"], batch["rgb"], batch["depth"], batch["previous"])]
-        return {"record": np.array(recs, dtype=object)}
+    def repair(self, rows: list[dict]) -> list[dict]:
+        return [self._one(r["frame"], Path(r["rgb"]), Path(r["depth"]), r["previous"]) for r in rows]
 
 
 # ----------------------------------------------------------------------------- the driver
@@ -246,9 +239,8 @@ class FrameRepairer:
 def _import_ray():
     try:
         import ray
-        import ray.data  # noqa: F401
     except ImportError:
-        raise RgbdError(f"--engine ray needs Ray (ray[data]), which is not installed; install it with: {_INSTALL}") from None
+        raise RgbdError(f"--engine ray needs Ray, which is not installed; install it with: {_INSTALL}") from None
     return ray
 
 
@@ -396,70 +388,105 @@ def run_dataset(args, *, address: str | None = None, num_gpus_per_worker: float 
     return summary
 
 
-def _map(ds, args, threads, gpus, batch_size, workers, cpus, retries):
-    return ds.map_batches(
-        FrameRepairer,
-        fn_constructor_kwargs={"args": _namespace(args), "threads": threads, "device": "cuda" if gpus > 0 else "cpu"},
-        batch_size=batch_size, batch_format="numpy", concurrency=workers, num_cpus=cpus,
-        num_gpus=gpus if gpus > 0 else None,
-        max_restarts=-1, max_task_retries=retries,  # a killed actor is restarted, its batch retried
-    )
-
-
 def _execute(ray, args, rows, manifest, summary, run_id, gpus, batch_size, retries, progress, err) -> None:
-    import ray.data
+    """Batches of ``rows`` through a fixed pool of actors, one batch in flight per actor; the records
+    of each finished batch go to the manifest before the next is handed out. A batch whose actor died
+    goes back to the front of the queue on a new actor, up to ``retries`` times; then its frames are
+    reported failed and the run goes on. An actor whose constructor fails stops the run (every other
+    actor would fail the same way): what finished is in the manifest.
+
+    Ray does not restart an actor here (``max_restarts=0``): the driver replaces a dead one and
+    resubmits its batch itself, so what is retried, how often and when to stop are this function's
+    (Ray Data's own actor restarts, used before, once stalled a run after a kill)."""
+    from collections import deque
+
+    from ray.exceptions import RayActorError, RayTaskError
     from tqdm import tqdm
 
     workers, cpus, threads = _pool(ray, args.workers, gpus)
-    workers = min(workers, max(1, math.ceil(len(rows) / batch_size)))
+    batches = [rows[i:i + batch_size] for i in range(0, len(rows), batch_size)]
+    workers = min(workers, len(batches))
     summary.workers = workers
-    ctx = ray.data.DataContext.get_current()
-    ctx.enable_progress_bars = False
-    ctx.max_errored_blocks = -1  # a batch whose retries are spent is reported below, not fatal
-    for name in ("ray", "ray.data"):
-        logging.getLogger(name).setLevel(logging.ERROR)
-    ds = ray.data.from_items(rows, override_num_blocks=max(1, math.ceil(len(rows) / batch_size)))
-    with warnings.catch_warnings():  # Ray 2.61 names max_restarts and max_task_retries deprecated remote args
-        warnings.simplefilter("ignore")
-        ds = _map(ds, args, threads, gpus, batch_size, workers, cpus, retries)
-    pending = {r["frame"]: r for r in rows}
+    queue, tries = deque(range(len(batches))), [0] * len(batches)
+    pending = {r["frame"]: r for r in rows}  # frames without a record yet
+    actor = ray.remote(num_cpus=cpus, num_gpus=gpus if gpus > 0 else 0, max_restarts=0)(FrameRepairer)
+
+    def start():
+        return actor.remote(_namespace(args), threads, "cuda" if gpus > 0 else "cpu")
+
+    actors = [start() for _ in range(workers)]
+    idle, running = list(range(workers)), {}  # running: object ref -> (actor slot, batch index)
     bar = tqdm(total=len(rows), unit="frame", desc=f"{args.command} (ray, {workers} workers)", disable=not progress,
                file=err)
+
+    def record(recs: list[dict]) -> None:
+        new = []
+        for rec in recs:
+            if rec["status"] == "verified":
+                summary.skipped += 1
+                continue
+            rec["run"] = run_id
+            new.append(rec)
+            if rec["status"] == "ok":
+                summary.written += 1
+            else:
+                summary.failed.append((rec["frame"], rec["error"]))
+                bar.write(f"skipped {rec['frame']}: {rec['error']}", file=err)
+        manifest.append(new)
+        bar.update(len(recs))
+
+    def lose(rs: list[dict], why: str) -> None:
+        failed = [{"frame": r["frame"], "rgb": r["rgb"], "depth": r["depth"], "status": "failed", "error": why,
+                   "run": run_id} for r in rs]
+        for r in rs:
+            pending.pop(r["frame"], None)
+        manifest.append(failed)
+        summary.failed += [(r["frame"], why) for r in rs]
+
+    stopped = None
     try:
-        for batch in ds.iter_batches(batch_size=None, batch_format="numpy", prefetch_batches=0):
-            new = []
-            for line in batch["record"]:
-                rec = json.loads(str(line))
-                if pending.pop(rec["frame"], None) is None:
-                    continue  # a retried batch answered twice: the first answer counts
-                if rec["status"] == "verified":
-                    summary.skipped += 1
-                    continue
-                rec["run"] = run_id
-                new.append(rec)
-                if rec["status"] == "ok":
-                    summary.written += 1
+        while queue or running:
+            while queue and idle:
+                slot, b = idle.pop(), queue.popleft()
+                running[actors[slot].repair.remote(batches[b])] = (slot, b)
+            done, _ = ray.wait(list(running), num_returns=1)
+            slot, b = running.pop(done[0])
+            try:
+                recs = ray.get(done[0])
+            except RayActorError as e:
+                if e.actor_init_failed:  # e.g. weights it cannot read: every actor would fail the same way
+                    lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
+                    cause = lines[-1].removeprefix("rgbd_repair.errors.RgbdError: ") if lines else "no reason given"
+                    stopped = f"a Ray worker could not start ({cause}); fix that, then rerun the same command"
+                    break
+                ray.kill(actors[slot], no_restart=True)
+                actors[slot] = start()
+                tries[b] += 1
+                if tries[b] <= retries:
+                    queue.appendleft(b)
                 else:
-                    summary.failed.append((rec["frame"], rec["error"]))
-                    bar.write(f"skipped {rec['frame']}: {rec['error']}", file=err)
-            manifest.append(new)
-            bar.update(len(batch["record"]))
-    except Exception as e:  # the run itself broke (the cluster went away): what finished is in the manifest
+                    lose(batches[b], "its Ray worker died on every retry (killed, out of memory or a crash in native "
+                                     "code); rerun the same command to repair it")
+            except RayTaskError as e:  # the batch itself raised (a frame's own error is a record, not this)
+                cause = getattr(e, "cause", None) or e
+                lines = str(cause).strip().splitlines()
+                lose(batches[b], f"its Ray worker failed ({type(cause).__name__}: {lines[0] if lines else ''}); "
+                                 "rerun the same command to repair it")
+            else:
+                for rec in recs:
+                    pending.pop(rec["frame"], None)
+                record(recs)
+            idle.append(slot)
+    except Exception as e:  # the run itself broke (the cluster went away, a worker cannot start)
         first = str(e).strip().splitlines()[0] if str(e).strip() else ""
-        reason = f"the Ray run stopped ({type(e).__name__}: {first}); rerun the same command to repair it"
-    else:
-        reason = ("its Ray worker died on every retry (killed, out of memory or a crash in native code); "
-                  "rerun the same command to repair it")
+        stopped = f"the Ray run stopped ({type(e).__name__}: {first}); rerun the same command to repair it"
     finally:
         bar.close()
-        # the pool's actors end when nothing references them; a restarted actor sits in a reference
-        # cycle (the failed attempt's traceback) and would keep its CPUs until the next collection
-        del ds
-        gc.collect()
-    lost = [{"frame": f, "rgb": r["rgb"], "depth": r["depth"], "status": "failed", "error": reason, "run": run_id}
-            for f, r in pending.items()]
-    manifest.append(lost)
-    summary.failed += [(r["frame"], reason) for r in lost]
+        for a in actors:  # give the cluster its CPUs back now, not when the handles are collected
+            with contextlib.suppress(Exception):
+                ray.kill(a, no_restart=True)
+    if stopped:
+        lose(list(pending.values()), stopped)
 
 
 def run_folder_ray(args) -> int:
