@@ -84,6 +84,44 @@ def test_adapt_writes_a_weight_folder_that_repairs(tmp_path, camera_frames, smal
     assert (res.depth > 0).all()
 
 
+def test_adapt_keeps_the_error_head_with_a_bound_calibrated_on_the_held_out_frames(tmp_path, camera_frames, small_set):
+    """A set with an error head: the folder keeps the head, and its bound is calibrated ('*') on
+    the held-out frames' hidden pixels against the adapted network's fills, so max_error works."""
+    import shutil
+
+    from rgbd_repair.models import ErrorHead
+    from rgbd_repair.repairer import apply_bound_calibration
+    from rgbd_repair.training import TrainConfig, adapt, save_weights
+
+    with_head = tmp_path / "with_head"
+    shutil.copytree(small_set, with_head)
+    torch.manual_seed(1)
+    head = ErrorHead(widths=(8, 8, 8))
+    save_weights(head, with_head / "error_head.safetensors",
+                 TrainConfig(task="error", arch="error_head", completion="x", model=head.config), 0, {})
+    (with_head / "settings.json").write_text(json.dumps({"refiner": {"window": 7}, "confidence": False,
+                                                         "bound_calibration": {"tof": [[0.0, 1.0], [0.0, 2.0]]}}))
+    out = tmp_path / "mine"
+    summary = adapt(str(with_head), _frames(camera_frames), out, steps=2, threads=1, progress=False)
+    assert (out / "error_head.safetensors").read_bytes() == (with_head / "error_head.safetensors").read_bytes()
+    cal = summary["error_head"]
+    assert cal["pixels"] > 0 and set(cal) == {"pixels", "knots", "5cm_before", "5cm_after"}
+    settings = json.loads((out / "settings.json").read_text())
+    assert "tof" not in settings.get("bound_calibration", {})  # the set's calibration was for its own fills
+    if len(cal["knots"][0]) > 1:
+        assert settings["bound_calibration"] == {"*": cal["knots"]}
+    f = demo_frame(128, 96, seed=42)
+    plain = Repairer.from_pretrained(out)
+    assert not plain.confidence  # the set's own setting: the head runs when asked
+    res = Repairer.from_pretrained(out, confidence=True, camera_kind="tof").complete(f.rgb, f.depth_raw)
+    raw = Repairer.from_pretrained(out, confidence=True, bound_calibration={}).complete(f.rgb, f.depth_raw)
+    if len(cal["knots"][0]) > 1:
+        np.testing.assert_allclose(res.error_bound, apply_bound_calibration(raw.error_bound, cal["knots"]), rtol=1e-5)
+    bound = float(np.median(res.error_bound[f.depth_raw == 0]))
+    cut = Repairer.from_pretrained(out, max_error=bound).complete(f.rgb, f.depth_raw)
+    assert not cut.filled[(f.depth_raw == 0) & (res.error_bound > bound)].any()
+
+
 def test_adapt_refuses_what_it_cannot_learn_from(tmp_path, camera_frames, small_set):
     from rgbd_repair.training import adapt
 

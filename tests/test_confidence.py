@@ -168,6 +168,33 @@ def test_bound_scale_per_camera_kind(head_repairer, small_frame):
     assert cut.filled[kept].all() and not cut.filled[(depth == 0) & ~kept].any()
     with pytest.raises(RgbdError, match="bound_calibration"):
         Repairer.from_pretrained(d, bound_calibration={"tof": [[0.1, 0.0], [0.0, 1.0]]}, camera_kind="tof")
+    # "*" (an adapted folder's calibration) serves every kind, a kind of its own first
+    star = {"*": [[0.0, 2 * hi], [0.0, hi]], "tof": [[0.0, mid], [0.0, 2 * mid]]}
+    for kind, f in (("stereo", 0.5), (None, 0.5), ("tof", 2.0)):
+        res = Repairer.from_pretrained(d, bound_calibration=star, camera_kind=kind).complete(rgb, depth)
+        np.testing.assert_allclose(res.error_bound, f * base.error_bound, rtol=1e-5)
+
+
+def test_fit_bound_calibration_keeps_what_its_definition_keeps():
+    """Each knot (t, M): at least 92 % of the fills with bound <= t are within M, and the next
+    larger bound breaks it; through the knots max_error M keeps exactly the fills with bound <= t."""
+    from rgbd_repair.repairer import BOUND_TARGET, apply_bound_calibration, fit_bound_calibration
+
+    rng = np.random.default_rng(0)
+    bound = rng.uniform(0.0, 0.4, 20000)
+    err = bound * rng.uniform(0.0, 1.6, bound.size)  # a bound too bold for some of them
+    kb, kg = fit_bound_calibration(err, bound)
+    assert kb[0] == 0.0 and kg[0] == 0.0 and len(kb) > 3 and np.all(np.diff(kb) > 0) and np.all(np.diff(kg) > 0)
+    order = np.sort(bound)
+    for t, m in zip(kb[1:], kg[1:]):
+        kept = bound <= t
+        assert (err[kept] <= m).mean() >= BOUND_TARGET
+        if t < order[-1]:  # the next bound: every fill up to it falls short
+            nxt = order[np.searchsorted(order, t, side="right")]
+            assert (err[bound <= nxt] <= m).mean() < BOUND_TARGET
+    cal = apply_bound_calibration(bound, [kb, kg])
+    for t, m in zip(kb[1:], kg[1:]):
+        assert np.array_equal(cal <= m + 1e-7, bound <= t)
 
 
 def test_fallback_takes_the_nearest_fill_where_it_is_expected_better(head_repairer, small_frame):

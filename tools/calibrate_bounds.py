@@ -9,7 +9,7 @@ the fraction of the kept fills within M. Calibration per camera kind (rgbd_repai
 of that rule: on the validation frames of guided completion (rgbd_repair.data.completion_frames:
 never trained on, never test frames), with the validator's holes (the SPEC protocol, and the
 yardstick's border and bands geometries), for each M of a grid (1 cm .. 1 m) the largest threshold
-t(M) on the head's bound such that at least 92 % (``TARGET``: the aim 90 %, and 2 points of margin for frames
+t(M) on the head's bound such that at least 92 % (``BOUND_TARGET``: the aim 90 %, and 2 points of margin for frames
 not seen) of a kind's hidden pixels with bound <= t(M) are
 within M of the truth; the knots (t(M), M), made increasing, from (0, 0), map a bound to the
 calibrated one (rgbd_repair.repairer.Repairer.calibrated_bound): ``max_error`` M then keeps what
@@ -31,8 +31,6 @@ import sys
 import numpy as np
 
 
-GRID_M = (0.01, 0.02, 0.03, 0.05, 0.07, 0.10, 0.15, 0.20, 0.30, 0.50, 1.0)  # metres
-TARGET = 0.92  # of the kept fills within the bound (0.90 the aim, 2 points of margin for frames not seen)
 
 
 def main() -> int:
@@ -44,7 +42,7 @@ def main() -> int:
     a = ap.parse_args()
 
     from rgbd_repair.data import SOURCE_KINDS, FrameStore, completion_donors, completion_frames
-    from rgbd_repair.repairer import Repairer
+    from rgbd_repair.repairer import Repairer, apply_bound_calibration, fit_bound_calibration
     from rgbd_repair.training import CompletionValidator
 
     by_source, val_frames = completion_frames(a.data)
@@ -70,24 +68,8 @@ def main() -> int:
     print("|---|---|---|---|---|---|---|")
     for kind in sorted(err):
         e, b = np.concatenate(err[kind]), np.concatenate(bnd[kind])
-        order = np.argsort(b, kind="stable")
-        bs, es = b[order], e[order]
-        kb, kg = [0.0], [0.0]
-        for m in GRID_M:
-            # the fraction within m of the fills with the n smallest bounds, for every n
-            frac = np.cumsum(es <= m) / np.arange(1, len(es) + 1)
-            ok = np.nonzero(frac >= TARGET)[0]
-            if not len(ok):
-                continue
-            t = float(bs[ok[-1]])
-            if t > kb[-1] + 1e-6 and m > kg[-1]:
-                kb.append(t)
-                kg.append(m)
-        kb, kg = np.array(kb), np.array(kg)
-        knots[kind] = [[round(float(x), 5) for x in kb], [round(float(x), 5) for x in kg]]
-        cal = np.interp(b, kb, kg)
-        far = b > kb[-1]
-        cal[far] = kg[-1] * b[far] / kb[-1]
+        knots[kind] = fit_bound_calibration(e, b)
+        cal = apply_bound_calibration(b, knots[kind])
         row = {"pixels": int(e.size), "knots": knots[kind]}
         for bound in (0.02, 0.05, 0.10, 0.20):
             cells = []
@@ -98,7 +80,7 @@ def main() -> int:
                 cells += [row[f"kept_{bound * 100:g}cm_{tag}"], row[f"within_{bound * 100:g}cm_{tag}"]]
             print(f"| {kind} | {e.size} | {bound * 100:g} cm | " + " | ".join(f"{c:.3f}" for c in cells) + " |")
         out[kind] = row
-    print("\nbound_calibration: " + json.dumps(knots))
+    print("\nbound_calibration: " + json.dumps({k: [[round(x, 5) for x in a] for a in v] for k, v in knots.items()}))
     if a.json:
         with open(a.json, "w") as f:
             json.dump(out, f, indent=2)

@@ -568,6 +568,14 @@ def cmd_adapt(args) -> int:
     if summary["best_step"] == 0:
         print("no step did better than the network it started from on the held-out frames: the folder holds that "
               "network unchanged (more frames or --steps may help)")
+    cal = summary.get("error_head")
+    if cal and len(cal["knots"][0]) > 1:
+        a = cal["5cm_after"]
+        print(f"its error head's bound calibrated on the held-out frames ({cal['pixels']} hidden pixels): --max-error "
+              f"0.05 keeps {a['kept']:.0%} of their fills, {a['within']:.0%} of those within 5 cm")
+    elif cal:
+        print("its error head's bound could not be calibrated on the held-out frames (too few of their fills within "
+              "any bound); --max-error reads the head's own bound")
     return 0
 
 

@@ -32,7 +32,7 @@ from .stages import COMPLETION_REFERENCE, COMPLETION_STEPS, Completion, SuperRes
 from .stages import nchw as _nchw
 from .weights import parse_sr_key, sr_key
 
-__all__ = ["RepairResult", "Repairer"]
+__all__ = ["RepairResult", "Repairer", "apply_bound_calibration", "fit_bound_calibration"]
 
 # Frames above this many pixels (input, or output of super-resolution) are refused with a
 # message rather than risking the memory of a small robot computer (the completion network holds
@@ -152,6 +152,42 @@ def drop_outliers(depth: np.ndarray, max_size: int | None = None, max_jump: floa
     return valid & (cleaned == 0)
 
 
+BOUND_GRID_M = (0.01, 0.02, 0.03, 0.05, 0.07, 0.10, 0.15, 0.20, 0.30, 0.50, 1.0)  # metres
+BOUND_TARGET = 0.92  # of the kept fills within the bound: the aim 90 %, 2 points of margin for frames not seen
+
+
+def fit_bound_calibration(error: np.ndarray, bound: np.ndarray, grid=BOUND_GRID_M,
+                          target: float = BOUND_TARGET) -> list[list[float]]:
+    """Knots ``[bounds, calibrated bounds]`` for :class:`Repairer` ``bound_calibration``, from
+    fills' true absolute errors and their error-head bounds (metres, one entry per filled pixel of
+    frames the network never trained on): for each M of ``grid``, the largest threshold t(M) on the
+    bound such that at least ``target`` of the fills with bound <= t(M) are within M; the knots
+    (t(M), M), made increasing, from (0, 0). ``max_error`` M then keeps what t(M) keeps."""
+    order = np.argsort(bound, kind="stable")
+    bs, es = np.asarray(bound)[order], np.asarray(error)[order]
+    kb, kg = [0.0], [0.0]
+    n = np.arange(1, len(es) + 1)
+    for m in grid:
+        ok = np.nonzero(np.cumsum(es <= m) / n >= target)[0]  # the fraction within m of the n smallest bounds
+        if not len(ok):
+            continue
+        t = float(bs[ok[-1]])
+        if t > kb[-1] + 1e-6 and m > kg[-1]:
+            kb.append(t)
+            kg.append(m)
+    return [kb, kg]
+
+
+def apply_bound_calibration(bound: np.ndarray, knots) -> np.ndarray:
+    """An error-head bound mapped through knots ``[bounds, calibrated bounds]``: piecewise linear
+    through them, proportional beyond the last."""
+    b, g = (np.asarray(k, np.float64) for k in knots)
+    out = np.interp(bound, b, g)
+    far = bound > b[-1]
+    out[far] = g[-1] * bound[far] / b[-1]
+    return np.where(bound > 0, out, 0.0).astype(np.float32)
+
+
 class Repairer:
     """Runs the three modules on NumPy frames with the torch or onnxruntime backend.
 
@@ -191,7 +227,8 @@ class Repairer:
     ``max_error`` compares) per camera kind (:class:`rgbd_repair.cameras.Camera` ``kind``:
     structured_light, stereo, tof): ``{kind: [bounds, calibrated bounds]}``, knots fitted on
     validation frames (tools/calibrate_bounds.py; the weight set's ``settings``), chosen by
-    ``camera_kind`` (the head's own bound for a kind not in it, or none given)."""
+    ``camera_kind``; the key ``"*"`` serves every kind (an adapted folder's calibration, fitted on
+    the camera it was adapted to); otherwise the head's own bound for a kind not in it."""
 
     def __init__(self, completion: nn.Module | None = None, sr: dict[int, nn.Module] | None = None,
                  refiner: nn.Module | None = None, backend: str = "torch", device: str = "cpu",
@@ -352,14 +389,8 @@ class Repairer:
     def calibrated_bound(self, bound: np.ndarray) -> np.ndarray:
         """The error head's 90 % bound as calibrated for ``camera_kind`` (piecewise linear through
         the knots, proportional beyond the last; unchanged without a calibration)."""
-        knots = self.bound_calibration.get(self.camera_kind or "")
-        if knots is None:
-            return bound
-        b, g = knots
-        out = np.interp(bound, b, g)
-        far = bound > b[-1]
-        out[far] = g[-1] * bound[far] / b[-1]
-        return np.where(bound > 0, out, 0.0).astype(np.float32)
+        knots = self.bound_calibration.get(self.camera_kind or "", self.bound_calibration.get("*"))
+        return bound if knots is None else apply_bound_calibration(bound, knots)
 
     def _drop_hr(self, depth_hr: np.ndarray, filled_hr: np.ndarray, conf_lr, scale: int, grid: str):
         """The error map at the output resolution (each output pixel that of its nearest input

@@ -800,6 +800,31 @@ ADAPT_STEPS = 400  # the default fine-tuning length of :func:`adapt` (4-5 min of
 ADAPT_MIN_FRAMES = 8  # at least this many frames: every 8th is held out to choose the step
 
 
+def _adapted_bound_calibration(completion: Path, head: Path, frames, donors, settings: dict) -> dict:
+    """The error head's bound calibrated for an adapted network on ``frames`` (held out from its
+    adaptation): the validator's holes (the SPEC protocol, the yardstick's border and bands
+    geometries) in the camera's raw frames, the head's bound and the true error of every hidden
+    pixel the adapted network fills; the knots, and the calibration at 5 cm before and after."""
+    from .repairer import Repairer, apply_bound_calibration, fit_bound_calibration
+    from .weights import load_module
+
+    keep = {k: v for k, v in settings.items() if k not in ("bound_calibration", "confidence", "max_error", "fallback")}
+    rep = Repairer(load_module(completion), error_head=load_module(head), confidence=True, **keep)
+    err, bnd = [], []
+    for _, d, _, rgb, _, ref, hidden, *_ in CompletionValidator(frames, donors, seed=1, variants=("border", "bands")).items:
+        res = rep.complete(rgb[0].permute(1, 2, 0).numpy().round().astype(np.uint8), d[0, 0].numpy())
+        h = hidden & res.filled
+        err.append(np.abs(res.depth[h] - ref[h]))
+        bnd.append(res.error_bound[h])
+    e, b = np.concatenate(err), np.concatenate(bnd)
+    knots = fit_bound_calibration(e, b)
+    out = {"pixels": int(e.size), "knots": knots}
+    for tag, x in (("before", b), ("after", apply_bound_calibration(b, knots) if len(knots[0]) > 1 else b)):
+        kept = x <= 0.05
+        out[f"5cm_{tag}"] = {"kept": float(kept.mean()), "within": float((e[kept] <= 0.05).mean()) if kept.any() else None}
+    return out
+
+
 def adapt(weights: str, frames: list, out: str | Path, steps: int = ADAPT_STEPS, lr: float = 1e-4,
           threads: int = 0, progress: bool = True) -> dict:
     """Fine-tune a weight set's completion network on a camera's own ``frames`` (index
@@ -811,9 +836,12 @@ def adapt(weights: str, frames: list, out: str | Path, steps: int = ADAPT_STEPS,
     out; the weights of the step with the lowest hidden-pixel RMSE on them (against OpenCV
     Telea's, at step 0 and four times during the run) are kept. Writes ``out``: a weight folder for
     ``Repairer.from_pretrained`` / ``--weights`` (``completion.safetensors``, the set's other
-    networks, its refiner and settings in ``settings.json``; no error head: its bound was fitted
-    on the original network's fills) and ``adapted.json`` (what was done and measured). The work
-    lies in ``<out>.partial`` until it is done, so ``out`` is never half-written."""
+    networks, its refiner and settings in ``settings.json``) and ``adapted.json`` (what was done
+    and measured). A set with an error head keeps it (it reads the fill, not the network), its
+    90 % bound calibrated afresh on the held-out frames' hidden pixels against the adapted
+    network's fills (:func:`rgbd_repair.repairer.fit_bound_calibration`, key ``"*"``: this
+    camera), so ``--max-error`` and ``--save-confidence`` work on the folder. The work lies in
+    ``<out>.partial`` until it is done, so ``out`` is never half-written."""
     import shutil
 
     from .data import OWN_HOLES_MIN
@@ -833,6 +861,7 @@ def adapt(weights: str, frames: list, out: str | Path, steps: int = ADAPT_STEPS,
             raise RgbdError(f"{p}: no GuidedCompletion network (.safetensors) to adapt")
         source = completion[-1]  # the one Repairer.from_pretrained runs
         others = {f.name: f for f, keys in roles.items() if any(parse_sr_key(k) for k in keys)}
+        head = next((f for f, keys in roles.items() if "error_head" in keys), None)
         refiner = given or {}
         label = str(p)
     else:
@@ -841,13 +870,16 @@ def adapt(weights: str, frames: list, out: str | Path, steps: int = ADAPT_STEPS,
             raise RgbdError(f"weights {weights} have no completion network to adapt")
         source = ws.files["completion"].path
         others = {wf.path.name: wf.path for k, wf in ws.files.items() if k.startswith("sr_x")}
+        head = ws.files["error_head"].path if "error_head" in ws.files else None
         refiner, settings = dict(ws.refiner), dict(ws.settings)
         label = f"{ws.name} v{ws.version}"
     meta = read_metadata(source)
     if meta["arch"] != "completion_guided":
         raise RgbdError(f"{source}: a {meta['arch']} network; adapt fine-tunes a GuidedCompletion (the default and "
                         "realtime sets)")
-    for k in ("bound_calibration", "confidence", "max_error", "camera_kind", "fallback"):  # the error head's
+    # the error head's settings: its bound is calibrated below for this camera; without a head none apply
+    for k in ("bound_calibration", "camera_kind") if head else ("bound_calibration", "confidence", "max_error",
+                                                                 "camera_kind", "fallback"):
         settings.pop(k, None)
     known = {f.name for f in fields(TrainConfig)}
     recipe = {k: v for k, v in (meta.get("config") or {}).items() if k in known}
@@ -882,11 +914,19 @@ def adapt(weights: str, frames: list, out: str | Path, steps: int = ADAPT_STEPS,
     shutil.copyfile(run / "best.safetensors", work / "completion.safetensors")
     for name, path in others.items():
         shutil.copyfile(path, work / name)
+    calibration = None
+    if head:
+        shutil.copyfile(head, work / "error_head.safetensors")
+        donors = [d <= 0 for d in depths.values() if 0.01 <= (d <= 0).mean() <= 0.5]
+        calibration = _adapted_bound_calibration(work / "completion.safetensors", head, held, donors, settings)
+        if len(calibration["knots"][0]) > 1:
+            settings["bound_calibration"] = {"*": calibration["knots"]}
     (work / "settings.json").write_text(json.dumps({**settings, **({"refiner": refiner} if refiner else {})}, indent=2) + "\n")
     own = float(np.mean([missing[f.key] >= OWN_HOLES_MIN for f in held]))
     summary = {"adapted_from": label, "file": str(source), "frames": len(used), "held_out": len(held),
                "held_out_with_own_holes": own, "steps": steps, "lr": lr, "crop": crop, "best_step": best["step"],
                "held_out_ratio_to_telea": {"before": vals[0]["ratio_to_telea"], "after": best["ratio_to_telea"]},
+               "error_head": calibration,
                "frames_used": [f.key for f in used], "frames_held_out": [f.key for f in held]}
     (work / "adapted.json").write_text(json.dumps(summary, indent=2) + "\n")
     shutil.rmtree(run)
