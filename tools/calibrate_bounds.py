@@ -31,8 +31,6 @@ import sys
 import numpy as np
 
 
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default="../shared/data")
@@ -43,23 +41,21 @@ def main() -> int:
 
     from rgbd_repair.data import SOURCE_KINDS, FrameStore, completion_donors, completion_frames
     from rgbd_repair.repairer import Repairer, apply_bound_calibration, fit_bound_calibration
-    from rgbd_repair.training import CompletionValidator
+    from rgbd_repair.training import CompletionValidator, bound_samples
 
     by_source, val_frames = completion_frames(a.data)
     donors = completion_donors({s: FrameStore(fs, False) for s, fs in by_source.items()})
     val = CompletionValidator(val_frames, donors, seed=1, variants=("border", "bands"))
     rep = Repairer.from_pretrained(a.weights, confidence=True, bound_calibration=None)
+    unknown = sorted({key.split("@")[0] for key, *_ in val.items} - set(SOURCE_KINDS))
+    if unknown:
+        print(f"error: validation source {unknown[0]} has no camera kind in rgbd_repair.data.SOURCE_KINDS", file=sys.stderr)
+        return 2
     err, bnd = collections.defaultdict(list), collections.defaultdict(list)
-    for key, d, _, rgb, _, ref, hidden, *_ in val.items:
-        src = key.split("@")[0]
-        kind = SOURCE_KINDS.get(src)
-        if kind is None:
-            print(f"error: validation source {src} has no camera kind in rgbd_repair.data.SOURCE_KINDS", file=sys.stderr)
-            return 2
-        res = rep.complete(rgb[0].permute(1, 2, 0).numpy().round().astype(np.uint8), d[0, 0].numpy())
-        h = hidden & res.filled
-        err[kind].append(np.abs(res.depth[h] - ref[h]))
-        bnd[kind].append(res.error_bound[h])
+    for key, e, b in bound_samples(rep, val):
+        kind = SOURCE_KINDS[key.split("@")[0]]
+        err[kind].append(e)
+        bnd[kind].append(b)
     if a.samples:
         np.savez_compressed(a.samples, **{f"{k}_{w}": np.concatenate(v[k]) for w, v in (("err", err), ("bound", bnd))
                                           for k in err})

@@ -10,8 +10,8 @@ Python::
 
 The frame list is folder mode's (paired folders or a TUM association file), cut into batches that
 the driver hands to a fixed pool of Ray actors (Ray Core: ``ray.remote`` on a class, one batch in
-flight per actor); each actor loads the weights once and repairs frames with folder mode's own code (reading, the network,
-writing: every file atomically, a temporary file then a rename). The driver appends one JSON line
+flight per actor); each actor loads the weights once and repairs frames with folder mode's own
+code (reading, the network, writing: every file atomically, a temporary file then a rename). The driver appends one JSON line
 per finished frame to ``rgbd-repair-manifest.jsonl`` in the output folder and fsyncs it after every
 batch, so a crash of the driver leaves a valid manifest of what finished (a torn last line is
 ignored on reading).
@@ -23,8 +23,8 @@ inputs and every output on disk still has that size and hash (the actor checks, 
 spread over the cluster like the work); every other frame is repaired again. A frame that cannot
 be repaired (a corrupt file, a size mismatch) gets a ``failed`` record with the reason and the run
 goes on; exit status 1 as in folder mode. An actor that dies (killed, out of memory, a node lost)
-is replaced by a new one and its batch retried (``retries`` times); a batch that still fails is reported
-frame by frame as failed, the rest of the run goes on, and a rerun repairs exactly what is missing.
+is replaced by a new one and its batch retried (``retries`` times); a batch that still fails is
+reported frame by frame as failed, the rest of the run goes on, and a rerun repairs exactly what is missing.
 """
 
 from __future__ import annotations
@@ -422,6 +422,7 @@ def _execute(ray, args, rows, manifest, summary, run_id, gpus, batch_size, retri
     def record(recs: list[dict]) -> None:
         new = []
         for rec in recs:
+            pending.pop(rec["frame"], None)
             if rec["status"] == "verified":
                 summary.skipped += 1
                 continue
@@ -473,8 +474,6 @@ def _execute(ray, args, rows, manifest, summary, run_id, gpus, batch_size, retri
                 lose(batches[b], f"its Ray worker failed ({type(cause).__name__}: {lines[0] if lines else ''}); "
                                  "rerun the same command to repair it")
             else:
-                for rec in recs:
-                    pending.pop(rec["frame"], None)
                 record(recs)
             idle.append(slot)
     except Exception as e:  # the run itself broke (the cluster went away, a worker cannot start)

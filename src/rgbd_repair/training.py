@@ -800,23 +800,28 @@ ADAPT_STEPS = 400  # the default fine-tuning length of :func:`adapt` (4-5 min of
 ADAPT_MIN_FRAMES = 8  # at least this many frames: every 8th is held out to choose the step
 
 
+def bound_samples(rep: Repairer, validator: CompletionValidator):
+    """For each case of ``validator`` (its items), ``(key, |error|, bound)`` of every hidden pixel
+    that ``rep`` (with an error head and ``confidence``) fills: the true absolute error of its fill
+    and the head's 90 % bound as ``rep`` calibrates it, what the bound calibration is fitted on."""
+    for key, d, _, rgb, _, ref, hidden, *_ in validator.items:
+        res = rep.complete(rgb[0].permute(1, 2, 0).numpy().round().astype(np.uint8), d[0, 0].numpy())
+        h = hidden & res.filled
+        yield key, np.abs(res.depth[h] - ref[h]), res.error_bound[h]
+
+
 def _adapted_bound_calibration(completion: Path, head: Path, frames, donors, settings: dict) -> dict:
     """The error head's bound calibrated for an adapted network on ``frames`` (held out from its
     adaptation): the validator's holes (the SPEC protocol, the yardstick's border and bands
     geometries) in the camera's raw frames, the head's bound and the true error of every hidden
     pixel the adapted network fills; the knots, and the calibration at 5 cm before and after."""
-    from .repairer import Repairer, apply_bound_calibration, fit_bound_calibration
+    from .repairer import apply_bound_calibration, fit_bound_calibration
     from .weights import load_module
 
     keep = {k: v for k, v in settings.items() if k not in ("bound_calibration", "confidence", "max_error", "fallback")}
     rep = Repairer(load_module(completion), error_head=load_module(head), confidence=True, **keep)
-    err, bnd = [], []
-    for _, d, _, rgb, _, ref, hidden, *_ in CompletionValidator(frames, donors, seed=1, variants=("border", "bands")).items:
-        res = rep.complete(rgb[0].permute(1, 2, 0).numpy().round().astype(np.uint8), d[0, 0].numpy())
-        h = hidden & res.filled
-        err.append(np.abs(res.depth[h] - ref[h]))
-        bnd.append(res.error_bound[h])
-    e, b = np.concatenate(err), np.concatenate(bnd)
+    samples = list(bound_samples(rep, CompletionValidator(frames, donors, seed=1, variants=("border", "bands"))))
+    e, b = (np.concatenate([x[i] for x in samples]) for i in (1, 2))
     knots = fit_bound_calibration(e, b)
     out = {"pixels": int(e.size), "knots": knots}
     for tag, x in (("before", b), ("after", apply_bound_calibration(b, knots) if len(knots[0]) > 1 else b)):
