@@ -104,14 +104,25 @@ def test_worst_case_inputs_stay_finite():
             assert np.allclose(out, 2.0, atol=1e-4)
 
 
-def test_the_network_fill_is_nearest_then_the_propagation_of_its_grid():
+@pytest.mark.parametrize("fill, level", [("nearest+propagation", 2), ("nearest+fine_propagation", 1)])
+def test_the_network_fill_is_nearest_then_the_propagation_of_its_grid(fill, level):
     rgb, depth, _ = _scene(72, 96)
     with pytest.raises(ValueError, match="colour"):
-        initial_fill(depth, "nearest+propagation")
-    both = initial_fill(depth, "nearest+propagation", rgb)
+        initial_fill(depth, fill)
+    both = initial_fill(depth, fill, rgb)
     assert both.shape == (72, 96, 2) and both.dtype == np.float32
     assert np.array_equal(both[..., 0], initial_fill(depth, "nearest"))
-    assert np.array_equal(both[..., 1], colour_propagation(rgb, depth, level=2, sweeps=0))
+    assert np.array_equal(both[..., 1], colour_propagation(rgb, depth, level=level, sweeps=0))
+
+
+def test_the_fine_guide_is_closer_to_the_exact_solution():
+    """Solved one level finer, the guide is nearer the exact (level 0) propagation."""
+    rgb, depth, _ = _scene(96, 128)
+    exact = colour_propagation(rgb, depth, level=0)
+    hole = depth <= 0
+    err = {f: np.abs(initial_fill(depth, f, rgb)[..., 1] - exact)[hole].mean()
+           for f in ("nearest+propagation", "nearest+fine_propagation")}
+    assert err["nearest+fine_propagation"] < err["nearest+propagation"]
 
 
 def _save(net, path):
@@ -148,7 +159,7 @@ def test_propagation_channel_starts_silent_and_the_repairer_passes_it(tmp_path, 
     _save(net, tmp_path / "prop" / "completion.safetensors")
     b = Repairer.from_pretrained(tmp_path / "prop", completion_reference=None).complete(rgb, depth).depth
     assert np.abs(b - a)[depth <= 0].max() > 1e-3 and np.array_equal(b[depth > 0], a[depth > 0])
-    with pytest.raises(ValueError, match="nearest\\+propagation"):
+    with pytest.raises(ValueError, match="nearest\\+fine_propagation"):
         GuidedCompletion(fill="propagation")
 
 
@@ -157,14 +168,14 @@ def test_training_pairs_carry_the_propagation_channel(tiny_dataset):
     stores = {s: FrameStore(fs) for s, fs in train.items()}
     donors = completion_donors(stores)
     pairs = {fill: GuidedCompletionPairs(stores, HoleGenerator(donors), donors, 48, seed=2, fill=fill, fill_step=2)
-             for fill in ("nearest", "nearest+propagation")}
-    for n in range(4):
-        a, b = pairs["nearest"].sample(n), pairs["nearest+propagation"].sample(n)
+             for fill in ("nearest", "nearest+propagation", "nearest+fine_propagation")}
+    for n, fill in zip(range(4), ("nearest+propagation", "nearest+fine_propagation") * 2):
+        a, b = pairs["nearest"].sample(n), pairs[fill].sample(n)
         for k in ("depth", "mask", "rgb", "target", "scored"):
             assert torch.equal(a[k], b[k])
         assert b["base"].shape == (2, 24, 24) and torch.equal(b["base"][:1], a["base"])
         rgb = b["rgb"].permute(1, 2, 0).numpy()
-        want = initial_fill(b["depth"][0].numpy()[::2, ::2], "nearest+propagation", rgb[::2, ::2])
+        want = initial_fill(b["depth"][0].numpy()[::2, ::2], fill, rgb[::2, ::2])
         assert np.array_equal(b["base"].permute(1, 2, 0).numpy(), want)
 
 

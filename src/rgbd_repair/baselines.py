@@ -72,9 +72,11 @@ def inpaint_telea(rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
     return _inpaint(depth, cv2.INPAINT_TELEA)
 
 
-FILLS = ("telea", "nearest", "nearest+propagation")  # the fills a completion network can correct
+# a network's propagation channel: the level of colour_propagation it is solved on exactly (of
+# the grid the network reads), by the fill's name (docs/METHOD.md, departures 29 and 31)
+GUIDE_LEVELS = {"nearest+propagation": 2, "nearest+fine_propagation": 1}
+FILLS = ("telea", "nearest", *GUIDE_LEVELS)  # the fills a completion network can correct
 GRAY = np.array([0.299, 0.587, 0.114], np.float32)  # RGB -> gray, as OpenCV weighs it
-GUIDE_LEVEL = 2  # the level of colour_propagation a network's propagation channel is solved on (of the grid it reads)
 
 
 def initial_fill(depth: np.ndarray, method: str = "telea", rgb: np.ndarray | None = None) -> np.ndarray:
@@ -83,14 +85,15 @@ def initial_fill(depth: np.ndarray, method: str = "telea", rgb: np.ndarray | Non
     whose cost does not grow with the holes. ``"nearest+propagation"`` (colour ``rgb`` needed):
     H x W x 2, the nearest fill (the one corrected) and the colour-affinity propagation solved
     on every 4th pixel of the grid given and interpolated back (:func:`colour_propagation` at
-    level :data:`GUIDE_LEVEL`, no finer sweeps: about 8 ms on the 320x240 grid of a step-2
-    network), which the network reads beside it."""
+    level 2, no finer sweeps: about 6 ms on the 320x240 grid of a step-2 network), which the
+    network reads beside it; ``"nearest+fine_propagation"`` the same solved on every 2nd pixel
+    (level 1: about 22 ms on that grid, closer to the full-resolution propagation)."""
     if method == "nearest":
         return nearest_fill(None, depth)
-    if method == "nearest+propagation":
+    if method in GUIDE_LEVELS:
         if rgb is None:
             raise ValueError("the propagation fill needs the colour image (rgb)")
-        return np.stack([nearest_fill(None, depth), colour_propagation(rgb, depth, level=GUIDE_LEVEL, sweeps=0)], -1)
+        return np.stack([nearest_fill(None, depth), colour_propagation(rgb, depth, level=GUIDE_LEVELS[method], sweeps=0)], -1)
     if method != "telea":
         raise ValueError(f"unknown initial fill {method!r}; one of {FILLS}")
     return _inpaint(depth, cv2.INPAINT_TELEA)

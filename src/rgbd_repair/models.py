@@ -19,6 +19,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from .baselines import GUIDE_LEVELS
 from .ops import (DEFAULT_DEPTH_THRESHOLD, DepthAdaptiveConv2d, JointBilateralFilter, RegionAdaptiveConv2d,
                   depth_adaptive_masks)
 from .sampling import JBU_TAPS, joint_bilateral_taps, joint_bilateral_upsample_torch, upsample_torch
@@ -490,7 +491,8 @@ class GuidedCompletion(nn.Module):
     nearest fill, which the network corrects, and the colour-affinity propagation of the grid it
     reads (``initial_fill(depth, "nearest+propagation", rgb)``), an eighth input channel of the
     first layer; ``init`` from a nearest-fill file starts that channel's weights at zero, so that
-    the network starts computing what the file's did.
+    the network starts computing what the file's did. ``fill="nearest+fine_propagation"``
+    (departure 31): the same channel solved one level finer (every 2nd pixel of the grid).
     """
 
     graph_kind, fill, takes_rgb = "completion_guided", "nearest", True
@@ -499,8 +501,8 @@ class GuidedCompletion(nn.Module):
         super().__init__()
         if step not in (1, 2, 4, 8):
             raise ValueError(f"step must be 1, 2, 4 or 8, got {step}")
-        if fill not in ("nearest", "nearest+propagation"):
-            raise ValueError(f"a GuidedCompletion reads the nearest fill or nearest+propagation, not {fill!r}")
+        if fill not in ("nearest", *GUIDE_LEVELS):
+            raise ValueError(f"a GuidedCompletion reads one of {('nearest', *GUIDE_LEVELS)}, not {fill!r}")
         self.config = dict(widths=list(widths), mid_blocks=mid_blocks, step=step)
         if fill != "nearest":  # (files before it name no fill: the nearest)
             self.config["fill"] = fill
