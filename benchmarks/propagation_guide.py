@@ -47,7 +47,7 @@ def main() -> None:
     inputs += [(name, rgb, depth) for name, (rgb, depth) in worst_case_frames(640, 480).items()]
     fills = list(GUIDE_LEVELS)
     print(f"matmul peak before: {measure_peak_gflops():.0f} GFLOP/s, {torch.get_num_threads()} threads")
-    print(f"grid: every {a.step}th pixel\n")
+    print(f"the grid of a step-{a.step} network\n")
     print("| input | holes % | " + " | ".join(f"{f} ms (cells solved)" for f in fills) + " |")
     print("|---|---|" + "---|" * len(fills))
     totals = {f: [] for f in fills}

@@ -73,7 +73,8 @@ def inpaint_telea(rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
 
 
 # a network's propagation channel: the level of colour_propagation it is solved on exactly (of
-# the grid the network reads), by the fill's name (docs/METHOD.md, departures 29 and 31)
+# the grid the network reads), by the fill's name (docs/METHOD.md, departure 29; the finer one
+# measured on the fold networks and not shipped: docs/HISTORY.md, "one level finer")
 GUIDE_LEVELS = {"nearest+propagation": 2, "nearest+fine_propagation": 1}
 FILLS = ("telea", "nearest", *GUIDE_LEVELS)  # the fills a completion network can correct
 GRAY = np.array([0.299, 0.587, 0.114], np.float32)  # RGB -> gray, as OpenCV weighs it
@@ -87,7 +88,7 @@ def initial_fill(depth: np.ndarray, method: str = "telea", rgb: np.ndarray | Non
     on every 4th pixel of the grid given and interpolated back (:func:`colour_propagation` at
     level 2, no finer sweeps: about 6 ms on the 320x240 grid of a step-2 network), which the
     network reads beside it; ``"nearest+fine_propagation"`` the same solved on every 2nd pixel
-    (level 1: about 22 ms on that grid, closer to the full-resolution propagation)."""
+    (level 1: closer to the full-resolution propagation, 1.5-5x the time; no shipped file reads it)."""
     if method == "nearest":
         return nearest_fill(None, depth)
     if method in GUIDE_LEVELS:

@@ -491,8 +491,8 @@ class GuidedCompletion(nn.Module):
     nearest fill, which the network corrects, and the colour-affinity propagation of the grid it
     reads (``initial_fill(depth, "nearest+propagation", rgb)``), an eighth input channel of the
     first layer; ``init`` from a nearest-fill file starts that channel's weights at zero, so that
-    the network starts computing what the file's did. ``fill="nearest+fine_propagation"``
-    (departure 31): the same channel solved one level finer (every 2nd pixel of the grid).
+    the network starts computing what the file's did. ``fill="nearest+fine_propagation"``:
+    the same channel solved one level finer (every 2nd pixel of the grid; measured, not shipped).
     """
 
     graph_kind, fill, takes_rgb = "completion_guided", "nearest", True
