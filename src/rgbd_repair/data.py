@@ -21,7 +21,7 @@ from .io import Frame, read_depth, read_index, read_rgb
 from .sampling import DOWNSAMPLERS, downsample
 
 __all__ = ["VAL_FRAMES", "training_frames", "hole_bank", "CompletionPairs", "SRPairs", "collate", "FrameStore",
-           "guided_sr_frames", "GuidedSRPairs", "completion_frames", "completion_donors", "completion_holes",
+           "guided_sr_frames", "GuidedSRPairs", "completion_frames", "completion_donors", "sensor_hole_maps", "completion_holes",
            "border_band_holes", "photometric_jitter", "GuidedCompletionPairs", "COMPLETION_TRAIN",
            "COMPLETION_FOLDS", "fold_of", "SOURCE_KINDS", "border_sample_holes", "border_widths", "edge_crop",
            "sensor_jitter", "zoom_frame", "MemoryFrame"]
@@ -368,10 +368,20 @@ def completion_frames(data_dir: str | Path, holdout: str = "") -> tuple[dict[str
     return train, val
 
 
-def completion_donors(stores: dict[str, "FrameStore"], lo: float = 0.01, hi: float = 0.5) -> list[np.ndarray]:
-    """The real hole maps (depth == 0) of the stored sensor frames missing between ``lo`` and
-    ``hi`` of their pixels: the hole bank of guided completion's training and validation."""
-    return [d <= 0 for st in stores.values() for d in st.depth if lo <= (d <= 0).mean() <= hi]
+HOLE_BANK_MISSING = (0.01, 0.5)  # a sensor frame's hole map enters the hole bank missing this share of its pixels
+
+
+def sensor_hole_maps(depths, lo: float = HOLE_BANK_MISSING[0], hi: float = HOLE_BANK_MISSING[1]) -> list[np.ndarray]:
+    """The hole maps (depth == 0) of the sensor ``depths`` missing between ``lo`` and ``hi`` of
+    their pixels: the holes that training and validation draw from (and grow, shift, hide)."""
+    return [d <= 0 for d in depths if lo <= (d <= 0).mean() <= hi]
+
+
+def completion_donors(stores: dict[str, "FrameStore"], lo: float = HOLE_BANK_MISSING[0],
+                      hi: float = HOLE_BANK_MISSING[1]) -> list[np.ndarray]:
+    """``sensor_hole_maps`` of the stored sensor frames: the hole bank of guided completion's
+    training and validation."""
+    return sensor_hole_maps((d for st in stores.values() for d in st.depth), lo, hi)
 
 
 def border_band_holes(shape: tuple[int, int], rng: np.random.Generator, max_width: int = 32) -> np.ndarray:

@@ -37,8 +37,8 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from .baselines import initial_fill, sr_base
 from .data import (OWN_HOLES_MIN, SR_GRID_PROTOCOL, SR_TRAIN_GRIDS, CompletionPairs, FrameStore, GuidedCompletionPairs, GuidedSRPairs, SRPairs,
-                   collate, completion_donors, completion_frames, completion_holes, guided_sr_example,
-                   guided_sr_frames, hole_bank, training_frames, zoom_frame)
+                   HOLE_BANK_MISSING, collate, completion_donors, completion_frames, completion_holes, guided_sr_example,
+                   guided_sr_frames, hole_bank, sensor_hole_maps, training_frames, zoom_frame)
 from .errors import RgbdError
 from .holes import VALIDATION_VARIANTS, HoleGenerator, fit_mask, variant_holes
 from .io import read_depth, read_rgb
@@ -894,9 +894,11 @@ def adapt(weights: str, frames: list, out: str | Path, steps: int = ADAPT_STEPS,
         held, used = frames[:2], frames[2:]
     depths = {f.key: f.load()[1] for f in frames}
     missing = {k: float((d <= 0).mean()) for k, d in depths.items()}
-    if not any(0.01 <= m <= 0.5 for m in missing.values()):
+    donors = sensor_hole_maps(depths.values())
+    if not donors:
+        lo, hi = HOLE_BANK_MISSING
         raise RgbdError("adapt learns from the camera's own holes: give frames as the camera took them, some of them "
-                        "missing 1-50 % of their depth (these miss "
+                        f"missing {lo:.0%}-{hi:.0%} of their depth (these miss "
                         f"{min(missing.values()):.1%}-{max(missing.values()):.1%})")
     side = min(min(d.shape) for d in depths.values())
     crop = min(int(recipe.get("crop") or 384), side // 16 * 16)
@@ -922,7 +924,6 @@ def adapt(weights: str, frames: list, out: str | Path, steps: int = ADAPT_STEPS,
     calibration = None
     if head:
         shutil.copyfile(head, work / "error_head.safetensors")
-        donors = [d <= 0 for d in depths.values() if 0.01 <= (d <= 0).mean() <= 0.5]
         calibration = _adapted_bound_calibration(work / "completion.safetensors", head, held, donors, settings)
         if len(calibration["knots"][0]) > 1:
             settings["bound_calibration"] = {"*": calibration["knots"]}
