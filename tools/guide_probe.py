@@ -36,31 +36,31 @@ def main() -> None:
     train, val = completion_frames(a.data)
     own = {s: FrameStore(fs) for s, fs in train.items() if s in ("7scenes_redkitchen", "realsense_d435")}
     validator = CompletionValidator(val[:: a.every], completion_donors(own), variants=("shift8", "border", "bands"))
-    times: dict[str, list[float]] = {}
 
-    def guide(name, level, sweeps, step):
+    def guide(level, sweeps, step):
+        """The propagation of every ``step``-th pixel as a fill, and the list its call times go to."""
+        times: list[float] = []
+
         def fn(d, m, rgb, b):
             depth = d[0, 0].numpy()
             colour = np.ascontiguousarray(rgb[0].permute(1, 2, 0).numpy().round().astype(np.uint8))
             g, c = np.ascontiguousarray(depth[::step, ::step]), np.ascontiguousarray(colour[::step, ::step])
             t = time.perf_counter()
             p = colour_propagation(c, g, level=level, sweeps=sweeps)
-            times.setdefault(name, []).append(time.perf_counter() - t)
+            times.append(time.perf_counter() - t)
             if step > 1:
                 p = cv2.resize(p, (depth.shape[1], depth.shape[0]), interpolation=cv2.INTER_LINEAR)
             return np.where(depth > 0, depth, p)
-        return fn
+        return fn, times
 
-    fills = [("nearest", lambda d, m, rgb, b: nearest_fill(None, d[0, 0].numpy()))]
-    fills += [(f"grid level {lv}, {sw} sweeps", guide(f"grid level {lv}, {sw} sweeps", lv, sw, a.step))
-              for lv, sw in SETTINGS]
-    fills.append(("full resolution level 2, 10 sweeps (propagation)", guide("full", 2, 10, 1)))
+    fills = [("nearest", (lambda d, m, rgb, b: nearest_fill(None, d[0, 0].numpy()), [0.0]))]
+    fills += [(f"grid level {lv}, {sw} sweeps", guide(lv, sw, a.step)) for lv, sw in SETTINGS]
+    fills.append(("full resolution level 2, 10 sweeps (propagation)", guide(2, 10, 1)))
     print(f"{len(validator.items)} validation cases; the grid of a step-{a.step} network\n")
     print("| fill | ratio to Telea | border | median ms | largest ms |")
     print("|---|---|---|---|---|")
-    for name, fn in fills:
+    for name, (fn, ts) in fills:
         r = validator.score(fn)
-        ts = times.get(name if name in times else "full", [0.0]) if name != "nearest" else [0.0]
         print(f"| {name} | {r['ratio_to_telea']:.4f} | {r.get('border_ratio_to_telea', float('nan')):.4f} | "
               f"{1000 * np.median(ts):.1f} | {1000 * np.max(ts):.1f} |", flush=True)
 

@@ -21,8 +21,8 @@ from .io import Frame, read_depth, read_index, read_rgb
 from .sampling import DOWNSAMPLERS, downsample
 
 __all__ = ["VAL_FRAMES", "training_frames", "hole_bank", "CompletionPairs", "SRPairs", "collate", "FrameStore",
-           "guided_sr_frames", "GuidedSRPairs", "completion_frames", "completion_donors", "sensor_hole_maps", "completion_holes",
-           "border_band_holes", "photometric_jitter", "GuidedCompletionPairs", "COMPLETION_TRAIN",
+           "guided_sr_frames", "GuidedSRPairs", "completion_frames", "completion_donors", "sensor_hole_maps",
+           "completion_holes", "border_band_holes", "photometric_jitter", "GuidedCompletionPairs", "COMPLETION_TRAIN",
            "COMPLETION_FOLDS", "fold_of", "SOURCE_KINDS", "border_sample_holes", "border_widths", "edge_crop",
            "sensor_jitter", "zoom_frame", "MemoryFrame"]
 

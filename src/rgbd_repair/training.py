@@ -37,8 +37,8 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from .baselines import initial_fill, sr_base
 from .data import (OWN_HOLES_MIN, SR_GRID_PROTOCOL, SR_TRAIN_GRIDS, CompletionPairs, FrameStore, GuidedCompletionPairs, GuidedSRPairs, SRPairs,
-                   HOLE_BANK_MISSING, collate, completion_donors, completion_frames, completion_holes, guided_sr_example,
-                   guided_sr_frames, hole_bank, sensor_hole_maps, training_frames, zoom_frame)
+                   HOLE_BANK_MISSING, collate, completion_donors, completion_frames, completion_holes,
+                   guided_sr_example, guided_sr_frames, hole_bank, sensor_hole_maps, training_frames, zoom_frame)
 from .errors import RgbdError
 from .holes import VALIDATION_VARIANTS, HoleGenerator, fit_mask, variant_holes
 from .io import read_depth, read_rgb
