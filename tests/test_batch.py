@@ -269,9 +269,6 @@ def _cli(*args, **kw):
                             stderr=subprocess.PIPE, text=True, **kw)
 
 
-@pytest.mark.xfail(reason="under load the command line joining the test's cluster (--address) has stalled before "
-                          "its first frame (seen once in a full clean-clone run, 2026-12-18); the actor-kill tests "
-                          "above cover lost work", strict=False)
 def test_cli_driver_killed_mid_run_leaves_a_valid_manifest_and_rerun_completes(tmp_path, ray_cluster):
     """The command line joins the test's cluster (--address); its driver is SIGKILLed mid-run; the
     rerun repairs exactly what the manifest does not hold, a corrupt frame gives exit status 1."""
