@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from rgbd_repair.baselines import colour_propagation, nearest_fill
-from rgbd_repair.data import FrameStore, completion_donors, completion_frames
+from rgbd_repair.data import HOLE_SOURCES, FrameStore, completion_donors, completion_frames
 from rgbd_repair.training import CompletionValidator
 
 SETTINGS = [(2, 0), (2, 5), (2, 10), (1, 0), (1, 5), (3, 10)]  # (level, sweeps) on the grid
@@ -34,7 +34,7 @@ def main() -> None:
     ap.add_argument("--step", type=int, default=2)
     a = ap.parse_args()
     train, val = completion_frames(a.data)
-    own = {s: FrameStore(fs) for s, fs in train.items() if s in ("7scenes_redkitchen", "realsense_d435")}
+    own = {s: FrameStore(fs) for s, fs in train.items() if s in HOLE_SOURCES}
     validator = CompletionValidator(val[:: a.every], completion_donors(own), variants=("shift8", "border", "bands"))
 
     def guide(level, sweeps, step):

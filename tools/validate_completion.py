@@ -25,7 +25,7 @@ import numpy as np
 
 from rgbd_repair import Repairer
 from rgbd_repair.baselines import nearest_fill
-from rgbd_repair.data import FrameStore, completion_donors, completion_frames
+from rgbd_repair.data import HOLE_SOURCES, FrameStore, completion_donors, completion_frames
 from rgbd_repair.models import Refiner
 from rgbd_repair.training import CompletionValidator
 
@@ -60,7 +60,7 @@ def main() -> None:
     ap.add_argument("--json", help="also write the results here")
     a = ap.parse_args()
     train, val = completion_frames(a.data)
-    own = {s: FrameStore(fs) for s, fs in train.items() if s in ("7scenes_redkitchen", "realsense_d435")}
+    own = {s: FrameStore(fs) for s, fs in train.items() if s in HOLE_SOURCES}
     validator = CompletionValidator([HalfSize(f) for f in val] if a.half_size else val, completion_donors(own), zoom=a.zoom)
     results = {"nearest": validator.score(lambda d, m, rgb, b: nearest_fill(None, _np(d)))}
     net = Repairer.from_pretrained(a.weights).modules["completion"]
