@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from rgbd_repair.bench import format_table, run_bench
+from rgbd_repair.evaluation.bench import format_table, run_bench
 
 
 def main() -> None:

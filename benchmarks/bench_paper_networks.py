@@ -16,9 +16,10 @@ import argparse
 
 import torch
 
-from rgbd_repair.bench import count_gflop, measure_peak_gflops, time_call
-from rgbd_repair.export import ort_session
-from rgbd_repair.models import CompletionNet, SuperResolutionNet
+from rgbd_repair.evaluation.bench import count_gflop, measure_peak_gflops, time_call
+from rgbd_repair.nn.export import ort_session
+from rgbd_repair.nn.completion import CompletionNet
+from rgbd_repair.nn.super_resolution import SuperResolutionNet
 
 
 def main() -> None:

@@ -17,9 +17,11 @@ import time
 import numpy as np
 
 from rgbd_repair import Repairer
-from rgbd_repair.baselines import colorization_fill
-from rgbd_repair.bench import measure_peak_gflops
-from rgbd_repair.io import read_depth, read_index, read_rgb
+from rgbd_repair.classical.fills import colorization_fill
+from rgbd_repair.evaluation.bench import measure_peak_gflops
+from rgbd_repair.io.depth import read_depth
+from rgbd_repair.io.index import read_index
+from rgbd_repair.io.images import read_rgb
 
 
 def main() -> None:

@@ -18,8 +18,8 @@ import numpy as np
 import torch
 
 from rgbd_repair import Repairer
-from rgbd_repair.bench import measure_peak_gflops, test_frames, worst_case_frames
-from rgbd_repair.weights import load_module
+from rgbd_repair.evaluation.bench import measure_peak_gflops, test_frames, worst_case_frames
+from rgbd_repair.nn.weights import load_module
 
 
 def build(name: str, completion: str | None = None) -> Repairer:

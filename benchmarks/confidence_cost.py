@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 from rgbd_repair import Repairer
-from rgbd_repair.bench import measure_peak_gflops, test_frames
+from rgbd_repair.evaluation.bench import measure_peak_gflops, test_frames
 
 SOURCES = ("tum_fr1_xyz", "sun3d", "redwood", "realsense_d435")
 

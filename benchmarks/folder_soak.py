@@ -27,9 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from rgbd_repair.bench import rss_mb
-from rgbd_repair.io import write_depth, write_rgb
-from rgbd_repair.synthetic import demo_frame
+from rgbd_repair.evaluation.bench import rss_mb
+from rgbd_repair.io.depth import write_depth
+from rgbd_repair.io.images import write_rgb
+from rgbd_repair.data.synthetic import demo_frame
 
 
 def _children(pid: int) -> list[int]:

@@ -39,11 +39,11 @@ def main() -> int:
     ap.add_argument("--json", help="also write the table as JSON here")
     args = ap.parse_args()
 
-    from rgbd_repair.baselines import inpaint_telea
-    from rgbd_repair.fusion import fuse_frames, surface_distances
-    from rgbd_repair.holes import evaluation_holes
-    from rgbd_repair.recordings import open_recording
-    from rgbd_repair.repairer import Repairer
+    from rgbd_repair.classical.fills import inpaint_telea
+    from rgbd_repair.reconstruction.fusion import fuse_frames, surface_distances
+    from rgbd_repair.data.holes import evaluation_holes
+    from rgbd_repair.io.recordings.open import open_recording
+    from rgbd_repair.pipeline.repairer import Repairer
 
     root = Path(args.data) / "tum_fr1_xyz"
     if not (root / "groundtruth.txt").is_file():
@@ -56,7 +56,7 @@ def main() -> int:
         mask = evaluation_holes(f.depth <= 0, rng) & (f.depth > 0)
         hidden[f.index] = np.where(mask, 0.0, f.depth).astype(np.float32)
     frac = float(np.mean([(f.depth > 0).mean() - (hidden[f.index] > 0).mean() for f in frames]))
-    from rgbd_repair.temporal import TemporalRepairer
+    from rgbd_repair.pipeline.temporal import TemporalRepairer
 
     reps = {name: Repairer.from_pretrained(name) for name in ("default", "realtime")}
     bounded = Repairer.from_pretrained("default", confidence=True, max_error=args.max_error)

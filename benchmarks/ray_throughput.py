@@ -34,8 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rgbd_repair.batch import MANIFEST_NAME
-from rgbd_repair.bench import measure_peak_gflops, rss_mb
+from rgbd_repair.pipeline.ray_engine import MANIFEST_NAME
+from rgbd_repair.evaluation.bench import measure_peak_gflops, rss_mb
 
 
 def training_running() -> bool:
@@ -47,7 +47,7 @@ def make_inputs(root: Path, data: Path, source: str, n: int) -> tuple[list[str],
     """Command-line input arguments for n frames, and what they are."""
     index = data / "index.csv"
     if index.is_file():
-        from rgbd_repair.io import read_index
+        from rgbd_repair.io.index import read_index
 
         frames = [f for f in read_index(data, source=source)][:n]
         if len(frames) >= n:
@@ -56,8 +56,9 @@ def make_inputs(root: Path, data: Path, source: str, n: int) -> tuple[list[str],
                                      for f in frames))
             return ["--associations", str(assoc), "--depth-format", frames[0].depth_format], \
                 f"{n} real frames of {source} (index.csv, {frames[0].depth_format})"
-    from rgbd_repair.io import write_depth, write_rgb
-    from rgbd_repair.synthetic import demo_frame
+    from rgbd_repair.io.depth import write_depth
+    from rgbd_repair.io.images import write_rgb
+    from rgbd_repair.data.synthetic import demo_frame
 
     (root / "rgb").mkdir()
     (root / "depth").mkdir()

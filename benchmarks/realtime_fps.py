@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from rgbd_repair import Repairer
-from rgbd_repair.bench import measure_peak_gflops, test_frames
+from rgbd_repair.evaluation.bench import measure_peak_gflops, test_frames
 
 
 def main() -> None:

@@ -60,7 +60,7 @@ def _index_rows(data: Path, source: str) -> list[dict]:
 
 def _method(name: str):
     """``fn(frame, depth) -> (output depth, filled mask)``, called on the frames in order."""
-    from rgbd_repair import baselines
+    from rgbd_repair.classical import fills as baselines
 
     if name in ("telea", "nearest"):
         fn = baselines.inpaint_telea if name == "telea" else baselines.nearest_fill
@@ -69,12 +69,12 @@ def _method(name: str):
             out = fn(f.rgb, depth).astype(np.float32)
             return out, (depth <= 0) & (out > 0)
         return run
-    from rgbd_repair.repairer import Repairer
+    from rgbd_repair.pipeline.repairer import Repairer
 
     weights, _, temporal = name.partition("+")
     rep = Repairer.from_pretrained(weights)
     if temporal:
-        from rgbd_repair.temporal import TemporalRepairer
+        from rgbd_repair.pipeline.temporal import TemporalRepairer
 
         seq = TemporalRepairer(rep, refine_pose=temporal == "temporal+refine")
 
@@ -106,9 +106,9 @@ def main() -> int:
     ap.add_argument("--json", help="also write the table (and per-pair figures) as JSON here")
     args = ap.parse_args()
 
-    from rgbd_repair.errors import RgbdError
-    from rgbd_repair.geometry import reproject_depth
-    from rgbd_repair.recordings import open_recording
+    from rgbd_repair.core.errors import RgbdError
+    from rgbd_repair.core.geometry import reproject_depth
+    from rgbd_repair.io.recordings.open import open_recording
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     bad = [m for m in methods if m not in METHODS]
@@ -158,7 +158,7 @@ def main() -> int:
     for f in frames:
         d = f.depth
         if args.holes == "protocol":
-            from rgbd_repair.holes import evaluation_holes
+            from rgbd_repair.data.holes import evaluation_holes
 
             d = np.where(evaluation_holes(d <= 0, np.random.default_rng(1000 + f.index)), 0.0, d).astype(np.float32)
         inputs[f.index] = d
@@ -203,7 +203,7 @@ def main() -> int:
     raw_cm = 100 * float(np.mean(raw_ok)) if raw_ok else None
     refined_cm = None
     if any(m.endswith("+refine") for m in methods):  # the floor with the poses' motion refined by odometry
-        from rgbd_repair.fusion import rgbd_odometry
+        from rgbd_repair.reconstruction.odometry import rgbd_odometry
 
         ref_rows = []
         for a, b in pairs:

@@ -21,9 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from rgbd_repair import Repairer
-from rgbd_repair.bench import measure_peak_gflops
-from rgbd_repair.recordings import open_recording
-from rgbd_repair.temporal import TemporalRepairer
+from rgbd_repair.evaluation.bench import measure_peak_gflops
+from rgbd_repair.io.recordings.open import open_recording
+from rgbd_repair.pipeline.temporal import TemporalRepairer
 
 
 def main() -> None:

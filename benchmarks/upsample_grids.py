@@ -21,10 +21,10 @@ from pathlib import Path
 import numpy as np
 
 from rgbd_repair import Repairer
-from rgbd_repair.bench import measure_peak_gflops
-from rgbd_repair.io import read_index
-from rgbd_repair.sampling import downsample
-from rgbd_repair.synthetic import demo_frame
+from rgbd_repair.evaluation.bench import measure_peak_gflops
+from rgbd_repair.io.index import read_index
+from rgbd_repair.core.sampling import downsample
+from rgbd_repair.data.synthetic import demo_frame
 
 
 def main() -> None:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from rgbd_repair.synthetic import demo_frame
+from rgbd_repair.data.synthetic import demo_frame
 
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
@@ -30,7 +30,8 @@ def small_frame():
 @pytest.fixture()
 def frame_files(tmp_path, small_frame):
     """The small frame written as a colour PNG and a 16-bit millimetre depth PNG."""
-    from rgbd_repair.io import write_depth, write_rgb
+    from rgbd_repair.io.depth import write_depth
+    from rgbd_repair.io.images import write_rgb
 
     rgb, depth = tmp_path / "rgb.png", tmp_path / "depth.png"
     write_rgb(rgb, small_frame.rgb)
@@ -67,8 +68,9 @@ def tiny_dataset(tmp_path_factory):
 
 
 def _save_random(path: Path, arch: str, args: dict, seed: int) -> None:
-    from rgbd_repair.models import build_model
-    from rgbd_repair.training import TrainConfig, save_weights
+    from rgbd_repair.nn.factory import build_model
+    from rgbd_repair.training.config import TrainConfig
+    from rgbd_repair.training.loop import save_weights
 
     torch.manual_seed(seed)
     model = build_model(arch, **args)

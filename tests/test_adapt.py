@@ -11,9 +11,11 @@ import torch
 from safetensors.torch import load_file
 
 from rgbd_repair import Repairer
-from rgbd_repair.errors import RgbdError
-from rgbd_repair.io import Frame, read_depth, write_depth, write_rgb
-from rgbd_repair.synthetic import demo_frame
+from rgbd_repair.core.errors import RgbdError
+from rgbd_repair.io.index import Frame
+from rgbd_repair.io.depth import read_depth, write_depth
+from rgbd_repair.io.images import write_rgb
+from rgbd_repair.data.synthetic import demo_frame
 
 from .test_cli import assert_one_line_error, run
 
@@ -36,8 +38,9 @@ def camera_frames(tmp_path_factory):
 @pytest.fixture(scope="module")
 def small_set(tmp_path_factory):
     """A small GuidedCompletion file with a training recipe, and an x4 GuidedSR beside it, as a weight folder."""
-    from rgbd_repair.models import build_model
-    from rgbd_repair.training import TrainConfig, save_weights
+    from rgbd_repair.nn.factory import build_model
+    from rgbd_repair.training.config import TrainConfig
+    from rgbd_repair.training.loop import save_weights
 
     d = tmp_path_factory.mktemp("set")
     torch.manual_seed(0)
@@ -59,7 +62,7 @@ def _frames(root, n=10):
 
 
 def test_adapt_writes_a_weight_folder_that_repairs(tmp_path, camera_frames, small_set):
-    from rgbd_repair.training import adapt
+    from rgbd_repair.training.adapt import adapt
 
     out = tmp_path / "mine"
     summary = adapt(str(small_set), _frames(camera_frames), out, steps=4, threads=1, progress=False)
@@ -89,9 +92,11 @@ def test_adapt_keeps_the_error_head_with_a_bound_calibrated_on_the_held_out_fram
     the held-out frames' hidden pixels against the adapted network's fills, so max_error works."""
     import shutil
 
-    from rgbd_repair.models import ErrorHead
-    from rgbd_repair.repairer import apply_bound_calibration
-    from rgbd_repair.training import TrainConfig, adapt, save_weights
+    from rgbd_repair.nn.error_head import ErrorHead
+    from rgbd_repair.pipeline.calibration import apply_bound_calibration
+    from rgbd_repair.training.config import TrainConfig
+    from rgbd_repair.training.adapt import adapt
+    from rgbd_repair.training.loop import save_weights
 
     with_head = tmp_path / "with_head"
     shutil.copytree(small_set, with_head)
@@ -123,7 +128,7 @@ def test_adapt_keeps_the_error_head_with_a_bound_calibrated_on_the_held_out_fram
 
 
 def test_adapt_refuses_what_it_cannot_learn_from(tmp_path, camera_frames, small_set):
-    from rgbd_repair.training import adapt
+    from rgbd_repair.training.adapt import adapt
 
     with pytest.raises(RgbdError, match="at least 8 frames"):
         adapt(str(small_set), _frames(camera_frames, 5), tmp_path / "a", steps=1, progress=False)

@@ -17,8 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rgbd_repair.io import read_depth_raw, write_depth, write_rgb
-from rgbd_repair.synthetic import demo_frame
+from rgbd_repair.io.depth import read_depth_raw, write_depth
+from rgbd_repair.io.images import write_rgb
+from rgbd_repair.data.synthetic import demo_frame
 
 W, H = 64, 48
 N = 8
@@ -146,7 +147,7 @@ def assert_no_partial_files(out_dir: Path) -> None:
 
 
 def assert_complete(out_dir: Path, n: int = N) -> None:
-    from rgbd_repair.batch import read_manifest, verify_record
+    from rgbd_repair.pipeline.ray_engine import read_manifest, verify_record
 
     last = read_manifest(out_dir)
     assert sorted(last) == [f"f{i:03d}" for i in range(n)]
@@ -178,7 +179,7 @@ def ray_cluster():
 
 
 def test_actor_killed_mid_run_is_restarted_and_its_batch_retried(tmp_path, ray_cluster):
-    from rgbd_repair.batch import repair_dataset
+    from rgbd_repair.pipeline.ray_engine import repair_dataset
 
     rgb_dir, depth_dir, data = make_frames(tmp_path, fifo=BLOCKED)
     out = tmp_path / "out"
@@ -195,7 +196,7 @@ def test_actor_killed_mid_run_is_restarted_and_its_batch_retried(tmp_path, ray_c
 
 
 def test_actor_killed_without_retries_then_rerun_repairs_exactly_the_missing(tmp_path, ray_cluster):
-    from rgbd_repair.batch import read_manifest, repair_dataset
+    from rgbd_repair.pipeline.ray_engine import read_manifest, repair_dataset
 
     rgb_dir, depth_dir, data = make_frames(tmp_path, fifo=BLOCKED)
     out = tmp_path / "out"
@@ -221,7 +222,7 @@ def test_actor_killed_without_retries_then_rerun_repairs_exactly_the_missing(tmp
 
 
 def test_bad_frame_reported_and_rerun_redoes_only_what_does_not_verify(tmp_path, ray_cluster):
-    from rgbd_repair.batch import read_manifest, repair_dataset
+    from rgbd_repair.pipeline.ray_engine import read_manifest, repair_dataset
 
     n = 6
     rgb_dir, depth_dir, _ = make_frames(tmp_path, n)
@@ -251,7 +252,7 @@ def test_bad_frame_reported_and_rerun_redoes_only_what_does_not_verify(tmp_path,
 def test_worker_that_cannot_start_stops_the_run_with_its_reason(tmp_path, ray_cluster):
     """Weights every actor fails to load: the run stops at once (no actor is started again and
     again), every frame is a failed record naming the reason, and the run exits 1."""
-    from rgbd_repair.batch import read_manifest, repair_dataset
+    from rgbd_repair.pipeline.ray_engine import read_manifest, repair_dataset
 
     rgb_dir, depth_dir, _ = make_frames(tmp_path, 4)
     bad = tmp_path / "broken.safetensors"
@@ -302,7 +303,7 @@ def test_cli_driver_killed_mid_run_leaves_a_valid_manifest_and_rerun_completes(t
     lines = stderr.strip().splitlines()  # folder mode's report of the bad frame, and nothing of Ray's
     assert len(lines) == 3 and lines[0].startswith("skipped f003: ") and lines[1] == "1 failed:", stderr
     assert lines[2].startswith("  f003: ") and "f003.png" in lines[2], stderr
-    from rgbd_repair.batch import read_manifest, verify_record
+    from rgbd_repair.pipeline.ray_engine import read_manifest, verify_record
 
     last = read_manifest(out)
     assert sorted(last) == [f"f{i:03d}" for i in range(N)] and last["f003"]["status"] == "failed"
@@ -311,7 +312,7 @@ def test_cli_driver_killed_mid_run_leaves_a_valid_manifest_and_rerun_completes(t
 
 
 def test_usage_errors_exit_2(tmp_path):
-    from rgbd_repair.cli import main
+    from rgbd_repair.cli.main import main
 
     rgb_dir, depth_dir, _ = make_frames(tmp_path, 1)
     assert main(["repair", "--rgb", "a.png", "--depth", "b.png", "--out", "c.png", "--engine", "ray"]) == 2
@@ -329,4 +330,4 @@ def test_missing_ray_is_one_line_naming_the_extra(tmp_path):
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert p.returncode == 2 and len(lines) == 1, p.stderr
-    assert lines[0].startswith("error: ") and "pip install rgbd-repair[ray]" in lines[0]
+    assert lines[0].startswith("error: ") and "pip install 'rgbd-repair[ray]'" in lines[0]

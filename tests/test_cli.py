@@ -8,7 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from rgbd_repair.io import read_depth, read_depth_raw, write_depth, write_rgb
+from rgbd_repair.io.depth import read_depth, read_depth_raw, write_depth
+from rgbd_repair.io.images import write_rgb
 
 
 def run(*args, cwd=None):
@@ -26,7 +27,7 @@ def assert_one_line_error(rc, err, pattern):
 
 
 def test_version_and_help(capsys):
-    from rgbd_repair.cli import main
+    from rgbd_repair.cli.main import main
 
     rc, out, _ = run("--version")
     assert rc == 0 and out.startswith("rgbd-repair ")
@@ -194,12 +195,12 @@ def test_mesh_without_open3d_says_how_to_install(frame_files, tmp_path):
 
 @pytest.mark.data
 def test_complete_a_real_16bit_kinect_frame(tmp_path, random_weights):
-    from rgbd_repair.weights import registry
+    from rgbd_repair.nn.weights import registry
 
     from .conftest import shared_data_or_skip
 
     data = shared_data_or_skip()
-    from rgbd_repair.io import read_index
+    from rgbd_repair.io.index import read_index
 
     f = read_index(data, source="tum_fr1_xyz")[0]
     weights = "default" if "default" in registry() else random_weights
@@ -271,8 +272,10 @@ def test_export_sr_takes_the_network_of_the_grid_asked(tmp_path):
     import onnxruntime as ort
     import torch
 
-    from rgbd_repair.models import build_model, guided_inputs
-    from rgbd_repair.training import TrainConfig, save_weights
+    from rgbd_repair.nn.factory import build_model
+    from rgbd_repair.nn.super_resolution import guided_inputs
+    from rgbd_repair.training.config import TrainConfig
+    from rgbd_repair.training.loop import save_weights
 
     nets = {}
     (tmp_path / "w").mkdir()

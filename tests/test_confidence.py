@@ -7,9 +7,13 @@ import numpy as np
 import pytest
 import torch
 
-from rgbd_repair.baselines import nearest_fill, nearest_fill_distance
-from rgbd_repair.models import ErrorHead, GuidedCompletion
-from rgbd_repair.training import TrainConfig, error_calibration, error_head_loss, save_weights, train
+from rgbd_repair.classical.fills import nearest_fill, nearest_fill_distance
+from rgbd_repair.nn.error_head import ErrorHead
+from rgbd_repair.nn.completion import GuidedCompletion
+from rgbd_repair.training.config import TrainConfig
+from rgbd_repair.evaluation.metrics import error_calibration
+from rgbd_repair.training.losses import error_head_loss
+from rgbd_repair.training.loop import save_weights, train
 
 
 def test_nearest_fill_distance_matches_the_formula():
@@ -59,7 +63,7 @@ def test_error_head_overfits_a_small_batch():
     mask = (torch.rand(4, 1, 48, 48, generator=g) > 0.4).float()
     b = {"depth": depth * mask, "mask": mask, "rgb": torch.rand(4, 3, 48, 48, generator=g) * 255,
          "target": depth, "scored": 1 - mask}
-    from rgbd_repair.training import error_head_inputs
+    from rgbd_repair.training.losses import error_head_inputs
 
     b["base"] = error_head_inputs(b["depth"])[0]
     head = ErrorHead()
@@ -95,7 +99,7 @@ def test_train_error_head_end_to_end(tiny_dataset, tmp_path):
     assert 0 < res["fallback_ratio"] <= 1.5
     log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
     assert [r["step"] for r in log if r["kind"] == "val"] == [0, 3]
-    from rgbd_repair.weights import load_module
+    from rgbd_repair.nn.weights import load_module
 
     assert isinstance(load_module(tmp_path / "run" / "best.safetensors"), ErrorHead)
 
@@ -103,7 +107,7 @@ def test_train_error_head_end_to_end(tiny_dataset, tmp_path):
 @pytest.fixture(scope="module")
 def head_repairer(tmp_path_factory):
     """A small guided completion network and an error head, randomly initialised, as one Repairer's files."""
-    from rgbd_repair.repairer import Repairer
+    from rgbd_repair.pipeline.repairer import Repairer
 
     d = tmp_path_factory.mktemp("head")
     torch.manual_seed(0)
@@ -142,9 +146,9 @@ def test_repairer_returns_the_error_and_drops_fills_above_the_bound(head_repaire
 def test_bound_scale_per_camera_kind(head_repairer, small_frame):
     """The 90 % bound through the camera kind's calibration knots (unchanged for a kind not
     calibrated), proportional past the last knot, and max_error compares the calibrated bound."""
-    from rgbd_repair.cameras import CAMERAS
-    from rgbd_repair.data import SOURCE_KINDS
-    from rgbd_repair.errors import RgbdError
+    from rgbd_repair.core.cameras import CAMERAS
+    from rgbd_repair.data.sources import SOURCE_KINDS
+    from rgbd_repair.core.errors import RgbdError
 
     kinds = {"structured_light", "stereo", "tof"}
     assert {c.kind for c in CAMERAS.values()} <= kinds | {""} and set(SOURCE_KINDS.values()) <= kinds
@@ -178,7 +182,7 @@ def test_bound_scale_per_camera_kind(head_repairer, small_frame):
 def test_fit_bound_calibration_keeps_what_its_definition_keeps():
     """Each knot (t, M): at least 92 % of the fills with bound <= t are within M, and the next
     larger bound breaks it; through the knots max_error M keeps exactly the fills with bound <= t."""
-    from rgbd_repair.repairer import BOUND_TARGET, apply_bound_calibration, fit_bound_calibration
+    from rgbd_repair.pipeline.calibration import BOUND_TARGET, apply_bound_calibration, fit_bound_calibration
 
     rng = np.random.default_rng(0)
     bound = rng.uniform(0.0, 0.4, 20000)
@@ -200,7 +204,7 @@ def test_fit_bound_calibration_keeps_what_its_definition_keeps():
 def test_fallback_takes_the_nearest_fill_where_it_is_expected_better(head_repairer, small_frame):
     d, Repairer = head_repairer
     rgb, depth = small_frame.rgb, small_frame.depth_raw
-    from rgbd_repair.baselines import nearest_fill_distance
+    from rgbd_repair.classical.fills import nearest_fill_distance
 
     rep = Repairer.from_pretrained(d, fallback=True)
     res = rep.complete(rgb, depth)
@@ -220,16 +224,16 @@ def test_error_head_exports_and_runs_in_onnxruntime(head_repairer, small_frame):
 
 
 def test_no_head_no_confidence(small_frame):
-    from rgbd_repair.errors import RgbdError
-    from rgbd_repair.repairer import Repairer
+    from rgbd_repair.core.errors import RgbdError
+    from rgbd_repair.pipeline.repairer import Repairer
 
     with pytest.raises(RgbdError, match="error head"):
         Repairer(GuidedCompletion(widths=(8, 8, 8, 8, 8), mid_blocks=0), max_error=0.05)
 
 
 def test_cli_writes_the_confidence_and_drops_fills(head_repairer, frame_files, tmp_path):
-    from rgbd_repair.cli import main
-    from rgbd_repair.io import read_depth
+    from rgbd_repair.cli.main import main
+    from rgbd_repair.io.depth import read_depth
 
     d, _ = head_repairer
     rgb, depth = frame_files
@@ -242,8 +246,8 @@ def test_cli_writes_the_confidence_and_drops_fills(head_repairer, frame_files, t
     assert main(["complete", "--rgb", str(rgb), "--depth", str(depth), "--out", str(tmp_path / "n.png"),
                  "--weights", str(d), "--save-confidence", str(tmp_path / "e.npy")]) == 0
     assert np.allclose(np.load(tmp_path / "e.npy")[raw == 0], err[raw == 0], atol=6e-4)   # mm rounding
-    from rgbd_repair.io import read_rgb
-    from rgbd_repair.repairer import Repairer
+    from rgbd_repair.io.images import read_rgb
+    from rgbd_repair.pipeline.repairer import Repairer
 
     bound = float(np.median(Repairer.from_pretrained(d).repair(read_rgb(rgb), raw).error_bound[raw == 0]))
     cut = tmp_path / "cut.png"
@@ -257,7 +261,7 @@ def test_cli_writes_the_confidence_and_drops_fills(head_repairer, frame_files, t
 
 
 def test_yardstick_reads_the_calibration_of_a_confidence(head_repairer, tiny_dataset, tmp_path):
-    from rgbd_repair.evaluation import evaluate_unseen
+    from rgbd_repair.evaluation.unseen import evaluate_unseen
 
     d, _ = head_repairer
     (d / "settings.json").write_text('{"fallback": true}')

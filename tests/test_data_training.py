@@ -10,12 +10,14 @@ import torch
 import torch.multiprocessing as mp
 from safetensors.torch import load_file
 
-from rgbd_repair.data import CompletionPairs, SRPairs, hole_bank, training_frames
-from rgbd_repair.errors import RgbdError
-from rgbd_repair.holes import HoleGenerator, evaluation_holes, grow_hole_map, shadow_band_holes
-from rgbd_repair.io import read_index
-from rgbd_repair.sampling import downsample, upsample
-from rgbd_repair.training import TrainConfig, load_config, train
+from rgbd_repair.data.pairs import CompletionPairs, SRPairs
+from rgbd_repair.data.sources import hole_bank, training_frames
+from rgbd_repair.core.errors import RgbdError
+from rgbd_repair.data.holes import HoleGenerator, evaluation_holes, grow_hole_map, shadow_band_holes
+from rgbd_repair.io.index import read_index
+from rgbd_repair.core.sampling import downsample, upsample
+from rgbd_repair.training.config import TrainConfig, load_config
+from rgbd_repair.training.loop import train
 
 
 def test_grow_hole_map_grows_and_stays_in_frame():
@@ -124,7 +126,7 @@ def _ddp_worker(rank, world, port, data, out):
     os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), WORLD_SIZE=str(world), RANK=str(rank),
                       LOCAL_RANK=str(rank))
     torch.set_num_threads(1)
-    from rgbd_repair.training import train as run
+    from rgbd_repair.training.loop import train as run
 
     result = run(_cfg(data, out, task="completion", steps=3, batch=4, val_every=100), progress=False, return_model=True)
     torch.save(dict(result.named_parameters()), os.path.join(out, f"rank{rank}.pt"))
@@ -149,12 +151,13 @@ def test_two_process_data_parallel_weights_stay_identical(tiny_dataset, tmp_path
 
 def test_guided_sr_pairs_point_sample_the_corner_grid_when_asked(tiny_dataset, monkeypatch):
     import rgbd_repair.data as data
+    from rgbd_repair.data import pairs
 
     by_source, _ = data.guided_sr_frames(tiny_dataset)
     stores = {s: data.FrameStore(fs) for s, fs in by_source.items()}
     seen = []
-    real = data.guided_sr_example
-    monkeypatch.setattr(data, "guided_sr_example", lambda *a: seen.append(a[3:5]) or real(*a))
+    real = pairs.guided_sr_example
+    monkeypatch.setattr(pairs, "guided_sr_example", lambda *a: seen.append(a[3:5]) or real(*a))
     mixed = [data.GuidedSRPairs(stores, crop=16, scales=(2, 4), scale_weights=(0.5, 0.5), seed=1).sample(n) for n in range(40)]
     mixed_ways, seen[:] = list(seen), []
     point = [data.GuidedSRPairs(stores, crop=16, scales=(2, 4), scale_weights=(0.5, 0.5), seed=1, corner_point=1.0).sample(n) for n in range(40)]
@@ -173,13 +176,14 @@ def test_guided_sr_pairs_with_colour_jitter_change_only_the_colour(tiny_dataset,
     its own stream, so the frame, crop, scale, grid and depth stay those of the plain sample;
     deterministic; ``augment`` in the training config turns it on for sr_guided."""
     import rgbd_repair.data as data
+    from rgbd_repair.data import pairs
 
     by_source, _ = data.guided_sr_frames(tiny_dataset)
     stores = {s: data.FrameStore(fs) for s, fs in by_source.items()}
     kw = dict(crop=16, scales=(2, 4), scale_weights=(0.5, 0.5), seed=3)  # the bicubic base: depth ignores colour
     seen = []
-    real = data.guided_sr_example
-    monkeypatch.setattr(data, "guided_sr_example", lambda *a, **k: seen.append(a[0].copy()) or real(*a, **k))
+    real = pairs.guided_sr_example
+    monkeypatch.setattr(pairs, "guided_sr_example", lambda *a, **k: seen.append(a[0].copy()) or real(*a, **k))
     plain = [data.GuidedSRPairs(stores, **kw).sample(n) for n in range(8)]
     colour_plain, seen[:] = list(seen), []
     jit = [data.GuidedSRPairs(stores, jitter=True, **kw).sample(n) for n in range(8)]
@@ -202,7 +206,8 @@ def test_guided_sr_pairs_and_validation_on_one_grid(tiny_dataset):
     """A network for one pixel grid: every training sample and every validation frame on it,
     the rest of each sample (frame, crop, scale) as in the mix."""
     import rgbd_repair.data as data
-    from rgbd_repair.training import _GuidedValidator
+    from rgbd_repair.data import pairs
+    from rgbd_repair.training.validators import _GuidedValidator
 
     by_source, val = data.guided_sr_frames(tiny_dataset)
     stores = {s: data.FrameStore(fs) for s, fs in by_source.items()}
@@ -240,8 +245,9 @@ def test_guided_sr_pairs_and_validation_on_one_grid(tiny_dataset):
 def test_init_from_a_smaller_network_starts_where_the_file_left_off(tmp_path):
     """Warm start with added residual blocks: the new ones start at zero, so the bigger network
     computes exactly what the file's did; a file of another shape or architecture is refused."""
-    from rgbd_repair.models import build_model
-    from rgbd_repair.training import init_from, save_weights
+    from rgbd_repair.nn.factory import build_model
+    from rgbd_repair.training.config import init_from
+    from rgbd_repair.training.loop import save_weights
 
     torch.manual_seed(0)
     small = build_model("completion_guided", widths=[8, 8, 8, 8, 8], mid_blocks=1).eval()
@@ -263,7 +269,7 @@ def test_init_from_a_smaller_network_starts_where_the_file_left_off(tmp_path):
 
 
 def test_masked_loss_is_the_per_sample_rmse_of_the_evaluation():
-    from rgbd_repair.training import masked_loss
+    from rgbd_repair.training.losses import masked_loss
 
     g = torch.Generator().manual_seed(3)
     diff = torch.randn(3, 1, 9, 7, generator=g, dtype=torch.float64)
@@ -287,7 +293,7 @@ def test_masked_loss_is_the_per_sample_rmse_of_the_evaluation():
 def test_cli_resume_takes_the_runs_own_config_and_refuses_another_architecture(tiny_dataset, tmp_path):
     """`rgbd-repair train ... --resume` without --config goes on with the run's config.json (not the
     task's defaults); a config of another architecture is refused before anything is written."""
-    from rgbd_repair.cli import main
+    from rgbd_repair.cli.main import main
 
     run = tmp_path / "run"
     cfg_path = tmp_path / "guided.json"

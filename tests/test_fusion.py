@@ -14,7 +14,7 @@ pytest.importorskip("open3d", reason="the 'mesh' extra (Open3D) is not installed
 def test_fuse_folder_with_poses_and_odometry(tmp_path, frames, weights, cli):  # noqa: F811
     import open3d as o3d
 
-    from rgbd_repair.fusion import surface_distances
+    from rgbd_repair.reconstruction.fusion import surface_distances
 
     root = _tum_folder(tmp_path / "tum", frames)
     for extra in ([], ["--odometry", "--no-repair"], ["--temporal"], ["--max-error", "0.05", "--weights", "default"]):

@@ -6,9 +6,9 @@ import pytest
 import torch
 from PIL import Image
 
-from rgbd_repair.errors import RgbdError
-from rgbd_repair.models import GuidedSR, guided_inputs
-from rgbd_repair.sampling import downsample, regrid, upsample, upsample_torch
+from rgbd_repair.core.errors import RgbdError
+from rgbd_repair.nn.super_resolution import GuidedSR, guided_inputs
+from rgbd_repair.core.sampling import downsample, regrid, upsample, upsample_torch
 
 
 @pytest.mark.parametrize("scale", [2, 3, 4, 8])
@@ -55,7 +55,7 @@ def test_depth_holes_never_leak():
 
 
 def test_guided_sr_starts_at_bicubic_and_exports():
-    from rgbd_repair.export import export_onnx
+    from rgbd_repair.nn.export import export_onnx
     import onnxruntime as ort
 
     net = GuidedSR(widths=(4, 8, 8), mid_blocks=1).eval()
@@ -78,7 +78,8 @@ def test_guided_sr_starts_at_bicubic_and_exports():
 
 @pytest.fixture()
 def guided_weights(tmp_path):
-    from rgbd_repair.training import TrainConfig, save_weights
+    from rgbd_repair.training.config import TrainConfig
+    from rgbd_repair.training.loop import save_weights
 
     torch.manual_seed(0)
     net = GuidedSR(widths=(4, 8, 8), mid_blocks=1)
@@ -89,7 +90,7 @@ def guided_weights(tmp_path):
 
 
 def test_tiles_give_the_same_output_as_one_pass(guided_weights, small_frame, monkeypatch):
-    import rgbd_repair.repairer as rr
+    import rgbd_repair.pipeline.repairer as rr
     from rgbd_repair import Repairer
 
     rep = Repairer.from_pretrained(guided_weights)
@@ -108,7 +109,7 @@ def test_tiles_give_the_same_output_as_one_pass(guided_weights, small_frame, mon
 def test_tiles_of_a_joint_bilateral_base_network_give_one_pass(small_frame, monkeypatch, base):
     """The joint bilateral base (and its taps) is computed per tile: with the tiles' overlap its
     taps (two low-resolution pixels a side) never reach a tile's edge, so tiles equal one pass."""
-    import rgbd_repair.repairer as rr
+    import rgbd_repair.pipeline.repairer as rr
     from rgbd_repair import Repairer
 
     torch.manual_seed(0)
@@ -133,9 +134,9 @@ def test_mirror_averaged_super_resolution(guided_weights, small_frame, monkeypat
     """``sr_flip_average``: the mean of the network's output and its output on the mirrored
     input, mirrored back; mirror-equivariant exactly; the same in tiles (an odd x2 width puts
     the mirrored tiles off the strided layers' phase unless padded); the corner grid untouched."""
-    import rgbd_repair.repairer as rr
+    import rgbd_repair.pipeline.repairer as rr
     from rgbd_repair import Repairer
-    from rgbd_repair.models import guided_inputs
+    from rgbd_repair.nn.super_resolution import guided_inputs
 
     plain = Repairer.from_pretrained(guided_weights)
     rep = Repairer.from_pretrained(guided_weights, sr_flip_average=True)
@@ -193,7 +194,7 @@ def test_denormals_are_flushed_once_a_repairer_exists(random_weights):
 
 
 def test_center_grid_intrinsics():
-    from rgbd_repair.geometry import Intrinsics
+    from rgbd_repair.core.geometry import Intrinsics
 
     k = Intrinsics(500.0, 500.0, 319.5, 239.5, 640, 480)
     c = k.scaled(4, "center")
@@ -203,7 +204,7 @@ def test_center_grid_intrinsics():
 
 def test_onnxruntime_backend_matches_torch_for_guided_sr(guided_weights, small_frame, tmp_path):
     from rgbd_repair import Repairer
-    from rgbd_repair.cli import main
+    from rgbd_repair.cli.main import main
 
     lr = downsample(small_frame.depth_true, 4, "bicubic", depth=True, grid="center")
     a = Repairer.from_pretrained(guided_weights).upsample(small_frame.rgb, lr, 4).depth

@@ -7,13 +7,17 @@ import pytest
 import torch
 
 from rgbd_repair import Repairer, RgbdError
-from rgbd_repair.baselines import initial_fill
-from rgbd_repair.data import (FrameStore, GuidedCompletionPairs, border_band_holes, completion_frames, completion_holes,
-                              photometric_jitter, zoom_frame)
-from rgbd_repair.export import Cascade, export_onnx
-from rgbd_repair.holes import HoleGenerator
-from rgbd_repair.models import GuidedCompletion, Refiner, push_pull_fill
-from rgbd_repair.training import CompletionValidator, TrainConfig, save_weights
+from rgbd_repair.classical.fills import initial_fill
+from rgbd_repair.data.sources import FrameStore, completion_frames
+from rgbd_repair.data.pairs import GuidedCompletionPairs
+from rgbd_repair.data.augment import border_band_holes, completion_holes, photometric_jitter, zoom_frame
+from rgbd_repair.nn.export import Cascade, export_onnx
+from rgbd_repair.data.holes import HoleGenerator
+from rgbd_repair.nn.completion import GuidedCompletion, Refiner
+from rgbd_repair.classical.pushpull import push_pull_fill
+from rgbd_repair.training.validators import CompletionValidator
+from rgbd_repair.training.config import TrainConfig
+from rgbd_repair.training.loop import save_weights
 
 from .conftest import shared_data_or_skip
 

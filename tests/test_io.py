@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rgbd_repair import io as rio
-from rgbd_repair.errors import RgbdError
+from rgbd_repair.core.errors import RgbdError
 
 from .conftest import shared_data_or_skip
 
@@ -39,7 +39,7 @@ def test_integer_formats_round_trip_bit_exactly(tmp_path, fmt, ext):
         pytest.skip("SUN RGB-D's bit-rotated depth exists only as PNG")
     raw = _raw_for(fmt, np.random.default_rng(1), realistic=ext == ".pgm")
     src = tmp_path / f"in{ext}"
-    rio.write_bytes_atomic(src, rio._encode_image(src, raw))
+    rio.write_bytes_atomic(src, rio.images._encode_image(src, raw))
     depth = rio.read_depth(src, fmt, validate=False)
     assert depth.dtype == np.float32
     out = tmp_path / f"out{ext}"

@@ -6,11 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from rgbd_repair.baselines import initial_fill, sr_base
-from rgbd_repair.models import CompletionNet, FastGuidedSR, GuidedSR, SuperResolutionNet, guided_inputs, to_rgbd
-from rgbd_repair.sampling import downsample
-from rgbd_repair.synthetic import demo_frame
-from rgbd_repair.training import completion_loss, masked_loss, sr_loss
+from rgbd_repair.classical.fills import initial_fill
+from rgbd_repair.classical.upsampling import sr_base
+from rgbd_repair.nn.completion import CompletionNet
+from rgbd_repair.nn.super_resolution import FastGuidedSR, GuidedSR, SuperResolutionNet, guided_inputs
+from rgbd_repair.nn.common import to_rgbd
+from rgbd_repair.core.sampling import downsample
+from rgbd_repair.data.synthetic import demo_frame
+from rgbd_repair.training.losses import completion_loss, masked_loss, sr_loss
 
 pytestmark = pytest.mark.slow
 
@@ -83,7 +86,7 @@ def test_guided_sr_on_joint_bilateral_base_overfits_one_batch(base, fine_blocks)
     """GuidedSR correcting joint bilateral upsampling (``base`` ``joint_bilateral``, or
     re-weighing its taps with the ``pick`` head, with or without full-resolution ``fine``
     blocks) on every-4th-pixel input: it starts at that upsampling and learns from there."""
-    from rgbd_repair.sampling import joint_bilateral_upsample_torch
+    from rgbd_repair.core.sampling import joint_bilateral_upsample_torch
 
     f, rgb, ref = _frame(64, 48)
     lr = torch.from_numpy(np.ascontiguousarray(f.depth_true[::4, ::4]))[None, None]
@@ -96,7 +99,7 @@ def test_guided_sr_on_joint_bilateral_base_overfits_one_batch(base, fine_blocks)
 
 @pytest.mark.parametrize("norm", ["l1", "rmse"])
 def test_guided_completion_overfits_one_batch(norm):
-    from rgbd_repair.models import GuidedCompletion
+    from rgbd_repair.nn.completion import GuidedCompletion
 
     f, rgb, ref = _frame(64, 48)
     mask = torch.from_numpy(f.depth_raw > 0).float()[None, None]
@@ -110,7 +113,7 @@ def test_guided_completion_overfits_one_batch(norm):
 
 def test_block_completion_overfits_one_batch():
     """GuidedCompletion with step 4 (the trunk on every 4th pixel, full-resolution blocks in and out)."""
-    from rgbd_repair.models import GuidedCompletion
+    from rgbd_repair.nn.completion import GuidedCompletion
 
     f, rgb, ref = _frame(64, 48)
     mask = torch.from_numpy(f.depth_raw > 0).float()[None, None]

@@ -5,11 +5,13 @@ import pytest
 import torch
 
 from rgbd_repair import Repairer, RgbdError
-from rgbd_repair.baselines import initial_fill
-from rgbd_repair.export import Cascade, export_onnx
-from rgbd_repair.models import CompletionNet, GuidedSR, Refiner, SuperResolutionNet, count_parameters, to_rgbd
-from rgbd_repair.sampling import upsample_torch
-from rgbd_repair.repairer import completion_step
+from rgbd_repair.classical.fills import initial_fill
+from rgbd_repair.nn.export import Cascade, export_onnx
+from rgbd_repair.nn.completion import CompletionNet, Refiner
+from rgbd_repair.nn.super_resolution import GuidedSR, SuperResolutionNet
+from rgbd_repair.nn.common import count_parameters, to_rgbd
+from rgbd_repair.core.sampling import upsample_torch
+from rgbd_repair.pipeline.stages import completion_step
 
 
 def test_parameter_counts_beside_the_spec_tables():
@@ -110,7 +112,7 @@ def test_unknown_weights_name_is_clear():
 
 
 def test_registry_entries_match_their_files():
-    from rgbd_repair.weights import registry, sha256_of
+    from rgbd_repair.nn.weights import registry, sha256_of
 
     for name, ws in registry().items():
         for wf in ws.files.values():
@@ -155,7 +157,7 @@ def _ort(data):
 
 @pytest.mark.parametrize("kind", ["completion", "refiner", "sr", "cascade"])
 def test_onnx_matches_torch_at_untraced_sizes(kind, random_weights):
-    from rgbd_repair.weights import load_module
+    from rgbd_repair.nn.weights import load_module
 
     comp = load_module(random_weights / "completion.safetensors")
     sr = load_module(random_weights / "sr_x4.safetensors")
@@ -255,7 +257,7 @@ def test_determinism_bit_identical_runs_and_backends_within_tolerance(completion
 
 @pytest.mark.parametrize("scale", [2, 4])
 def test_fast_guided_sr_starts_at_its_base_and_exports(scale):
-    from rgbd_repair.models import FastGuidedSR
+    from rgbd_repair.nn.super_resolution import FastGuidedSR
 
     net = FastGuidedSR(scale, channels=8, layers=3).eval()
     x = torch.rand(1, 4, 7, 9)
@@ -335,7 +337,8 @@ def test_refiner_is_not_run_where_every_pixel_is_kept(random_weights, small_fram
 
 def _save_sr(net, path) -> None:
     """Save a GuidedSR as a training run does (its configuration in the file's metadata)."""
-    from rgbd_repair.training import TrainConfig, save_weights
+    from rgbd_repair.training.config import TrainConfig
+    from rgbd_repair.training.loop import save_weights
 
     save_weights(net, path, TrainConfig(task="sr", arch="sr_guided", model=net.config), 0, {})
 
@@ -344,9 +347,10 @@ def test_a_corner_grid_network_serves_corner_input_only(tmp_path, small_frame):
     """A weight folder with a GuidedSR for both grids and one trained on the corner grid only
     (``sr_grid`` ``corner`` in its config): corner-grid input goes to the second, center-grid
     input to the first, at every scale; module names parse back to (scale, grid)."""
-    from rgbd_repair.models import build_model
-    from rgbd_repair.training import TrainConfig, save_weights
-    from rgbd_repair.weights import load_module, parse_sr_key, sr_key
+    from rgbd_repair.nn.factory import build_model
+    from rgbd_repair.training.config import TrainConfig
+    from rgbd_repair.training.loop import save_weights
+    from rgbd_repair.nn.weights import load_module, parse_sr_key, sr_key
 
     assert parse_sr_key(sr_key(4)) == (4, "center") and parse_sr_key(sr_key(2, "corner")) == (2, "corner")
     assert parse_sr_key("completion") is None and parse_sr_key("sr_x4_edge") is None
@@ -375,10 +379,10 @@ def test_joint_bilateral_base_network_in_the_repairer_and_from_a_bicubic_file(tm
     every-4th-pixel input is joint bilateral upsampling (measured pixels put back); started by
     ``init_from`` from a bicubic-base file it keeps that file's layers but its last, which starts
     at zero, so it too starts at its new base; saved and loaded, it keeps its base."""
-    from rgbd_repair.baselines import joint_bilateral_upsample
-    from rgbd_repair.models import build_model
-    from rgbd_repair.training import init_from
-    from rgbd_repair.weights import load_module
+    from rgbd_repair.classical.upsampling import joint_bilateral_upsample
+    from rgbd_repair.nn.factory import build_model
+    from rgbd_repair.training.config import init_from
+    from rgbd_repair.nn.weights import load_module
 
     lr = small_frame.depth_raw[::4, ::4].copy()
     lr[lr == 0] = 1.0
@@ -414,10 +418,11 @@ def test_joint_bilateral_with_bicubic_base_adds_a_channel_that_starts_ignored(tm
     Started by ``init_from`` from a ``joint_bilateral`` file, the first layer's weights for that
     channel start at zero and the last layer is kept, so it computes exactly what the file's
     network did; the Repairer (both backends) and a saved file carry the base."""
-    from rgbd_repair.models import build_model, guided_inputs, sr_input_channels
-    from rgbd_repair.sampling import upsample_torch
-    from rgbd_repair.training import init_from
-    from rgbd_repair.weights import load_module
+    from rgbd_repair.nn.factory import build_model
+    from rgbd_repair.nn.super_resolution import guided_inputs, sr_input_channels
+    from rgbd_repair.core.sampling import upsample_torch
+    from rgbd_repair.training.config import init_from
+    from rgbd_repair.nn.weights import load_module
 
     assert [sr_input_channels(b) for b in ("bicubic", "joint_bilateral", "joint_bilateral+bicubic")] == [6, 6, 7]
     rgb = torch.rand(2, 3, 40, 56) * 255
@@ -455,10 +460,11 @@ def test_joint_bilateral_taps_base_starts_as_its_file_and_picks_samples(tmp_path
     ``init_from`` from a ``joint_bilateral+bicubic`` file the network computes exactly what the
     file's did; a large logit on one tap makes the start that tap's low-resolution sample;
     gradients reach the head; the Repairer (both backends) and a saved file carry the base."""
-    from rgbd_repair.models import build_model, guided_inputs, sr_input_channels, sr_seen_channels
-    from rgbd_repair.sampling import joint_bilateral_taps
-    from rgbd_repair.training import init_from
-    from rgbd_repair.weights import load_module
+    from rgbd_repair.nn.factory import build_model
+    from rgbd_repair.nn.super_resolution import guided_inputs, sr_input_channels, sr_seen_channels
+    from rgbd_repair.core.sampling import joint_bilateral_taps
+    from rgbd_repair.training.config import init_from
+    from rgbd_repair.nn.weights import load_module
 
     base = "joint_bilateral_taps+bicubic"
     assert (sr_seen_channels(base), sr_input_channels(base)) == (7, 39)
@@ -511,9 +517,10 @@ def test_fine_blocks_start_as_their_file_and_learn(tmp_path, small_frame):
     file's did, and the blocks keep their own first convolution (all-zero blocks would get no
     gradient): after one step both convolutions of each block have moved. The configuration
     survives save/load, and the ONNX Runtime backend agrees with torch."""
-    from rgbd_repair.models import build_model, guided_inputs
-    from rgbd_repair.training import init_from
-    from rgbd_repair.weights import load_module
+    from rgbd_repair.nn.factory import build_model
+    from rgbd_repair.nn.super_resolution import guided_inputs
+    from rgbd_repair.training.config import init_from
+    from rgbd_repair.nn.weights import load_module
 
     base = "joint_bilateral_taps+bicubic"
     rgb = torch.rand(2, 3, 40, 56) * 255

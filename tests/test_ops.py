@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from rgbd_repair.ops import (DepthAdaptiveConv2d, JointBilateralFilter, RegionAdaptiveConv2d, depth_adaptive_conv2d,
-                             depth_adaptive_masks, joint_bilateral_filter, region_adaptive_conv2d)
+from rgbd_repair.nn.ops import DepthAdaptiveConv2d, JointBilateralFilter, RegionAdaptiveConv2d, depth_adaptive_conv2d, depth_adaptive_masks, joint_bilateral_filter, region_adaptive_conv2d
 
 EPS = 1e-5
 
@@ -247,7 +246,7 @@ def _jbu_reference(rgb_hr, depth_lr, s, grid="corner", radius=2, ss=0.5, sr=50.0
 @pytest.mark.parametrize("grid", ["corner", "center"])
 @pytest.mark.parametrize("scale,hw", [(2, (5, 7)), (4, (3, 4)), (2, (1, 1))])
 def test_joint_bilateral_upsample_matches_formula(scale, hw, grid):
-    from rgbd_repair.baselines import joint_bilateral_upsample
+    from rgbd_repair.classical.upsampling import joint_bilateral_upsample
 
     rng = np.random.default_rng(scale)
     d = rng.uniform(0.5, 4.0, hw).astype(np.float32)
@@ -263,8 +262,8 @@ def test_joint_bilateral_upsample_torch_batches_and_checks_colour(grid):
     """The batched tensor form (the base of a ``joint_bilateral`` GuidedSR) gives each image of a
     batch what the NumPy baseline gives it alone, reads only the colour the output covers, and
     says what is wrong when the colour is smaller than the output."""
-    from rgbd_repair.baselines import joint_bilateral_upsample
-    from rgbd_repair.sampling import joint_bilateral_upsample_torch
+    from rgbd_repair.classical.upsampling import joint_bilateral_upsample
+    from rgbd_repair.core.sampling import joint_bilateral_upsample_torch
 
     rng = np.random.default_rng(7)
     d = rng.uniform(0.5, 4.0, (2, 1, 5, 6)).astype(np.float32)
@@ -306,7 +305,7 @@ def test_joint_bilateral_taps_match_formula_and_average_to_the_upsampling(scale,
     """The 16 taps (values and normalised weights) that joint bilateral upsampling averages,
     against the formula written pixel by pixel; their weighted sum is the upsampling wherever a
     weight is left (elsewhere the upsampling's nearest fallback), and weights sum to 1 or 0."""
-    from rgbd_repair.sampling import joint_bilateral_taps, joint_bilateral_upsample_torch
+    from rgbd_repair.core.sampling import joint_bilateral_taps, joint_bilateral_upsample_torch
 
     rng = np.random.default_rng(scale + 10)
     d = rng.uniform(0.5, 4.0, hw).astype(np.float32)

@@ -73,7 +73,7 @@ def compute(tmp: Path) -> dict[str, str]:
     import cv2
     import torch
 
-    from rgbd_repair.cli import main
+    from rgbd_repair.cli.main import main
 
     torch.set_num_threads(2)
     out: dict[str, str] = {}

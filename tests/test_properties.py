@@ -7,8 +7,8 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from rgbd_repair import io as rio
-from rgbd_repair.holes import HoleGenerator, grow_hole_map
-from rgbd_repair.ops import depth_adaptive_masks, joint_bilateral_filter, region_adaptive_conv2d
+from rgbd_repair.data.holes import HoleGenerator, grow_hole_map
+from rgbd_repair.nn.ops import depth_adaptive_masks, joint_bilateral_filter, region_adaptive_conv2d
 
 SETTINGS = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 shapes = st.tuples(st.integers(1, 23), st.integers(1, 23))
@@ -27,7 +27,7 @@ def test_integer_round_trip(tmp_path_factory, fmt, shape, data):
     else:
         raw = data.draw(arrays(np.uint16, shape, elements=st.integers(0, 65534)))
     p = tmp_path_factory.mktemp("rt") / "d.png"
-    rio.write_bytes_atomic(p, rio._encode_image(p, raw))
+    rio.write_bytes_atomic(p, rio.images._encode_image(p, raw))
     rio.write_depth(p, rio.read_depth(p, fmt, validate=False), fmt)
     np.testing.assert_array_equal(rio.read_depth_raw(p), raw)
 

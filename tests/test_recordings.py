@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rgbd_repair.geometry import Intrinsics
-from rgbd_repair.synthetic import demo_frame
+from rgbd_repair.core.geometry import Intrinsics
+from rgbd_repair.data.synthetic import demo_frame
 
 pytest.importorskip("rosbags", reason="the 'recordings' extra (rosbags) is not installed")
 
@@ -31,7 +31,7 @@ def run(*args):
 @pytest.fixture()
 def cli(capsys):
     """The command line's main() in this process (the same code without a second torch start-up)."""
-    from rgbd_repair.cli import main
+    from rgbd_repair.cli.main import main
 
     def call(*args):
         capsys.readouterr()
@@ -155,7 +155,7 @@ def read_bag(path: Path):
 
 
 def _depth_of(msg):
-    from rgbd_repair.recordings import image_to_array
+    from rgbd_repair.io.recordings.bags import image_to_array
 
     return image_to_array(msg)
 
@@ -192,7 +192,7 @@ def test_ros_bag_repair_writes_a_bag_of_the_same_kind(tmp_path, frames, weights,
 def test_the_confidence_rides_along_in_the_bag_the_folder_and_the_rerun_log(tmp_path, frames, cli):
     """--save-confidence with --input (the shipped set's error head): the expected error of each
     fill on <depth topic>_error (32FC1 metres, 0 at measured pixels), error/NAME.png in a folder."""
-    from rgbd_repair.io import read_depth
+    from rgbd_repair.io.depth import read_depth
 
     bag = write_ros_bag(tmp_path / "in", frames, "mcap")
     out = tmp_path / "out.mcap"
@@ -215,7 +215,7 @@ def test_the_confidence_rides_along_in_the_bag_the_folder_and_the_rerun_log(tmp_
 
 
 def test_ros_bag_frames_api_pairs_by_stamp(tmp_path, frames):
-    from rgbd_repair.recordings import open_recording
+    from rgbd_repair.io.recordings.open import open_recording
 
     bag = write_ros_bag(tmp_path / "b", frames, "sqlite3")
     rec = open_recording(bag)
@@ -230,7 +230,7 @@ def test_ros_bag_frames_api_pairs_by_stamp(tmp_path, frames):
 
 
 def test_bag_told_by_content_not_extension(tmp_path, frames):
-    from rgbd_repair.recordings import detect_kind
+    from rgbd_repair.io.recordings.open import detect_kind
 
     bag = write_ros_bag(tmp_path / "x.bag", frames[:2], "ros1")
     renamed = tmp_path / "recording.dat"
@@ -241,7 +241,7 @@ def test_bag_told_by_content_not_extension(tmp_path, frames):
     odd = tmp_path / "capture.bin"
     f.rename(odd)
     assert detect_kind(odd) == ("ros2", "mcap")
-    from rgbd_repair.recordings import open_recording
+    from rgbd_repair.io.recordings.open import open_recording
 
     assert len(list(open_recording(odd))) == 2 and len(list(open_recording(renamed))) == 2
 
@@ -260,7 +260,7 @@ def test_png_folder_output_and_truncated_bag(tmp_path, frames, weights, cli):
     bag = write_ros_bag(tmp_path / "b", frames, "sqlite3")
     rc, out, err = cli("repair", "--input", bag, "--out", f"{tmp_path / 'pngs'}/", "--weights", weights, "--quiet")
     assert rc == 0, err
-    from rgbd_repair.io import read_depth_raw
+    from rgbd_repair.io.depth import read_depth_raw
 
     pngs = sorted((tmp_path / "pngs" / "depth").glob("*.png"))
     assert len(pngs) == N and read_depth_raw(pngs[0]).dtype == np.uint16
@@ -326,7 +326,8 @@ def _rs_layout_ros1_bag(path: Path, frames, colour_shift_px: float = 2.0):
 
 def test_realsense_sdk_recording_plays_back_aligned(tmp_path, frames, weights, cli):
     pytest.importorskip("pyrealsense2", reason="the 'recordings' extra (pyrealsense2) is not installed")
-    from rgbd_repair.recordings import RealSenseWriter, open_recording
+    from rgbd_repair.io.recordings.realsense import RealSenseWriter
+    from rgbd_repair.io.recordings.open import open_recording
 
     K = frames[0][2]
     Kc = Intrinsics(K.fx, K.fy, K.cx + 2.0, K.cy, W, H)
@@ -369,7 +370,8 @@ def test_realsense_playback_waits_for_a_slow_reader(tmp_path, frames):
     pytest.importorskip("pyrealsense2", reason="the 'recordings' extra (pyrealsense2) is not installed")
     import time
 
-    from rgbd_repair.recordings import RealSenseWriter, open_recording
+    from rgbd_repair.io.recordings.realsense import RealSenseWriter
+    from rgbd_repair.io.recordings.open import open_recording
 
     K = frames[0][2]
     path = tmp_path / "cam.db3"
@@ -387,7 +389,7 @@ def test_realsense_playback_waits_for_a_slow_reader(tmp_path, frames):
 
 def test_old_realsense_bag_in_the_sdk_layout(tmp_path, frames, weights, cli):
     pytest.importorskip("pyrealsense2", reason="the 'recordings' extra (pyrealsense2) is not installed")
-    from rgbd_repair.recordings import open_recording
+    from rgbd_repair.io.recordings.open import open_recording
 
     path = _rs_layout_ros1_bag(tmp_path / "old.bag", frames)
     rec = open_recording(path)
@@ -408,7 +410,8 @@ def test_old_realsense_bag_in_the_sdk_layout(tmp_path, frames, weights, cli):
 
 
 def _tum_folder(root: Path, frames, with_assoc: bool = True):
-    from rgbd_repair.io import write_depth, write_rgb
+    from rgbd_repair.io.depth import write_depth
+    from rgbd_repair.io.images import write_rgb
 
     (root / "rgb").mkdir(parents=True)
     (root / "depth").mkdir()
@@ -429,8 +432,9 @@ def _tum_folder(root: Path, frames, with_assoc: bool = True):
 
 
 def test_tum_and_7scenes_folders_with_poses(tmp_path, frames, weights, cli):
-    from rgbd_repair.io import write_depth, write_rgb
-    from rgbd_repair.recordings import open_recording
+    from rgbd_repair.io.depth import write_depth
+    from rgbd_repair.io.images import write_rgb
+    from rgbd_repair.io.recordings.open import open_recording
 
     for assoc in (True, False):
         root = _tum_folder(tmp_path / f"tum{assoc}", frames, assoc)
@@ -467,7 +471,7 @@ def test_tum_and_7scenes_folders_with_poses(tmp_path, frames, weights, cli):
 def test_temporal_repair_of_a_sequence_with_poses(tmp_path, frames, weights, cli):
     """--temporal on a TUM folder: the fills are smoothed with the re-projected history, measured
     pixels are the input's, and a frame or folder without a sequence is one clear line."""
-    from rgbd_repair.recordings import open_recording
+    from rgbd_repair.io.recordings.open import open_recording
 
     root = _tum_folder(tmp_path / "tum", frames, True)
     rc, out, err = cli("repair", "--input", root, "--out", f"{tmp_path / 'rep'}/", "--weights", weights, "--temporal",

@@ -20,7 +20,7 @@ def test_each_shipped_file_names_the_config_and_step_it_came_from():
     """registry.json's ``source`` of every file: its config exists, its step is the step the
     file's own metadata records, and every config of its chain from scratch exists (each link
     starts from the link above, from scratch, by --resume, or from a committed file)."""
-    from rgbd_repair.weights import registry
+    from rgbd_repair.nn.weights import registry
 
     for name, ws in registry().items():
         for module, wf in ws.files.items():
@@ -42,7 +42,7 @@ def test_each_shipped_file_names_the_config_and_step_it_came_from():
 def test_the_step_in_each_file_is_the_step_its_source_names():
     from safetensors import safe_open
 
-    from rgbd_repair.weights import registry
+    from rgbd_repair.nn.weights import registry
 
     for name, ws in registry().items():
         for module, wf in ws.files.items():
@@ -90,7 +90,7 @@ def test_the_wheel_installs_and_runs_the_demo(tmp_path):
     import zipfile
 
     names = zipfile.ZipFile(wheels[0]).namelist()
-    from rgbd_repair.weights import registry
+    from rgbd_repair.nn.weights import registry
 
     for ws in registry().values():
         for wf in ws.files.values():

@@ -6,9 +6,10 @@ import numpy as np
 import torch
 
 from rgbd_repair import Repairer
-from rgbd_repair.models import GuidedCompletion, GuidedSR
-from rgbd_repair.sampling import downsample
-from rgbd_repair.stages import Completion, Fill, SuperResolution, Upsampled
+from rgbd_repair.nn.completion import GuidedCompletion
+from rgbd_repair.nn.super_resolution import GuidedSR
+from rgbd_repair.core.sampling import downsample
+from rgbd_repair.pipeline.stages import Completion, Fill, SuperResolution, Upsampled
 
 
 def _step_net(step, seed=0):

@@ -10,8 +10,8 @@ import time
 import numpy as np
 import pytest
 
-from rgbd_repair.errors import RgbdError
-from rgbd_repair.geometry import Intrinsics, reproject_depth
+from rgbd_repair.core.errors import RgbdError
+from rgbd_repair.core.geometry import Intrinsics, reproject_depth
 
 H, W = 8, 10
 # The principal point at the image centre: a half turn about the optical axis maps pixel
@@ -158,7 +158,7 @@ class ConstantFill:
         self.fills, self.seconds = list(fills), seconds
 
     def repair(self, rgb, depth, scale=1, keep_measured=True, grid="center"):
-        from rgbd_repair.repairer import RepairResult
+        from rgbd_repair.pipeline.repairer import RepairResult
 
         time.sleep(self.seconds)
         hole = depth <= 0
@@ -185,7 +185,7 @@ def hole_distance(depth):
 
 
 def test_fills_blend_with_the_warped_history_by_the_formula():
-    from rgbd_repair.temporal import TemporalRepairer
+    from rgbd_repair.pipeline.temporal import TemporalRepairer
 
     rgb, depth = wall_frame()
     a, r = 0.02, 0.008
@@ -220,7 +220,7 @@ def test_fills_blend_with_the_warped_history_by_the_formula():
 def test_history_that_the_measurements_contradict_is_dropped():
     """The scene moved (the wall now measured at 3 m): the warped 2 m history disagrees with every
     measurement, so the new fill stands alone however large the difference."""
-    from rgbd_repair.temporal import TemporalRepairer
+    from rgbd_repair.pipeline.temporal import TemporalRepairer
 
     rgb, depth = wall_frame()
     seq = TemporalRepairer(ConstantFill([WALL, 5.0]))
@@ -232,7 +232,7 @@ def test_history_that_the_measurements_contradict_is_dropped():
 
 
 def test_history_is_not_used_next_to_a_warped_depth_step():
-    from rgbd_repair.temporal import TemporalRepairer
+    from rgbd_repair.pipeline.temporal import TemporalRepairer
 
     rgb, _ = wall_frame()
     step = np.full((48, 64), WALL, np.float32)
@@ -256,7 +256,7 @@ def test_history_is_not_used_next_to_a_warped_depth_step():
 
 
 def test_a_frame_without_a_pose_restarts_the_history():
-    from rgbd_repair.temporal import TemporalRepairer
+    from rgbd_repair.pipeline.temporal import TemporalRepairer
 
     rgb, depth = wall_frame()
     seq = TemporalRepairer(ConstantFill([WALL, 2.4]), odometry=False)
@@ -273,9 +273,9 @@ def test_a_frame_without_a_pose_restarts_the_history():
 def test_odometry_tracks_a_sequence_without_poses(random_weights):
     """Open3D's RGB-D odometry (the real library) gives the poses; a real network fills."""
     pytest.importorskip("open3d", reason="the 'mesh' extra (open3d) is not installed")
-    from rgbd_repair.repairer import Repairer
-    from rgbd_repair.synthetic import demo_frame
-    from rgbd_repair.temporal import TemporalRepairer
+    from rgbd_repair.pipeline.repairer import Repairer
+    from rgbd_repair.data.synthetic import demo_frame
+    from rgbd_repair.pipeline.temporal import TemporalRepairer
 
     f = demo_frame(160, 120, seed=0)
     seq = TemporalRepairer(Repairer.from_pretrained(random_weights))
@@ -292,8 +292,8 @@ def test_refine_pose_corrects_a_given_motion_the_frames_contradict():
     """External poses off by 3 cm (the camera did not move; the poses say it did): with
     ``refine_pose`` Open3D's odometry, started at the given motion, finds the frames' own."""
     pytest.importorskip("open3d", reason="the 'mesh' extra (open3d) is not installed")
-    from rgbd_repair.synthetic import demo_frame
-    from rgbd_repair.temporal import TemporalRepairer
+    from rgbd_repair.data.synthetic import demo_frame
+    from rgbd_repair.pipeline.temporal import TemporalRepairer
 
     f = demo_frame(160, 120, seed=0)
     wrong = pose(t=(0.03, 0.0, 0.0))
@@ -315,7 +315,7 @@ def test_checks_on_every_2nd_pixel_keep_the_full_resolution_rule():
     pixels away from either."""
     import cv2
 
-    from rgbd_repair.temporal import TemporalRepairer
+    from rgbd_repair.pipeline.temporal import TemporalRepairer
 
     h, w = 240, 320
     K2 = Intrinsics(260.0, 260.0, 159.5, 119.5)
@@ -352,7 +352,7 @@ def test_errors_on_either_thread_reach_the_caller_and_the_history_goes_on():
     """The pose and warped history run on a second thread during the repair: an error of the
     repairer, or of the history (here an unusable pose), is raised by repair() itself, and the
     next frame is repaired as before."""
-    from rgbd_repair.temporal import TemporalRepairer
+    from rgbd_repair.pipeline.temporal import TemporalRepairer
 
     rgb, depth = wall_frame()
     seq = TemporalRepairer(ConstantFill([WALL]))  # one fill: the second repair's pop fails
@@ -368,7 +368,7 @@ def test_errors_on_either_thread_reach_the_caller_and_the_history_goes_on():
 
 @pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux's scheduling policy")
 def test_the_history_thread_runs_at_idle_priority():
-    from rgbd_repair.temporal import TemporalRepairer
+    from rgbd_repair.pipeline.temporal import TemporalRepairer
 
     seq = TemporalRepairer(ConstantFill([WALL]))
     assert seq._worker.submit(os.sched_getscheduler, 0).result() == os.SCHED_IDLE
@@ -378,7 +378,7 @@ def test_the_history_thread_runs_at_idle_priority():
 def _starved_run(block):
     """A reference output of a moved frame (twice), and a TemporalRepairer's where ``block`` keeps
     its history thread from finishing that frame's history (the idle-priority thread starved)."""
-    from rgbd_repair.temporal import TemporalRepairer
+    from rgbd_repair.pipeline.temporal import TemporalRepairer
 
     rgb, depth = wall_frame()
     moved = pose(t=(0.05, 0.0, 0.0))
@@ -432,7 +432,7 @@ def test_after_starving_on_most_recent_frames_the_history_runs_at_normal_priorit
     """Where other processes keep the cores (here: the idle thread is held), a frame computes its
     history itself; after about 3 such frames in a row the next ``NORMAL_FRAMES`` frames' histories
     run on a thread of normal priority (its fair share of a busy machine), with the same output."""
-    from rgbd_repair.temporal import TemporalRepairer
+    from rgbd_repair.pipeline.temporal import TemporalRepairer
 
     rgb, depth = wall_frame()
     moves = [pose(t=(0.01 * i, 0.0, 0.0)) for i in range(6)]

@@ -6,13 +6,14 @@ import json
 import numpy as np
 import pytest
 
-from rgbd_repair.data import (COMPLETION_FOLDS, GuidedCompletionPairs, border_sample_holes, edge_crop, fold_of)
-from rgbd_repair.errors import RgbdError
-from rgbd_repair.evaluation import evaluate_unseen
-from rgbd_repair.holes import (HOLE_VARIANTS, VALIDATION_VARIANTS, HoleGenerator, border_touching_holes, edge_band,
-                               full_bands, large_holes, own_band_holes, own_border_bands, variant_holes)
-from rgbd_repair.metrics import border_band, depth_edges, near
-from rgbd_repair.training import TrainConfig
+from rgbd_repair.data.sources import COMPLETION_FOLDS, fold_of
+from rgbd_repair.data.pairs import GuidedCompletionPairs
+from rgbd_repair.data.augment import border_sample_holes, edge_crop
+from rgbd_repair.core.errors import RgbdError
+from rgbd_repair.evaluation.unseen import evaluate_unseen
+from rgbd_repair.data.holes import HOLE_VARIANTS, VALIDATION_VARIANTS, HoleGenerator, border_touching_holes, edge_band, full_bands, large_holes, own_band_holes, own_border_bands, variant_holes
+from rgbd_repair.evaluation.metrics import border_band, depth_edges, near
+from rgbd_repair.training.config import TrainConfig
 
 
 def _sensor_holes(h=120, w=160, seed=0):
@@ -84,7 +85,7 @@ def test_folds_cover_every_test_source_once():
 def _d435_stores(band_px: int):
     """Two synthetic 96x128 frames as a D435 FrameStore (a hole in each, and an invalid band of
     ``band_px`` columns along the left edge), and their hole maps as donors."""
-    from rgbd_repair.data import FrameStore
+    from rgbd_repair.data.sources import FrameStore
 
     class F:
         def __init__(self, seed):
@@ -204,7 +205,7 @@ def test_evaluate_unseen_end_to_end(tiny_dataset, tmp_path, random_weights):
 
 
 def test_sensor_jitter_scales_both_and_disturbs_only_the_measured_input():
-    from rgbd_repair.data import sensor_jitter
+    from rgbd_repair.data.augment import sensor_jitter
 
     rng = np.random.default_rng(0)
     target = rng.uniform(0.5, 4.0, (40, 50)).astype(np.float32)

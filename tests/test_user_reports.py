@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from rgbd_repair import io as rio
-from rgbd_repair.errors import RgbdError
+from rgbd_repair.core.errors import RgbdError
 
 from .test_cli import assert_one_line_error, run
 
@@ -76,7 +76,7 @@ def test_spurious_near_readings_do_not_pull_the_fill_towards_zero(random_weights
 
 def test_drop_outliers_removes_isolated_specks_only(random_weights, small_frame):
     from rgbd_repair import Repairer
-    from rgbd_repair.repairer import drop_outliers
+    from rgbd_repair.pipeline.repairer import drop_outliers
 
     depth = small_frame.depth_true.copy()
     depth[30:32, 40:42] = 0.1  # a 2x2 speck 20x nearer than its surroundings
@@ -134,7 +134,8 @@ def test_weights_is_one_name_everywhere(frame_files, tmp_path, random_weights):
 
 
 def test_camera_sets_format_and_intrinsics(frame_files, tmp_path):
-    from rgbd_repair.io import write_depth, write_rgb
+    from rgbd_repair.io.depth import write_depth
+    from rgbd_repair.io.images import write_rgb
 
     rgb, depth = tmp_path / "vga_rgb.png", tmp_path / "vga_depth.png"  # the presets are for 640x480
     write_rgb(rgb, np.full((480, 640, 3), 120, np.uint8))
@@ -153,7 +154,7 @@ def test_camera_sets_format_and_intrinsics(frame_files, tmp_path):
     for name in ("kinect_v1", "kinect_v2", "sunrgbd", "realsense_d400", "azure_kinect", "realsense_l515", "tum_fr1"):
         assert name in out
     # --camera on a frame command picks the depth format: TUM's value / 5000
-    from rgbd_repair.io import write_depth
+    from rgbd_repair.io.depth import write_depth
 
     d = rio.read_depth(depth, "uint16_mm")
     write_depth(tmp_path / "tum.png", d, "uint16_tum_5000")
@@ -164,7 +165,7 @@ def test_camera_sets_format_and_intrinsics(frame_files, tmp_path):
 
 
 def test_preview_tints_filled_pixels_instead_of_outlining_them():
-    from rgbd_repair.preview import colorize, depth_panel, tint
+    from rgbd_repair.viz.preview import colorize, depth_panel, tint
 
     depth = np.full((40, 60), 2.0, np.float32)
     depth[:, 30:] = 3.0
@@ -179,8 +180,8 @@ def test_preview_tints_filled_pixels_instead_of_outlining_them():
 
 
 def test_evaluate_help_lists_methods_and_sources_and_defaults_to_every_source(tiny_dataset, capsys):
-    from rgbd_repair.cli import main
-    from rgbd_repair.evaluation import task_sources
+    from rgbd_repair.cli.main import main
+    from rgbd_repair.evaluation.protocols import task_sources
 
     with pytest.raises(SystemExit):
         main(["evaluate", "--help"])
@@ -194,7 +195,8 @@ def test_evaluate_help_lists_methods_and_sources_and_defaults_to_every_source(ti
 
 
 def test_folder_mode_reports_files_without_a_partner(tmp_path, small_frame):
-    from rgbd_repair.io import write_depth, write_rgb
+    from rgbd_repair.io.depth import write_depth
+    from rgbd_repair.io.images import write_rgb
 
     for d in ("rgb", "depth"):
         (tmp_path / d).mkdir()
@@ -204,11 +206,11 @@ def test_folder_mode_reports_files_without_a_partner(tmp_path, small_frame):
     rc, out, err = run("refine", "--rgb-dir", tmp_path / "rgb", "--depth-dir", tmp_path / "depth",
                        "--out-dir", tmp_path / "o", "--quiet")
     assert rc == 0, err
-    assert "1 files without a partner" in err and "lonely.png (no depth file lonely.*)" in err
+    assert "1 file without a partner was not processed" in err and "lonely.png (no depth file lonely.*)" in err
 
 
 def test_pointcloud_help_describes_every_option(capsys):
-    from rgbd_repair.cli import main
+    from rgbd_repair.cli.main import main
 
     with pytest.raises(SystemExit):
         main(["pointcloud", "--help"])
@@ -221,7 +223,8 @@ def test_readme_snippet_runs_as_written(tmp_path, small_frame):
     import re
     from pathlib import Path
 
-    from rgbd_repair.io import write_depth, write_rgb
+    from rgbd_repair.io.depth import write_depth
+    from rgbd_repair.io.images import write_rgb
 
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     code = re.search(r"```python\n(import rgbd_repair.*?)```", readme, re.S).group(1)

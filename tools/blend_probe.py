@@ -30,8 +30,8 @@ def main() -> int:
     ap.add_argument("--weight", type=float, action="append", help="the network's share (repeatable; default 0.5)")
     a = ap.parse_args()
 
-    from rgbd_repair import evaluation as ev
-    from rgbd_repair.baselines import colour_propagation
+    from rgbd_repair.evaluation import unseen as ev
+    from rgbd_repair.classical.propagation import colour_propagation
 
     shares = a.weight or [0.5]
     methods = ev._unseen_methods

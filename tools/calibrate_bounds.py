@@ -39,9 +39,11 @@ def main() -> int:
     ap.add_argument("--samples", help="also write every kind's (|error|, bound) pairs here (.npz)")
     a = ap.parse_args()
 
-    from rgbd_repair.data import SOURCE_KINDS, FrameStore, completion_donors, completion_frames
-    from rgbd_repair.repairer import Repairer, apply_bound_calibration, fit_bound_calibration
-    from rgbd_repair.training import CompletionValidator, bound_samples
+    from rgbd_repair.data.sources import SOURCE_KINDS, FrameStore, completion_donors, completion_frames
+    from rgbd_repair.pipeline.repairer import Repairer
+    from rgbd_repair.pipeline.calibration import apply_bound_calibration, fit_bound_calibration
+    from rgbd_repair.training.validators import CompletionValidator
+    from rgbd_repair.training.adapt import bound_samples
 
     by_source, val_frames = completion_frames(a.data)
     donors = completion_donors({s: FrameStore(fs, False) for s, fs in by_source.items()})

@@ -14,7 +14,7 @@ import sys
 
 import numpy as np
 
-from rgbd_repair import stages
+from rgbd_repair.pipeline import stages
 
 MODES = ("grey", "mean")
 
@@ -34,7 +34,7 @@ def main() -> int:
         return fill
 
     stages.Completion.__call__ = probed
-    from rgbd_repair.cli import main as cli
+    from rgbd_repair.cli.main import main as cli
 
     sys.argv = ["rgbd-repair", *sys.argv[2:]]
     return cli()

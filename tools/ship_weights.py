@@ -23,7 +23,7 @@ import json
 import shutil
 from pathlib import Path
 
-from rgbd_repair.weights import WEIGHTS_DIR, _REGISTRY, parse_sr_key, read_metadata, sha256_of
+from rgbd_repair.nn.weights import WEIGHTS_DIR, _REGISTRY, parse_sr_key, read_metadata, sha256_of
 
 
 def main() -> None:

@@ -24,10 +24,10 @@ import cv2
 import numpy as np
 
 from rgbd_repair import Repairer
-from rgbd_repair.baselines import nearest_fill
-from rgbd_repair.data import HOLE_SOURCES, FrameStore, completion_donors, completion_frames
-from rgbd_repair.models import Refiner
-from rgbd_repair.training import CompletionValidator
+from rgbd_repair.classical.fills import nearest_fill
+from rgbd_repair.data.sources import HOLE_SOURCES, FrameStore, completion_donors, completion_frames
+from rgbd_repair.nn.completion import Refiner
+from rgbd_repair.training.validators import CompletionValidator
 
 
 def _np(t):

@@ -24,12 +24,13 @@ import json
 import numpy as np
 import torch
 
-from rgbd_repair.baselines import joint_bilateral_upsample
-from rgbd_repair.data import SR_GRID_PROTOCOL, guided_sr_example, guided_sr_frames
-from rgbd_repair.metrics import rmse_cm_cropped
-from rgbd_repair.models import guided_inputs
-from rgbd_repair.sampling import regrid, upsample
-from rgbd_repair.weights import load_module
+from rgbd_repair.classical.upsampling import joint_bilateral_upsample
+from rgbd_repair.data.sources import SR_GRID_PROTOCOL, guided_sr_frames
+from rgbd_repair.data.pairs import guided_sr_example
+from rgbd_repair.evaluation.metrics import rmse_cm_cropped
+from rgbd_repair.nn.super_resolution import guided_inputs
+from rgbd_repair.core.sampling import regrid, upsample
+from rgbd_repair.nn.weights import load_module
 
 
 

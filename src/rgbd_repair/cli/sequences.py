@@ -1,0 +1,104 @@
+"""``repair --input RECORDING`` and ``fuse``: sequences read with rgbd_repair.io.recordings."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from ..core.errors import RgbdError
+from .common import camera_opts, model_opts, recording_opts, repair_options
+
+FUSE_EPILOG = """examples:
+  rgbd-repair fuse --input rgbd_dataset_freiburg1_xyz --out mesh.ply
+  rgbd-repair fuse --input walk.db3 --out mesh.ply --max-error 0.05 --rerun fuse.rrd
+  rgbd-repair fuse --input rgbd_dataset_freiburg1_xyz --out raw.ply --no-repair"""
+
+
+def add_parsers(add) -> None:
+    sp = add("fuse", "integrate a sequence into a TSDF volume (Open3D) and write the mesh and a point cloud", FUSE_EPILOG)
+    recording_opts(sp, fuse=True)
+    sp.add_argument("--out", required=True, help="output mesh (.ply); the point cloud goes beside it (*_cloud.ply)")
+    camera_opts(sp)
+    sp.add_argument("--repair", action=argparse.BooleanOptionalAction, default=True,
+                    help="repair each frame before fusing it (default) or fuse the raw depth")
+    sp.add_argument("--voxel", type=float, default=0.01, help="TSDF voxel size in metres (default 0.01)")
+    sp.add_argument("--max-depth", type=float, default=4.0, help="ignore depth beyond this many metres (default 4)")
+    sp.add_argument("--odometry", action="store_true",
+                    help="track the camera with Open3D's RGB-D odometry even where the input has poses")
+    sp.add_argument("--max-error", type=float, metavar="METRES",
+                    help="fuse only the fills whose 90%% error bound is at most this (e.g. 0.05: a map as accurate as "
+                         "the raw frames, more complete); needs weights with an error head")
+    sp.add_argument("--drop-outliers", action="store_true",
+                    help="treat isolated readings far from every neighbour (sensor specks) as holes before filling")
+    sp.add_argument("--limit", type=int, help="fuse at most this many frames")
+    sp.add_argument("--quiet", action="store_true")
+    model_opts(sp)
+    sp.set_defaults(func=cmd_fuse)
+
+
+def _open(args: argparse.Namespace):
+    from ..core.extras import require
+    from ..io.recordings import open_recording
+
+    rec = open_recording(args.input, args.depth_topic, args.rgb_topic, args.info_topic, camera=args.camera,
+                         depth_format=args.depth_format)
+    if rec.kind in ("ros1", "ros2", "realsense"):
+        require("pyrealsense2" if rec.kind == "realsense" else "rosbags", f"reading a {rec.kind} recording")
+    return rec
+
+
+def repair_recording_command(args: argparse.Namespace) -> int:
+    """``rgbd-repair repair --input RECORDING --out OUTPUT`` (the command line's recording mode)."""
+    from ..io.recordings import camera_kind_of
+    from ..pipeline.options import build_repairer
+    from ..pipeline.sequence import repair_recording
+
+    for opt in ("rgb", "depth", "rgb_dir", "depth_dir", "out_dir", "associations"):
+        if getattr(args, opt, None):
+            raise RgbdError(f"--input reads the colour and depth from the recording; drop --{opt.replace('_', '-')}")
+    if not args.out:
+        raise RgbdError("give --out: a bag of the input's kind (ROS 1 *.bag; ROS 2 folder, *.db3 or *.mcap; "
+                        "RealSense *.db3) or a folder ending in / for 16-bit PNGs")
+    rec = _open(args)
+    rep = build_repairer(repair_options(args), camera_kind=camera_kind_of(rec))
+    t0 = time.time()
+    info = repair_recording(rec, args.out, rep, scale=args.scale or 1, grid=args.lr_grid,
+                            keep_measured=args.keep_measured, rerun=args.rerun, progress=not args.quiet,
+                            temporal=args.temporal, refine_poses=args.refine_poses)
+    dt = time.time() - t0
+    extra = f", {info['skipped']} depth frames without a colour frame skipped" if info["skipped"] else ""
+    if info["temporal"]:
+        t = info["temporal"]
+        extra += (f", temporal: {100 * t['smoothed_px'] / max(t['filled_px'], 1):.0f} % of the fills smoothed with the "
+                  f"history" + (f", {t['restarts']} restarts" if t["restarts"] else "")
+                  + (f", the odometry kept the given motion at {t['refine_failed']} frames"
+                     if t["refine_failed"] else ""))
+    via = f" via {info['backend']}" if info.get("backend") else ""
+    print(f"wrote {info['frames']} repaired frames of {rec.kind}{via} {args.input} to {args.out} "
+          f"({info['frames'] / max(dt, 1e-9):.2f} frames/s{extra})" + (f"; Rerun log {args.rerun}" if args.rerun else ""))
+    return 0
+
+
+def cmd_fuse(args: argparse.Namespace) -> int:
+    """``rgbd-repair fuse --input RECORDING-or-FOLDER --out MESH.ply``."""
+    from ..core import extras
+    from ..io.recordings import camera_kind_of
+    from ..pipeline.options import build_repairer
+    from ..pipeline.sequence import fuse_recording
+
+    extras.open3d()  # say how to install Open3D before reading anything
+    if (args.temporal or args.max_error) and not args.repair:
+        raise RgbdError("--temporal and --max-error act on the repaired fills; add --repair")
+    rec = _open(args)
+    rep = build_repairer(repair_options(args), camera_kind=camera_kind_of(rec)) if args.repair else None
+    t0 = time.time()
+    res, mesh, cloud = fuse_recording(rec, args.out, rep, temporal=args.temporal, refine_poses=args.refine_poses,
+                                      voxel=args.voxel, max_depth=args.max_depth, odometry=args.odometry,
+                                      limit=args.limit, rerun=args.rerun, progress=not args.quiet)
+    poses = "Open3D RGB-D odometry" + (f", {res.lost} frames not registered" if res.lost else "") if res.odometry \
+        else "the recording's poses"
+    print(f"fused {res.frames} {'repaired' if rep else 'raw'} frames of {rec.kind} {args.input} "
+          f"({res.volume}, voxel {args.voxel * 100:g} cm, {poses}) in {time.time() - t0:.1f} s: wrote {mesh} "
+          f"({len(res.mesh.triangles)} triangles) and {cloud} ({len(res.cloud.points)} points)"
+          + (f"; Rerun log {args.rerun}" if args.rerun else ""))
+    return 0
