@@ -2,7 +2,7 @@
 
     python benchmarks/bench_modules.py [--weights default] [--sizes 320x240,640x480,1280x960] [--backend torch]
 
-Prints one markdown table per size (see rgbd_repair.bench). Do not run it beside a training job.
+Prints one markdown table per size (see rgbd_repair.evaluation.bench). Do not run it beside a training job.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@
 Both Repairers are built from the set's registry entry (refiner, settings, every other module
 the same); only the completion network differs. Calls are interleaved (one of each in turn) on
 ``--frames`` real 640x480 test frames a source, and the median of ``--runs`` calls each is
-printed per source, then the worst-case inputs of ``rgbd_repair.bench.worst_case_frames`` (noise
+printed per source, then the worst-case inputs of ``rgbd_repair.evaluation.bench.worst_case_frames`` (noise
 with random colour, 90 % holes, one measured pixel), with the matmul peak before and after. Do not run it beside a training job.
 """
 

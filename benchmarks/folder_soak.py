@@ -9,7 +9,7 @@ as a user would (a subprocess), samples the resident memory of that process and 
 frames written. "Growth" is the memory at the end minus the memory once 10 % of the frames were
 written (after warm-up): a leak shows as growth that scales with the number of frames.
 
-Frames: the built-in rendered room (``rgbd_repair.synthetic.demo_frame``) with a different seed
+Frames: the built-in rendered room (``rgbd_repair.data.synthetic.demo_frame``) with a different seed
 (holes) and a horizontal shift per frame, written as colour PNG and 16-bit millimetre PNG into a
 temporary folder that is removed afterwards. Do not run it beside a training job.
 """

@@ -1,6 +1,6 @@
 """What repair does to a reconstruction: TUM fr1/xyz frames with their motion-capture poses, regions
-hidden with the evaluation hole protocol (rgbd_repair.holes.evaluation_holes, seeded per frame),
-fused into a TSDF volume (rgbd_repair.fusion) as (a) the hidden-hole frames raw, (b) Telea-filled,
+hidden with the evaluation hole protocol (rgbd_repair.data.holes.evaluation_holes, seeded per frame),
+fused into a TSDF volume (rgbd_repair.reconstruction.fusion) as (a) the hidden-hole frames raw, (b) Telea-filled,
 (c) repaired with `default` and `realtime`, `default --temporal` (the frames in order, fills
 smoothed with the re-projected history) and `default --max-error` (fills whose 90 % error bound is
 above it left empty), against (d) the unhidden frames as the reference.

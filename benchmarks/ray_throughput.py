@@ -7,7 +7,7 @@ Each configuration runs ``rgbd-repair repair ... --quiet`` as a user would (a su
 output folder): ``--workers 1`` (one process, all cores), ``--workers 2`` (two processes, the cores
 shared) and ``--engine ray`` (an embedded local Ray started by the command, one actor per core).
 Frames: ``--frames`` real frames of ``--source`` from ``index.csv`` through a TUM association file
-(``--camera tum``), else the rendered room (``rgbd_repair.synthetic``) at 640x480.
+(``--camera tum``), else the rendered room (``rgbd_repair.data.synthetic``) at 640x480.
 
 Printed per configuration: the wall time of the whole command (start-up included) and its
 frames/s, the steady rate (frames between the first and the last output file's modification time,
@@ -15,7 +15,7 @@ start-up and model loading excluded), the overhead per frame against ``--workers
 one-thread processes without Ray), the fixed start-up cost (wall minus frames at the steady rate),
 and the peak resident memory of each worker process (Ray: each actor; plus all of Ray's own
 processes together). For Ray also the time a frame spends inside an actor (the manifest's ``ms``:
-read, network, write, hash). The machine's matmul GFLOP/s (``rgbd_repair.bench``) before and after:
+read, network, write, hash). The machine's matmul GFLOP/s (``rgbd_repair.evaluation.bench``) before and after:
 read the table with it. Do not run it beside a training job (it says so if one runs).
 """
 
@@ -68,7 +68,7 @@ def make_inputs(root: Path, data: Path, source: str, n: int) -> tuple[list[str],
         write_rgb(root / "rgb" / f"{i:05d}.png", np.roll(f.rgb, 7 * i, axis=1))
         write_depth(root / "depth" / f"{i:05d}.png", np.roll(f.depth_raw, 7 * i, axis=1), "uint16_mm")
     return ["--rgb-dir", str(root / "rgb"), "--depth-dir", str(root / "depth")], \
-        f"{n} rendered 640x480 frames (rgbd_repair.synthetic; {data} has no {source})"
+        f"{n} rendered 640x480 frames (rgbd_repair.data.synthetic; {data} has no {source})"
 
 
 def _table() -> dict[int, tuple[int, str]]:

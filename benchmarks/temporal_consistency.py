@@ -5,7 +5,7 @@ For consecutive shared frames (t-1, t) of a sequence with poses (TUM fr1/xyz: ev
 pair, motion-capture poses, the nearest trajectory sample within 20 ms of the frame's depth time
 stamp; 7-Scenes redkitchen: every 6th frame, the depth camera's KinectFusion pose), both frames are
 repaired with each method, frame t-1's output is forward-warped into frame t
-(rgbd_repair.geometry.reproject_depth: z-buffer, nearest surface wins, depth in frame t's camera),
+(rgbd_repair.core.geometry.reproject_depth: z-buffer, nearest surface wins, depth in frame t's camera),
 and the absolute difference to frame t's output is taken over
   (a) the pixels filled in frame t (its own missing pixels: depth 0 in the input), and
   (b) frame t's measured pixels (the floor: pose error, sensor noise, warping),
@@ -21,7 +21,7 @@ is (what a user of that dataset has). Usage:
     OMP_NUM_THREADS=1 python benchmarks/temporal_consistency.py --data ../shared/data \\
         --source tum_fr1_xyz --limit 20 [--methods telea,default,default+temporal] [--holes protocol] [--json out.json]
 
-`NAME+temporal` repairs the frames in order with rgbd_repair.temporal.TemporalRepairer (the previous
+`NAME+temporal` repairs the frames in order with rgbd_repair.pipeline.temporal.TemporalRepairer (the previous
 output re-projected with the poses starts each frame's fill); `NAME+temporal+refine` with the poses'
 frame-to-frame motion refined by Open3D's RGB-D odometry (`--refine-poses`), which also adds the raw
 floor under refined poses. Every consistency figure is measured with the given poses.

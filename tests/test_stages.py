@@ -1,4 +1,4 @@
-"""The networks behind one call each (rgbd_repair.stages): a completion network takes the
+"""The networks behind one call each (rgbd_repair.pipeline.stages): a completion network takes the
 full-resolution frame and returns its fill, a super-resolution network the low resolution and
 returns the up-sampled depth; the Repairer around them only keeps the measured pixels."""
 

@@ -1,4 +1,4 @@
-"""Depth re-projection between cameras (rgbd_repair.geometry.reproject_depth), the measurement under
+"""Depth re-projection between cameras (rgbd_repair.core.geometry.reproject_depth), the measurement under
 the temporal-consistency benchmark (benchmarks/temporal_consistency.py): hand-computed values only."""
 
 from __future__ import annotations

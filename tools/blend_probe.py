@@ -7,7 +7,7 @@
 
 Each method of the yardstick (``rgbd_repair.evaluation.evaluate_unseen``: the weight sets and the fold
 networks) is scored as it ships and, beside it, as ``<method>_blend<W>``: ``W`` times its repair plus
-``1 - W`` times ``rgbd_repair.baselines.colour_propagation`` of the same input, for each ``--weight W``
+``1 - W`` times ``rgbd_repair.classical.propagation.colour_propagation`` of the same input, for each ``--weight W``
 (default 0.5 only: fixed beforehand, never chosen on these test frames). The classical propagation
 is scored too. Measured pixels are the same in both, so the blend changes the fills only.
 """

@@ -5,14 +5,14 @@
 The error head predicts each fill's 90th-percentile error from the frame alone; on some cameras it
 is too cautious (on the D435's validation frames more than 90 % of fills fall within it) and on
 others too bold. ``max_error`` M keeps the fills whose bound is at most M; what a user reads is
-the fraction of the kept fills within M. Calibration per camera kind (rgbd_repair.cameras.Camera.kind)
+the fraction of the kept fills within M. Calibration per camera kind (rgbd_repair.core.cameras.Camera.kind)
 of that rule: on the validation frames of guided completion (rgbd_repair.data.completion_frames:
 never trained on, never test frames), with the validator's holes (the SPEC protocol, and the
 yardstick's border and bands geometries), for each M of a grid (1 cm .. 1 m) the largest threshold
 t(M) on the head's bound such that at least 92 % (``BOUND_TARGET``: the aim 90 %, and 2 points of margin for frames
 not seen) of a kind's hidden pixels with bound <= t(M) are
 within M of the truth; the knots (t(M), M), made increasing, from (0, 0), map a bound to the
-calibrated one (rgbd_repair.repairer.Repairer.calibrated_bound): ``max_error`` M then keeps what
+calibrated one (rgbd_repair.pipeline.repairer.Repairer.calibrated_bound): ``max_error`` M then keeps what
 t(M) keeps. Per-pixel bins (the 90th percentile of |error| in bins of the bound) changed little:
 the head's bound is close to each bin's 90th percentile, and the kept fills of a bound M, most of
 them with bounds well below M, are 95-98 % within M on the D435 and 89 % on structured light.

@@ -6,10 +6,10 @@
         [--refiner '{"window": 9}'] [--settings '{"completion_scale": 1}'] [--source sources.json]
 
 Each file's safetensors metadata already holds its architecture and arguments; the registry adds
-sha256, size, the training summary and measured metrics (see rgbd_repair.weights). A file that
+sha256, size, the training summary and measured metrics (see rgbd_repair.nn.weights). A file that
 already lies in the package's weights folder (another set's) is referenced, not copied, and a
 file given for several modules (GuidedSR serves sr_x2, sr_x4 and sr_x8) is copied once;
-``sr_x4_corner`` and the like name a network for corner-grid input (rgbd_repair.weights.sr_key).
+``sr_x4_corner`` and the like name a network for corner-grid input (rgbd_repair.nn.weights.sr_key).
 ``--refiner`` and ``--settings`` are the Refiner's and the Repairer's arguments for this set.
 ``--source`` is a JSON file mapping a module to where its file came from (``config``, ``step``,
 ``run`` and the ``chain`` of runs from scratch, as in the registry); a module without one keeps

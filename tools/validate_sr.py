@@ -9,7 +9,7 @@ are chosen; the test splits are only for the final tables.
     python tools/validate_sr.py --weights A.safetensors [B.safetensors ...] [--scale 4 2] [--regrid-corner] [--flip] [--json out.json]
 
 ``--regrid-corner`` also scores each network on corner-grid input resampled onto the center grid
-first (``rgbd_repair.sampling.regrid``) and run as center-grid input (``<weights>@center``): the
+first (``rgbd_repair.core.sampling.regrid``) and run as center-grid input (``<weights>@center``): the
 "resample at the boundary" alternative to training on the corner grid. ``--flip`` also scores
 each network averaged with its run on the mirrored input (``<weights>+flip``): on the center grid
 as ``Repairer(sr_flip_average=True)`` runs it; on the corner grid with the mirrored input shifted

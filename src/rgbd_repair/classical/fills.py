@@ -2,7 +2,7 @@
 
 Completion: ``fn(rgb uint8 HxWx3, depth float32 metres with 0 = missing) -> depth`` (every
 pixel filled). Super-resolution: ``fn(rgb_hr, depth_lr, scale, grid="corner") -> depth_hr`` on a pixel grid
-of :mod:`rgbd_repair.sampling`.
+of :mod:`rgbd_repair.core.sampling`.
 
 Completion: nearest valid pixel; OpenCV inpainting (Telea, Navier-Stokes) on 16-bit
 millimetres (OpenCV's float path misbehaves on depth); an IP-Basic-style morphological fill

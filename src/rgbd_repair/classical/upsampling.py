@@ -20,7 +20,7 @@ def _interp(mode: str):
 def joint_bilateral_upsample(rgb_hr: np.ndarray, depth_lr: np.ndarray, scale: int, grid: str = "corner",
                              radius: int = 2, sigma_space: float = 0.5, sigma_range: float = 50.0) -> np.ndarray:
     """Joint bilateral upsampling (Kopf et al. 2007) with the baselines' interface: the NumPy
-    form of :func:`rgbd_repair.sampling.joint_bilateral_upsample_torch` (its docstring gives
+    form of :func:`rgbd_repair.core.sampling.joint_bilateral_upsample_torch` (its docstring gives
     the weights and the tuning)."""
     dl = torch.from_numpy(np.ascontiguousarray(depth_lr, dtype=np.float32))[None, None]
     rgb = torch.from_numpy(np.ascontiguousarray(rgb_hr, dtype=np.float32)).permute(2, 0, 1)[None]

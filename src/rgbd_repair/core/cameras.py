@@ -3,7 +3,7 @@ the intrinsics (``--camera NAME`` on every command; ``rgbd-repair formats`` list
 
 Pure Python with no imports beyond the standard library, so that ``rgbd-repair formats`` and
 ``--help`` start at once. :data:`rgbd_repair.io.PRESETS` (depth formats) and
-:data:`rgbd_repair.geometry.INTRINSICS_PRESETS` are derived from this table.
+:data:`rgbd_repair.core.geometry.INTRINSICS_PRESETS` are derived from this table.
 
 Intrinsics are nominal values for a 640x480 (or the sensor's native) depth image; a
 calibrated unit differs by a few pixels, so give the unit's own calibration (``--intrinsics``)

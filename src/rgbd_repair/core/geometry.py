@@ -5,7 +5,7 @@ depth ``z`` (metres along the optical axis, not along the ray) maps to
 ``X = (u - cx) z / fx, Y = (v - cy) z / fy, Z = z``.
 
 Intrinsics after super-resolution by ``s`` depend on the pixel grid
-(:mod:`rgbd_repair.sampling`): on the ``corner`` grid low-resolution pixel ``i`` sits at
+(:mod:`rgbd_repair.core.sampling`): on the ``corner`` grid low-resolution pixel ``i`` sits at
 output pixel ``i * s``, so ``fx, fy, cx, cy`` all multiply by ``s``; on the ``center`` grid it
 sits at ``s * i + (s - 1) / 2``, so ``cx' = s * cx + (s - 1) / 2`` (the same for ``cy``)
 (:meth:`Intrinsics.scaled`).
@@ -57,7 +57,7 @@ class Intrinsics:
         return cls(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), width, height)
 
 
-# Nominal intrinsics of the camera presets that have them (rgbd_repair.cameras).
+# Nominal intrinsics of the camera presets that have them (rgbd_repair.core.cameras).
 INTRINSICS_PRESETS: dict[str, Intrinsics] = {name: Intrinsics(*cam.intrinsics) for name, cam in CAMERAS.items()
                                              if cam.intrinsics is not None}
 

@@ -104,7 +104,7 @@ def zoom_frame(rgb: np.ndarray, ref: np.ndarray, z: float, cy: float = 0.5, cx: 
 
 def completion_holes(ref: np.ndarray, rng: np.random.Generator, donors: list[np.ndarray], factor: int = 8,
                      max_shift_cells: int = 3) -> np.ndarray:
-    """The pixels to hide in a frame, by the evaluation protocol (:func:`rgbd_repair.holes.
+    """The pixels to hide in a frame, by the evaluation protocol (:func:`rgbd_repair.data.holes.
     evaluation_holes` with ``factor``): its own hole map grown, or, for a frame without holes,
     a donor's (resized to the frame)."""
     own = ref <= 0
@@ -124,9 +124,9 @@ def border_sample_holes(ref: np.ndarray, rng: np.random.Generator, s: int = 1,
                         bands: np.ndarray | None = None) -> np.ndarray:
     """Holes against a frame's real edges, as the unseen-frame yardstick draws them on every
     ``s``-th pixel: half the time the frame's own border bands widened inward
-    (:func:`rgbd_repair.holes.own_band_holes`), else a band on every edge
-    (:func:`rgbd_repair.holes.border_touching_holes`), 8-48 full-resolution pixels deep. With
-    ``bands`` (full-length bands, :func:`rgbd_repair.holes.full_bands`), always those and the
+    (:func:`rgbd_repair.data.holes.own_band_holes`), else a band on every edge
+    (:func:`rgbd_repair.data.holes.border_touching_holes`), 8-48 full-resolution pixels deep. With
+    ``bands`` (full-length bands, :func:`rgbd_repair.data.holes.full_bands`), always those and the
     frame's own bands, widened inward: a hole map of the kind a registered Kinect v1 leaves."""
     lo, hi = border_widths(s)
     if bands is not None:

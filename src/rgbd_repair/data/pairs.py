@@ -44,7 +44,7 @@ class CompletionPairs:
 
     ``sample(n)`` returns tensors ``depth`` (1,h,w, metres, 0 in holes), ``mask`` (1,h,w, 1 =
     kept), ``target`` (1,h,w, metres), ``rgb`` (3,h,w, 0..255) and ``base`` (1,h,w, the initial
-    fill the network corrects, see :func:`rgbd_repair.baselines.initial_fill`).
+    fill the network corrects, see :func:`rgbd_repair.classical.fills.initial_fill`).
     """
 
     frames: list[Frame]
@@ -81,7 +81,7 @@ class SRPairs:
     The down-sampler is drawn per sample from ``samplers`` (nearest as the paper trained, and
     bilinear / bicubic so that the network does not learn to invert one sampler). ``crop`` is
     the high-resolution crop (a multiple of ``scale``). ``sample(n)`` returns ``lr`` (4,h,w),
-    ``hr`` (4,H,W) and ``base`` (4,H,W, :func:`rgbd_repair.baselines.sr_base` guided by the
+    ``hr`` (4,H,W) and ``base`` (4,H,W, :func:`rgbd_repair.classical.upsampling.sr_base` guided by the
     high-resolution colour) as colour 0..255 and depth metres (normalise with ``models.to_rgbd``).
     """
 
@@ -120,7 +120,7 @@ def collate(samples: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
 def guided_sr_example(rgb: np.ndarray, ref: np.ndarray, scale: int, method: str, grid: str,
                       base: str = "bicubic"):
     """One guided super-resolution example from a frame: ``(x, mu, lr)`` with ``x, mu`` from
-    :func:`rgbd_repair.models.guided_inputs` ((6,H,W) and (1,1,1); ``base`` the network's) for the reference's size
+    :func:`rgbd_repair.nn.super_resolution.guided_inputs` ((6,H,W) and (1,1,1); ``base`` the network's) for the reference's size
     cropped to what the grid covers, and ``lr`` the low-resolution depth (metres, holes filled
     with the nearest valid value). The reference is down-sampled by ``method`` on ``grid``."""
 
@@ -135,7 +135,7 @@ def guided_sr_example(rgb: np.ndarray, ref: np.ndarray, scale: int, method: str,
 
 @dataclass
 class GuidedSRPairs:
-    """Training pairs for :class:`rgbd_repair.models.GuidedSR`, drawn from a :class:`FrameStore`.
+    """Training pairs for :class:`rgbd_repair.nn.super_resolution.GuidedSR`, drawn from a :class:`FrameStore`.
 
     Each sample draws a source (``GUIDED_SR_SOURCES`` weights), a frame, a scale from
     ``scales``, a pixel grid (center / corner, half each; ``grid`` ``center`` or ``corner``
@@ -147,7 +147,7 @@ class GuidedSRPairs:
     (:func:`photometric_jitter`, drawn from its own stream: the rest of the sample stays the
     same). The low resolution is computed on a crop with a
     margin of ``4 * scale`` pixels, so that the crop's edge does not change it; ``base`` is the
-    network's (:data:`rgbd_repair.models.SR_BASES`). ``sample(n)``:
+    network's (:data:`rgbd_repair.nn.super_resolution.SR_BASES`). ``sample(n)``:
     ``x`` (6, c, c), ``mu`` (1, 1, 1), ``target`` (1, c, c) metres, ``valid`` (1, c, c)."""
 
     stores: dict[str, FrameStore]
@@ -196,7 +196,7 @@ class GuidedSRPairs:
 
 @dataclass
 class GuidedCompletionPairs:
-    """Training pairs for :class:`rgbd_repair.models.GuidedCompletion`, drawn from
+    """Training pairs for :class:`rgbd_repair.nn.completion.GuidedCompletion`, drawn from
     :class:`FrameStore` s.
 
     Each training step draws a sampling step ``s`` (:meth:`grid`, with the probabilities of
@@ -213,7 +213,7 @@ class GuidedCompletionPairs:
     (:func:`border_sample_holes`) and the crop lies against a real edge (:func:`edge_crop`), so the
     network learns the frame's edge, with its sensor bands, and not only a crop's; with probability
     ``full_bands`` a border sample's frame also loses full-length bands on one or two edges
-    (:func:`rgbd_repair.holes.full_bands`, 8-48 pixels), widened inward with its own bands, as
+    (:func:`rgbd_repair.data.holes.full_bands`, 8-48 pixels), widened inward with its own bands, as
     a registered Kinect v1's map has them and no train sensor's does; with probability
     ``upside_down`` the sample is turned upside down, so that the network does not take for granted
     that the floor lies at the bottom of the frame (a wrist or ceiling camera, a frame of a tabletop

@@ -159,7 +159,7 @@ COMPLETION_FOLDS = {
 }
 
 
-# each shared source's camera kind (rgbd_repair.cameras.Camera.kind): the error head's bound is
+# each shared source's camera kind (rgbd_repair.core.cameras.Camera.kind): the error head's bound is
 # calibrated per kind on the validation frames (tools/calibrate_bounds.py)
 SOURCE_KINDS = {"nyuv2": "structured_light", "7scenes_redkitchen": "structured_light", "tum_fr1_xyz": "structured_light",
                 "sun3d": "structured_light", "redwood": "structured_light", "rgbdd": "tof",

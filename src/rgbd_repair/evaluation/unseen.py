@@ -98,7 +98,7 @@ def evaluate_unseen(data, out: str | Path = "eval_unseen", weights: list[str] | 
                     progress: bool = True) -> dict:
     """The completion yardstick outside the training distribution (SPEC "Generalisation"):
     every test-split frame of ``sources`` (default: every test source) under each hole geometry
-    of ``variants`` (:data:`rgbd_repair.holes.HOLE_VARIANTS`: the SPEC's protocol, shifts up to 8
+    of ``variants`` (:data:`rgbd_repair.data.holes.HOLE_VARIANTS`: the SPEC's protocol, shifts up to 8
     cells, holes against every edge, the frame's own border bands widened, 30-70 % holes), scored
     on the hidden pixels, on those within :data:`BORDER_BAND_PX` of an edge (``border``) and
     the rest (``interior``), and on those within :data:`DEPTH_EDGE_PX` of a depth discontinuity

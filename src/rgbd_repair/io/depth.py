@@ -153,7 +153,7 @@ class DepthFormat:
         return 0.0
 
 
-# Camera presets -> depth format names (rgbd_repair.cameras holds the table).
+# Camera presets -> depth format names (rgbd_repair.core.cameras holds the table).
 PRESETS: dict[str, str] = {name: cam.depth_format for name, cam in CAMERAS.items()}
 
 

@@ -48,7 +48,7 @@ class CompletionNet(nn.Module):
     initial fill ``base`` of the holes, which AConv1 and AConv10 also see as an input channel
     (valid everywhere, beside the masked raw depth); AConv10 starts at zero, so the untrained network returns ``base`` and training learns the correction from
     the depth context. ``forward(depth, mask, base)``: the Repairer and training pass OpenCV's
-    Telea inpainting (:func:`rgbd_repair.baselines.inpaint_telea`, the best fast classical fill
+    Telea inpainting (:func:`rgbd_repair.classical.fills.inpaint_telea`, the best fast classical fill
     we measured); without ``base`` the parameter-free :func:`push_pull_fill` is used, so the
     graph also runs alone. ``residual=False`` is the paper's form (``base`` is then ignored).
     Measurements behind this: docs/METHOD.md.
@@ -130,7 +130,7 @@ class GuidedCompletion(nn.Module):
 
     ``forward(depth, mask, rgb, base) -> depth``: (B,1,H,W) metres with 0 in the holes, the
     validity mask (1 = measured), the colour (B,3,H,W) on 0..255 and ``base`` (B,1,H,W) metres,
-    the nearest-valid-pixel fill (:func:`rgbd_repair.baselines.initial_fill`); any H and W
+    the nearest-valid-pixel fill (:func:`rgbd_repair.classical.fills.initial_fill`); any H and W
     (padded to a multiple of 16 inside, cropped back). The network corrects ``base`` and also
     sees the parameter-free :func:`push_pull_fill` (computed inside the graph). Both fills cost
     the same whatever the holes (about 25 and 5 ms at 640x480), where OpenCV Telea's cost grows

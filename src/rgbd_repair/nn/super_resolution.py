@@ -45,7 +45,7 @@ class SuperResolutionNet(nn.Module):
     learns a correction rather than the whole image, and starts (last layer at zero) from that
     estimate. The Repairer and training pass colour interpolated bilinearly and, where the
     full-resolution colour image is known (guided up-sampling), depth from joint bilateral
-    upsampling (:func:`rgbd_repair.baselines.sr_base`); without ``base`` the input is
+    upsampling (:func:`rgbd_repair.classical.upsampling.sr_base`); without ``base`` the input is
     interpolated bilinearly on the sampling grid. ``residual=False`` is the paper's form.
     """
 
@@ -88,7 +88,7 @@ class FastGuidedSR(nn.Module):
     ``forward(rgbd, base) -> rgbd`` with the interface of :class:`SuperResolutionNet`:
     ``rgbd`` (B,4,h,w) normalised, ``base`` (B,4,s*h,s*w) normalised (colour: the
     full-resolution image where known; depth: joint bilateral upsampling, see
-    :func:`rgbd_repair.baselines.sr_base`). The network sees the full-resolution colour, the
+    :func:`rgbd_repair.classical.upsampling.sr_base`). The network sees the full-resolution colour, the
     joint bilateral depth and the bilinear depth, rearranged onto the low-resolution grid
     (pixel unshuffle, so that every convolution runs on h*w positions) beside the
     low-resolution depth; ``layers`` 3x3 convolutions of ``channels`` channels with LeakyReLU
@@ -164,7 +164,7 @@ def guided_inputs(rgb_hr: Tensor, depth_lr_m: Tensor, scale: int, grid: str = "c
     """The input of :class:`GuidedSR` from colour (B,3,H,W) on 0..255 and low-resolution depth
     (B,1,h,w) in metres without holes, on pixel grid ``grid``. Returns ``(x, mu)``: ``x``
     (B, 6, s*h, s*w) holds colour / 255, the base up-sampled depth (``base``: bicubic, or joint
-    bilateral upsampling guided by ``rgb_hr``, :func:`rgbd_repair.sampling.joint_bilateral_upsample_torch`)
+    bilateral upsampling guided by ``rgb_hr``, :func:`rgbd_repair.core.sampling.joint_bilateral_upsample_torch`)
     and the nearest up-sampled depth at the true positions of that grid in relative units
     ``(d - mu) / (0.1 mu)``, and a constant ``log2(scale) / 3`` channel; base
     ``"joint_bilateral+bicubic"`` adds the bicubic depth as a seventh channel (B, 7, s*h, s*w),

@@ -417,7 +417,7 @@ def _execute(ray, job: FrameJob, out_dir: Path, workers: int | None, rows, manif
             except RayActorError as e:
                 if e.actor_init_failed:  # e.g. weights it cannot read: every actor would fail the same way
                     lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
-                    cause = lines[-1].removeprefix("rgbd_repair.errors.RgbdError: ") if lines else "no reason given"
+                    cause = lines[-1].removeprefix("rgbd_repair.core.errors.RgbdError: ") if lines else "no reason given"
                     stopped = f"a Ray worker could not start ({cause}); fix that, then rerun the same command"
                     break
                 ray.kill(actors[slot], no_restart=True)

@@ -1,6 +1,6 @@
 """The repair cascade on NumPy frames: complete -> keep measured -> refine -> super-resolve.
 
-Each network is called through one interface (:mod:`rgbd_repair.stages`): a completion network
+Each network is called through one interface (:mod:`rgbd_repair.pipeline.stages`): a completion network
 takes the full-resolution frame and returns its fill, a super-resolution network the low
 resolution and returns the up-sampled depth; which grid a network runs on, its trunk, its
 inputs, its mirrored average and its tiles are its own business there. This module orchestrates:
@@ -174,13 +174,13 @@ class Repairer:
     """Runs the three modules on NumPy frames with the torch or onnxruntime backend.
 
     ``completion_scale`` s > 1 (the ``realtime`` weights use 4) runs the completion network on
-    every s-th pixel of each axis (the sampling grid of :mod:`rgbd_repair.sampling`) with its
+    every s-th pixel of each axis (the sampling grid of :mod:`rgbd_repair.core.sampling`) with its
     initial fill computed there too, and interpolates the estimate bilinearly back to full size:
     s*s times less arithmetic. s is the step for a frame of ``completion_reference``'s size
     (640x480) or larger; a smaller frame is completed on a finer grid (:func:`completion_step`:
     every 2nd pixel of a 320x240 frame at s = 4), ``completion_reference=None`` keeps s.
     Measured pixels are still kept at full resolution, and the refiner then restores colour
-    edges in the filled regions. A :class:`rgbd_repair.models.GuidedCompletion` with ``step``
+    edges in the filled regions. A :class:`rgbd_repair.nn.completion.GuidedCompletion` with ``step``
     > 1 (``realtime`` from v12, ``default`` from v14) samples that grid itself: it takes the full-resolution frame,
     sees every pixel of each block and returns full resolution; ``completion_scale`` is 1 with
     it, and a smaller frame, whose grid is finer, is completed by its trunk alone on that grid.
@@ -206,7 +206,7 @@ class Repairer:
     the center grid only.
 
     ``bound_calibration`` maps the error head's 90 % bound (``error_bound``, and what
-    ``max_error`` compares) per camera kind (:class:`rgbd_repair.cameras.Camera` ``kind``:
+    ``max_error`` compares) per camera kind (:class:`rgbd_repair.core.cameras.Camera` ``kind``:
     structured_light, stereo, tof): ``{kind: [bounds, calibrated bounds]}``, knots fitted on
     validation frames (tools/calibrate_bounds.py; the weight set's ``settings``), chosen by
     ``camera_kind``; the key ``"*"`` serves every kind (an adapted folder's calibration, fitted on
@@ -338,7 +338,7 @@ class Repairer:
     def completion_grid(self, shape: tuple[int, int]) -> int:
         """The pixel step the completion network runs on for a frame of ``shape`` (h, w):
         :func:`completion_step` of ``completion_scale``, or of the network's own ``step`` where it
-        has one (:class:`rgbd_repair.models.GuidedCompletion` with ``step`` > 1 takes the
+        has one (:class:`rgbd_repair.nn.completion.GuidedCompletion` with ``step`` > 1 takes the
         full-resolution frame and samples that grid itself; on a smaller frame, whose grid is
         finer, its trunk runs alone on that grid)."""
         return self._completion().grid(shape)
@@ -399,7 +399,7 @@ class Repairer:
 
     def complete(self, rgb: np.ndarray, depth: np.ndarray, keep_measured: bool = True) -> RepairResult:
         """Fill the holes (depth == 0). ``rgb`` (the same size) guides a colour-guided completion
-        network (:class:`rgbd_repair.models.GuidedCompletion`) and is passed through."""
+        network (:class:`rgbd_repair.nn.completion.GuidedCompletion`) and is passed through."""
         _check_frame(rgb, depth)
         self._same_size(rgb, depth)
         t = time.perf_counter()
@@ -422,7 +422,7 @@ class Repairer:
         """Guided super-resolution of ``depth_lr`` (h x w) to exactly ``scale*h`` x ``scale*w``,
         guided by ``rgb_hr`` at that size (up to ``scale - 1`` pixels more or less in each axis
         are accepted: :func:`fit_colour`). ``grid`` says where a low-resolution pixel sits
-        (:mod:`rgbd_repair.sampling`): ``center`` for real low-resolution sensors and resized
+        (:mod:`rgbd_repair.core.sampling`): ``center`` for real low-resolution sensors and resized
         images, ``corner`` for every s-th pixel. Holes in ``depth_lr`` are completed first. With
         ``keep_measured`` on the corner grid every measured pixel ``(i, j)`` appears unchanged at
         ``(i*scale, j*scale)``; on the center grid a low-resolution pixel is the average of a
@@ -456,7 +456,7 @@ class Repairer:
             keep: np.ndarray | None, grid: str) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Super-resolve ``depth_lr`` on ``grid`` with the set's network for it (the corner-grid
         network, ``sr_x4_corner``, where the set has one: :meth:`sr_module_key`), in tiles of
-        ``SR_TILE`` output pixels with ``SR_OVERLAP`` of context (:class:`rgbd_repair.stages.SuperResolution`),
+        ``SR_TILE`` output pixels with ``SR_OVERLAP`` of context (:class:`rgbd_repair.pipeline.stages.SuperResolution`),
         then put the kept measured pixels back (corner grid only); returns (depth metres, uint8
         colour, mask of output pixels holding a kept measured value). The colour is ``rgb_hr``
         where given, else the network's (paper network) or the bicubic up-sampled colour (GuidedSR)."""

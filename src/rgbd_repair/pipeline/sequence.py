@@ -33,7 +33,7 @@ def repair_recording(rec: Recording, out: str | os.PathLike, repairer, scale: in
     recording a RealSense .db3 of the colour and the repaired (aligned) depth. Frames written
     before a fault in the input stay written (the bag is closed with them); the fault is then
     raised as :class:`RgbdError`. ``temporal``: the frames' fills are smoothed toward the
-    previous output re-projected with the poses (:class:`rgbd_repair.temporal.TemporalRepairer`;
+    previous output re-projected with the poses (:class:`rgbd_repair.pipeline.temporal.TemporalRepairer`;
     Open3D odometry where the recording has none; ``refine_poses``: the given poses' motion refined
     by that odometry). Returns a summary dict."""
     out_s = str(out)

@@ -2,7 +2,7 @@
 
 :class:`Completion` takes the full-resolution frame and returns the fill (:class:`Fill`), whatever
 the network: which pixel grid it runs on (:func:`completion_step`), whether a
-:class:`rgbd_repair.models.GuidedCompletion` with ``step`` > 1 samples that grid itself or its
+:class:`rgbd_repair.nn.completion.GuidedCompletion` with ``step`` > 1 samples that grid itself or its
 trunk runs alone on a finer one, which initial fill it reads and on which grid, the
 mirrored-input average and the near-depth floor. :class:`SuperResolution` takes the
 low-resolution depth on its pixel grid and the colour and returns the up-sampled depth
@@ -70,7 +70,7 @@ class Fill:
     metres everywhere, measured pixels included as the network returns them (the Repairer puts
     the measured values back); ``grid`` the pixel step the network ran on (1: every pixel, or a
     network that samples its grid itself). ``error`` (H, W) float32 metres: the expected
-    absolute error of each pixel's estimate where an :class:`rgbd_repair.models.ErrorHead`
+    absolute error of each pixel's estimate where an :class:`rgbd_repair.nn.error_head.ErrorHead`
     ran (None otherwise); ``fallback`` (H, W) bool, where the nearest-valid-pixel fill replaced
     the network's because its expected error was lower (None: no fallback); ``bound`` (H, W)
     float32 metres, the 90th percentile of that error (9 fills in 10 are within it)."""
@@ -83,15 +83,15 @@ class Fill:
 
 
 class Completion:
-    """A completion network (:class:`rgbd_repair.models.CompletionNet` or
-    :class:`rgbd_repair.models.GuidedCompletion`) behind one call: ``Completion(...)(depth,
+    """A completion network (:class:`rgbd_repair.nn.completion.CompletionNet` or
+    :class:`rgbd_repair.nn.completion.GuidedCompletion`) behind one call: ``Completion(...)(depth,
     rgb) -> Fill`` on the full-resolution frame (``depth`` metres with 0 in the holes, ``rgb``
     uint8 HxWx3 at its size, read only by networks that take colour).
 
     ``runner_for(key, make)`` returns the runner of module ``key``: ``"completion"`` (``net``),
     or ``"completion_trunk"`` (``make()``, the trunk of a network with ``step`` > 1, built once
     by the caller's cache). The grid (:meth:`grid`): ``completion_scale`` s > 1 runs a step-1
-    network on every s-th pixel (:mod:`rgbd_repair.sampling`'s corner grid) with its initial fill
+    network on every s-th pixel (:mod:`rgbd_repair.core.sampling`'s corner grid) with its initial fill
     computed there, and interpolates the estimate (measured grid pixels put back) bilinearly to
     full size. A network with ``step`` k > 1 takes the full-resolution frame and samples every
     k-th pixel itself, reading its initial fill on that grid; on a frame smaller than
@@ -178,7 +178,7 @@ class SuperResolution:
     times that size (None: GuidedSR is guided by the bicubic up-sampled ``rgb_lr``, the paper
     network returns its own colour).
 
-    A :class:`rgbd_repair.models.GuidedSR` reads either grid (``guided_inputs``); with
+    A :class:`rgbd_repair.nn.super_resolution.GuidedSR` reads either grid (``guided_inputs``); with
     ``flip_average`` its run on the mirrored center-grid input is averaged in (the corner grid is
     not symmetric under a mirror). A network trained on the corner grid only (``sr``,
     ``sr_fast``) gets center-grid input resampled onto the corner grid first (:func:`regrid`).

@@ -3,7 +3,7 @@ are pulled toward the previous output, re-projected into the frame with the came
 sequence's own, or Open3D's RGB-D odometry frame to frame where it has none).
 
 Frame t is repaired on its own; the previous output is forward-warped into t
-(:func:`rgbd_repair.geometry.reproject_depth`, a z-buffer). At a pixel missing in t's input, where
+(:func:`rgbd_repair.core.geometry.reproject_depth`, a z-buffer). At a pixel missing in t's input, where
 the warped value exists, is not within ``edge_px`` of a depth discontinuity of the warped map (a
 small pose or time-stamp error puts either side's depth on the other) and agrees with t's own
 measurements around it (the warp is confirmed there), the output is the two estimates weighted by
@@ -65,7 +65,7 @@ class _State:
 
 
 class TemporalRepairer:
-    """Wraps a :class:`rgbd_repair.repairer.Repairer` for a sequence; call :meth:`repair` on its
+    """Wraps a :class:`rgbd_repair.pipeline.repairer.Repairer` for a sequence; call :meth:`repair` on its
     frames in order. ``fill_error``: the expected relative error of a fill one pixel from a
     measurement (it grows with the square root of the distance); ``registration``: the least
     expected relative error of the warped history; ``delta``, ``edge_px``: a relative step of more

@@ -73,7 +73,7 @@ def adapt(weights: str, frames: list, out: str | Path, steps: int = ADAPT_STEPS,
     networks, its refiner and settings in ``settings.json``) and ``adapted.json`` (what was done
     and measured). A set with an error head keeps it (it reads the fill, not the network), its
     90 % bound calibrated afresh on the held-out frames' hidden pixels against the adapted
-    network's fills (:func:`rgbd_repair.repairer.fit_bound_calibration`, key ``"*"``: this
+    network's fills (:func:`rgbd_repair.pipeline.calibration.fit_bound_calibration`, key ``"*"``: this
     camera), so ``--max-error`` and ``--save-confidence`` work on the folder. The work lies in
     ``<out>.partial`` until it is done, so ``out`` is never half-written."""
 

@@ -48,7 +48,7 @@ def sr_loss(pred: torch.Tensor, target: torch.Tensor, w_depth: float = 1.0, norm
 
 def error_head_inputs(depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """``(nearest, distance)`` of a (B,1,H,W) depth batch: the nearest-valid-pixel fill and each
-    pixel's distance to a measured one (:func:`rgbd_repair.baselines.nearest_fill_distance`)."""
+    pixel's distance to a measured one (:func:`rgbd_repair.classical.fills.nearest_fill_distance`)."""
 
     pairs = [nearest_fill_distance(d[0].cpu().numpy()) for d in depth]
     near = torch.from_numpy(np.stack([a for a, _ in pairs]))[:, None].to(depth.device)

@@ -35,7 +35,7 @@ def _ratio_table(per: dict[str, list[tuple[float, float]]], unit: str, ref: str)
 
 
 class _GuidedValidator:
-    """Validation of :class:`rgbd_repair.models.GuidedSR` on the held-out frames of
+    """Validation of :class:`rgbd_repair.nn.super_resolution.GuidedSR` on the held-out frames of
     :func:`rgbd_repair.data.guided_sr_frames` (NYU-v2, RGB-D-D, 7-Scenes): x4, even frames on the
     center grid with bicubic down-sampling (the literature's protocol), odd frames on the corner
     grid with every 4th pixel (ours); with ``grid`` ``center`` or ``corner``, every frame on that
@@ -69,7 +69,7 @@ class _GuidedValidator:
 
 
 class CompletionValidator:
-    """Validation of :class:`rgbd_repair.models.GuidedCompletion` on the held-out frames of
+    """Validation of :class:`rgbd_repair.nn.completion.GuidedCompletion` on the held-out frames of
     :func:`rgbd_repair.data.completion_frames` (121 frames, 4 sources), whole frames, with
     fixed holes (seed 1) by the evaluation protocol (:func:`rgbd_repair.data.completion_holes`;
     frames without holes borrow a training sensor frame's hole map). Per source the mean
@@ -175,7 +175,7 @@ APART = (TURNED, ZOOMED)  # the cases scored beside the key, never in it
 
 
 class ErrorValidator:
-    """Validation of an :class:`rgbd_repair.models.ErrorHead` on guided completion's validation
+    """Validation of an :class:`rgbd_repair.nn.error_head.ErrorHead` on guided completion's validation
     frames (the holes of :class:`CompletionValidator`, and ``variants``), the frozen network's
     fill computed once: ``error_rel_mae`` (the key) the mean over cases of the mean absolute
     difference between predicted and true error over the mean true error, on the hidden pixels;

@@ -147,7 +147,7 @@ def read_frames(path: str | os.PathLike, **kwargs) -> Iterator[RecordedFrame]:
 
 
 def camera_kind_of(rec: Recording, camera: str | None = None) -> str | None:
-    """The camera kind (:class:`rgbd_repair.cameras.Camera` ``kind``) of a recording: the
+    """The camera kind (:class:`rgbd_repair.core.cameras.Camera` ``kind``) of a recording: the
     ``--camera`` preset's, else TUM's and 7-Scenes' own (structured light), else None."""
 
     if camera:
