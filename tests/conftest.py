@@ -12,13 +12,7 @@ import torch
 
 from rgbd_repair.data.synthetic import demo_frame
 
-SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-
-
-def shared_data_or_skip() -> Path:
-    if not (SHARED_DATA / "index.csv").is_file():
-        pytest.skip(f"shared RGB-D frames not found at {SHARED_DATA} (data tests need ../shared/data)")
-    return SHARED_DATA
+from .support import H, N, W, shared_data_or_skip  # noqa: F401
 
 
 @pytest.fixture(scope="session")
@@ -91,3 +85,30 @@ def random_weights(tmp_path_factory) -> Path:
     _save_random(d / "sr_x4.safetensors", "sr", {"scale": 4}, 1)
     return d
 
+
+@pytest.fixture()
+def cli(capsys):
+    """The command line's main() in this process (the same code without a second torch start-up)."""
+    from rgbd_repair.cli.main import main
+
+    def call(*args):
+        capsys.readouterr()
+        rc = main([str(a) for a in args])
+        out, err = capsys.readouterr()
+        return rc, out, err
+    return call
+
+
+@pytest.fixture(scope="module")
+def frames():
+    """N rendered 64x48 frames (the same room, colour shifted a little), depth in metres with holes."""
+    out = []
+    for i in range(N):
+        f = demo_frame(W, H, seed=i)
+        out.append((np.roll(f.rgb, i, axis=1), np.roll(f.depth_raw, i, axis=1), f.intrinsics))
+    return out
+
+
+@pytest.fixture(scope="module")
+def weights(random_weights):
+    return random_weights

@@ -19,7 +19,6 @@ import shutil
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 GOLDEN = Path(__file__).with_name("golden_outputs.json")

@@ -5,153 +5,16 @@ code and command line a user runs."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from rgbd_repair.core.geometry import Intrinsics
-from rgbd_repair.data.synthetic import demo_frame
+from tests.support import STAMP0, H, N, W, _image, _info, _tum_folder, assert_error_line, read_bag, run, write_ros_bag  # noqa: F401
 
 pytest.importorskip("rosbags", reason="the 'recordings' extra (rosbags) is not installed")
 
-W, H, N = 64, 48, 4
-STAMP0 = 1_700_000_000.0
-
-
-def run(*args):
-    """The command line in a subprocess, as a user runs it."""
-    p = subprocess.run([sys.executable, "-m", "rgbd_repair.cli", *map(str, args)], capture_output=True, text=True,
-                       timeout=300)
-    return p.returncode, p.stdout, p.stderr
-
-
-@pytest.fixture()
-def cli(capsys):
-    """The command line's main() in this process (the same code without a second torch start-up)."""
-    from rgbd_repair.cli.main import main
-
-    def call(*args):
-        capsys.readouterr()
-        rc = main([str(a) for a in args])
-        out, err = capsys.readouterr()
-        return rc, out, err
-    return call
-
-
-def one_line_error(rc, err, pattern):
-    assert rc == 2, err
-    lines = [ln for ln in err.strip().splitlines() if ln.strip() and not ln.startswith("\r")]
-    lines = [ln for ln in lines if ln.startswith("error: ") or "Traceback" in ln or "Error" in ln]
-    assert len(lines) == 1 and lines[0].startswith("error: "), err
-    assert pattern in lines[0], lines[0]
-
-
-@pytest.fixture(scope="module")
-def frames():
-    """N rendered 64x48 frames (the same room, colour shifted a little), depth in metres with holes."""
-    out = []
-    for i in range(N):
-        f = demo_frame(W, H, seed=i)
-        out.append((np.roll(f.rgb, i, axis=1), np.roll(f.depth_raw, i, axis=1), f.intrinsics))
-    return out
-
-
-@pytest.fixture(scope="module")
-def weights(random_weights):
-    return random_weights
-
-
-def _stamp(ts, t):
-    Time = ts.types["builtin_interfaces/msg/Time"]
-    return Time(sec=int(t), nanosec=int(round((t - int(t)) * 1e9)))
-
-
-def _header(ts, t, frame_id, ros1):
-    Header = ts.types["std_msgs/msg/Header"]
-    return Header(seq=0, stamp=_stamp(ts, t), frame_id=frame_id) if ros1 else Header(stamp=_stamp(ts, t), frame_id=frame_id)
-
-
-def _image(ts, t, arr, encoding, frame_id, ros1):
-    Image = ts.types["sensor_msgs/msg/Image"]
-    h, w = arr.shape[:2]
-    data = np.frombuffer(np.ascontiguousarray(arr).tobytes(), np.uint8)
-    return Image(header=_header(ts, t, frame_id, ros1), height=h, width=w, encoding=encoding, is_bigendian=0,
-                 step=data.size // h, data=data)
-
-
-def _info(ts, t, K: Intrinsics, w, h, frame_id, ros1):
-    Info = ts.types["sensor_msgs/msg/CameraInfo"]
-    RoI = ts.types["sensor_msgs/msg/RegionOfInterest"]
-    k = np.array([K.fx, 0, K.cx, 0, K.fy, K.cy, 0, 0, 1], np.float64)
-    p = np.array([K.fx, 0, K.cx, 0, 0, K.fy, K.cy, 0, 0, 0, 1, 0], np.float64)
-    kw = dict(header=_header(ts, t, frame_id, ros1), height=h, width=w, distortion_model="plumb_bob",
-              binning_x=0, binning_y=0, roi=RoI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
-    names = ("D", "K", "R", "P") if ros1 else ("d", "k", "r", "p")
-    kw.update(dict(zip(names, (np.zeros(5), k, np.eye(3).reshape(-1), p))))
-    return Info(**kw)
-
-
-def write_ros_bag(path: Path, frames, storage: str, encoding: str = "16UC1", extra_depth: bool = False,
-                  colour_offset: float = 0.004, damage_at: int | None = None):
-    """A camera driver's bag: /camera/depth/image_raw (16UC1 mm or 32FC1 m), /camera/color/image_raw
-    (rgb8; stamped colour_offset s after the depth), both CameraInfo topics, a /chatter topic; with
-    extra_depth a second depth topic (so the choice needs --depth-topic); damage_at: that frame's depth
-    message holds half its pixel bytes (a damaged recording)."""
-    from rosbags.typesys import Stores, get_typestore
-
-    ros1 = storage == "ros1"
-    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
-    if ros1:
-        from rosbags.rosbag1 import Writer
-
-        writer = Writer(path)
-    else:
-        from rosbags.rosbag2 import StoragePlugin, Writer
-
-        writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3)
-    ser = ts.serialize_ros1 if ros1 else ts.serialize_cdr
-    with writer:
-        img, info, s = "sensor_msgs/msg/Image", "sensor_msgs/msg/CameraInfo", "std_msgs/msg/String"
-        c = {t: writer.add_connection(t, m, typestore=ts) for t, m in (
-            ("/camera/depth/image_raw", img), ("/camera/depth/camera_info", info), ("/camera/color/image_raw", img),
-            ("/camera/color/camera_info", info), ("/chatter", s))}
-        if extra_depth:
-            c["/camera/ir_depth/image_raw"] = writer.add_connection("/camera/ir_depth/image_raw", img, typestore=ts)
-        String = ts.types[s]
-        for i, (rgb, depth, K) in enumerate(frames):
-            t = STAMP0 + i / 30.0
-            ns = int(round(t * 1e9))
-            d = np.rint(depth * 1000).astype("<u2") if encoding == "16UC1" else \
-                np.where(depth > 0, depth, np.nan).astype("<f4")
-            dmsg = _image(ts, t, d, encoding, "depth", ros1)
-            if i == damage_at:
-                dmsg.data = dmsg.data[: dmsg.data.size // 2]
-            for topic, msg, tt in (("/camera/depth/camera_info", _info(ts, t, K, W, H, "depth", ros1), t),
-                                   ("/camera/depth/image_raw", dmsg, t),
-                                   ("/camera/color/camera_info", _info(ts, t, K, W, H, "color", ros1), t),
-                                   ("/camera/color/image_raw", _image(ts, t + colour_offset, rgb, "rgb8", "color", ros1),
-                                    t + colour_offset),
-                                   ("/chatter", String(data=f"hello {i}"), t)):
-                writer.write(c[topic], int(round(tt * 1e9)), ser(msg, type(msg).__msgtype__))
-            if extra_depth:
-                writer.write(c["/camera/ir_depth/image_raw"], ns,
-                             ser(_image(ts, t, d, encoding, "ir", ros1), img))
-    return path
-
-
-def read_bag(path: Path):
-    """{topic: [deserialised messages]} through rosbags' own reader."""
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
-
-    out = {}
-    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as r:
-        for conn, t, raw in r.messages():
-            out.setdefault(conn.topic, []).append(r.deserialize(raw, conn.msgtype))
-    return out
 
 
 def _depth_of(msg):
@@ -249,7 +112,7 @@ def test_bag_told_by_content_not_extension(tmp_path, frames):
 def test_several_depth_topics_need_a_choice(tmp_path, frames, weights, cli):
     bag = write_ros_bag(tmp_path / "b.bag", frames[:2], "ros1", extra_depth=True)
     rc, _, err = cli("repair", "--input", bag, "--out", tmp_path / "o.bag", "--weights", weights, "--quiet")
-    one_line_error(rc, err, "--depth-topic")
+    assert_error_line(rc, err, "--depth-topic")
     rc, out, err = cli("repair", "--input", bag, "--out", tmp_path / "o.bag", "--weights", weights, "--quiet",
                        "--depth-topic", "/camera/ir_depth/image_raw")
     assert rc == 0, err
@@ -270,18 +133,18 @@ def test_png_folder_output_and_truncated_bag(tmp_path, frames, weights, cli):
     cut = tmp_path / "cut.db3"
     cut.write_bytes(db.read_bytes()[: int(db.stat().st_size * 0.6)])
     rc, out, err = cli("repair", "--input", cut, "--out", f"{tmp_path / 'cut_pngs'}/", "--weights", weights, "--quiet")
-    one_line_error(rc, err, "truncated or damaged")
+    assert_error_line(rc, err, "truncated or damaged")
     # a bag damaged in its third frame: the two frames before the fault are written (a bag closed with them)
     bad = write_ros_bag(tmp_path / "bad.bag", frames, "ros1", damage_at=2)
     for out in (f"{tmp_path / 'bad_pngs'}/", tmp_path / "bad_out.bag"):
         rc, _, err = cli("repair", "--input", bad, "--out", out, "--weights", weights, "--quiet")
-        one_line_error(rc, err, "the 2 frames before it were written")
+        assert_error_line(rc, err, "the 2 frames before it were written")
     assert len(list((tmp_path / "bad_pngs" / "depth").glob("*.png"))) == 2
     assert len(read_bag(tmp_path / "bad_out.bag")["/camera/depth/image_raw_repaired"]) == 2
     junk = tmp_path / "junk.bag"
     junk.write_bytes(b"#ROSBAG V2.0\n" + b"\x00" * 100)
     rc, _, err = cli("repair", "--input", junk, "--out", tmp_path / "j.bag", "--weights", weights, "--quiet")
-    one_line_error(rc, err, "not a readable bag")
+    assert_error_line(rc, err, "not a readable bag")
 
 
 # ----------------------------------------------------------------------------- RealSense
@@ -326,8 +189,8 @@ def _rs_layout_ros1_bag(path: Path, frames, colour_shift_px: float = 2.0):
 
 def test_realsense_sdk_recording_plays_back_aligned(tmp_path, frames, weights, cli):
     pytest.importorskip("pyrealsense2", reason="the 'recordings' extra (pyrealsense2) is not installed")
-    from rgbd_repair.io.recordings.realsense import RealSenseWriter
     from rgbd_repair.io.recordings.open import open_recording
+    from rgbd_repair.io.recordings.realsense import RealSenseWriter
 
     K = frames[0][2]
     Kc = Intrinsics(K.fx, K.fy, K.cx + 2.0, K.cy, W, H)
@@ -360,7 +223,7 @@ def test_realsense_sdk_recording_plays_back_aligned(tmp_path, frames, weights, c
     assert rc == 0, err
     assert len(list((tmp_path / "pngs" / "depth").glob("*.png"))) == len(got)
     rc, _, err = cli("repair", "--input", path, "--out", tmp_path / "rep.bag", "--weights", weights, "--quiet")
-    one_line_error(rc, err, ".db3")
+    assert_error_line(rc, err, ".db3")
 
 
 def test_realsense_playback_waits_for_a_slow_reader(tmp_path, frames):
@@ -370,8 +233,8 @@ def test_realsense_playback_waits_for_a_slow_reader(tmp_path, frames):
     pytest.importorskip("pyrealsense2", reason="the 'recordings' extra (pyrealsense2) is not installed")
     import time
 
-    from rgbd_repair.io.recordings.realsense import RealSenseWriter
     from rgbd_repair.io.recordings.open import open_recording
+    from rgbd_repair.io.recordings.realsense import RealSenseWriter
 
     K = frames[0][2]
     path = tmp_path / "cam.db3"
@@ -409,28 +272,6 @@ def test_old_realsense_bag_in_the_sdk_layout(tmp_path, frames, weights, cli):
 # ----------------------------------------------------------------------------- folders with poses
 
 
-def _tum_folder(root: Path, frames, with_assoc: bool = True):
-    from rgbd_repair.io.depth import write_depth
-    from rgbd_repair.io.images import write_rgb
-
-    (root / "rgb").mkdir(parents=True)
-    (root / "depth").mkdir()
-    lines, traj = [], ["# timestamp tx ty tz qx qy qz qw"]
-    for i, (rgb, depth, _) in enumerate(frames):
-        t = STAMP0 + i / 30.0
-        write_rgb(root / "rgb" / f"{t:.6f}.png", rgb)
-        write_depth(root / "depth" / f"{t:.6f}.png", depth, "uint16_tum_5000")
-        lines.append(f"{t:.6f} rgb/{t:.6f}.png {t:.6f} depth/{t:.6f}.png")
-        # a trajectory sample 5 ms off each frame (qz: a small turn about z), and one far from every frame
-        a = 0.1 * i
-        traj.append(f"{t + 0.005:.6f} {0.1 * i} 0 0 0 0 {np.sin(a / 2):.9f} {np.cos(a / 2):.9f}")
-    traj.append(f"{STAMP0 + 100:.6f} 9 9 9 0 0 0 1")
-    if with_assoc:
-        (root / "associations.txt").write_text("\n".join(lines) + "\n")
-    (root / "groundtruth.txt").write_text("\n".join(traj) + "\n")
-    return root
-
-
 def test_tum_and_7scenes_folders_with_poses(tmp_path, frames, weights, cli):
     from rgbd_repair.io.depth import write_depth
     from rgbd_repair.io.images import write_rgb
@@ -465,7 +306,7 @@ def test_tum_and_7scenes_folders_with_poses(tmp_path, frames, weights, cli):
     back = list(open_recording(tmp_path / "rep"))
     assert len(back) == N and back[2].pose[0, 3] == pytest.approx(0.2, abs=1e-5) and all((f.depth > 0).all() for f in back)
     rc, _, err = cli("repair", "--input", seven, "--out", tmp_path / "x.bag", "--weights", weights, "--quiet")
-    one_line_error(rc, err, "end --out with /")
+    assert_error_line(rc, err, "end --out with /")
 
 
 def test_temporal_repair_of_a_sequence_with_poses(tmp_path, frames, weights, cli):
@@ -493,12 +334,12 @@ def test_temporal_repair_of_a_sequence_with_poses(tmp_path, frames, weights, cli
     assert any((f.depth == 0).any() for f in back)  # some fill had a 90 % bound above 2 cm
     rc, _, err = cli("repair", "--rgb", tmp_path / "a.png", "--depth", tmp_path / "b.png", "--out", tmp_path / "c.png",
                      "--temporal")
-    one_line_error(rc, err, "--temporal needs a sequence")
+    assert_error_line(rc, err, "--temporal needs a sequence")
     # --refine-poses: the TUM poses refined by Open3D odometry; without --temporal one clear line
     rc, out, err = cli("repair", "--input", root, "--out", f"{tmp_path / 'refined'}/", "--weights", weights,
                        "--temporal", "--refine-poses", "--quiet")
     assert rc == 0, err
     assert "% of the fills smoothed" in out and len(list(open_recording(tmp_path / "refined"))) == N
     rc, _, err = cli("repair", "--input", root, "--out", f"{tmp_path / 'r2'}/", "--weights", weights, "--refine-poses")
-    one_line_error(rc, err, "add --temporal")
+    assert_error_line(rc, err, "add --temporal")
     assert not (tmp_path / "r2").exists()

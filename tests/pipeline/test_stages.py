@@ -6,9 +6,9 @@ import numpy as np
 import torch
 
 from rgbd_repair import Repairer
+from rgbd_repair.core.sampling import downsample
 from rgbd_repair.nn.completion import GuidedCompletion
 from rgbd_repair.nn.super_resolution import GuidedSR
-from rgbd_repair.core.sampling import downsample
 from rgbd_repair.pipeline.stages import Completion, Fill, SuperResolution, Upsampled
 
 

@@ -8,11 +8,11 @@ import torch
 
 from rgbd_repair.classical.fills import initial_fill
 from rgbd_repair.classical.upsampling import sr_base
-from rgbd_repair.nn.completion import CompletionNet
-from rgbd_repair.nn.super_resolution import FastGuidedSR, GuidedSR, SuperResolutionNet, guided_inputs
-from rgbd_repair.nn.common import to_rgbd
 from rgbd_repair.core.sampling import downsample
 from rgbd_repair.data.synthetic import demo_frame
+from rgbd_repair.nn.common import to_rgbd
+from rgbd_repair.nn.completion import CompletionNet
+from rgbd_repair.nn.super_resolution import FastGuidedSR, GuidedSR, SuperResolutionNet, guided_inputs
 from rgbd_repair.training.losses import completion_loss, masked_loss, sr_loss
 
 pytestmark = pytest.mark.slow

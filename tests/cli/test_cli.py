@@ -1,8 +1,6 @@
 """The command line, driven as a user would: a subprocess on small generated frames."""
 
 import json
-import subprocess
-import sys
 
 import cv2
 import numpy as np
@@ -10,20 +8,7 @@ import pytest
 
 from rgbd_repair.io.depth import read_depth, read_depth_raw, write_depth
 from rgbd_repair.io.images import write_rgb
-
-
-def run(*args, cwd=None):
-    p = subprocess.run([sys.executable, "-m", "rgbd_repair.cli", *map(str, args)], capture_output=True, text=True,
-                       cwd=cwd, timeout=300)
-    return p.returncode, p.stdout, p.stderr
-
-
-def assert_one_line_error(rc, err, pattern):
-    assert rc == 2, err
-    lines = [ln for ln in err.strip().splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: "), err
-    assert "Traceback" not in err
-    assert pattern in lines[0], lines[0]
+from tests.support import assert_one_line_error, run  # noqa: F401
 
 
 def test_version_and_help(capsys):
@@ -196,8 +181,7 @@ def test_mesh_without_open3d_says_how_to_install(frame_files, tmp_path):
 @pytest.mark.data
 def test_complete_a_real_16bit_kinect_frame(tmp_path, random_weights):
     from rgbd_repair.nn.weights import registry
-
-    from .conftest import shared_data_or_skip
+    from tests.support import shared_data_or_skip
 
     data = shared_data_or_skip()
     from rgbd_repair.io.index import read_index

@@ -5,8 +5,14 @@ import json
 import numpy as np
 import pytest
 
+from rgbd_repair.evaluation.metrics import (
+    depth_errors,
+    middlebury_disparity_rmse,
+    normalised_mae,
+    psnr,
+    rmse_cm_cropped,
+)
 from rgbd_repair.evaluation.protocols import evaluate_completion, evaluate_sr
-from rgbd_repair.evaluation.metrics import depth_errors, middlebury_disparity_rmse, normalised_mae, psnr, rmse_cm_cropped
 
 
 def test_metrics_against_hand_values():

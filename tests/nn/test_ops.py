@@ -4,7 +4,15 @@ import numpy as np
 import pytest
 import torch
 
-from rgbd_repair.nn.ops import DepthAdaptiveConv2d, JointBilateralFilter, RegionAdaptiveConv2d, depth_adaptive_conv2d, depth_adaptive_masks, joint_bilateral_filter, region_adaptive_conv2d
+from rgbd_repair.nn.ops import (
+    DepthAdaptiveConv2d,
+    JointBilateralFilter,
+    RegionAdaptiveConv2d,
+    depth_adaptive_conv2d,
+    depth_adaptive_masks,
+    joint_bilateral_filter,
+    region_adaptive_conv2d,
+)
 
 EPS = 1e-5
 

@@ -10,8 +10,7 @@ import pytest
 
 from rgbd_repair import io as rio
 from rgbd_repair.core.errors import RgbdError
-
-from .test_cli import assert_one_line_error, run
+from tests.support import ROOT, assert_one_line_error, run
 
 WRITABLE = ["uint16_mm", "uint16_tum_5000", "uint16_scale10000_m65535", "uint16_scale4000", "uint8_nyu_10m",
             "middlebury_disp8_dmin200", "sunrgbd_png"]
@@ -221,12 +220,11 @@ def test_pointcloud_help_describes_every_option(capsys):
 def test_readme_snippet_runs_as_written(tmp_path, small_frame):
     """The README's Python snippet, with the intrinsics made as it shows."""
     import re
-    from pathlib import Path
 
     from rgbd_repair.io.depth import write_depth
     from rgbd_repair.io.images import write_rgb
 
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    readme = (ROOT / "README.md").read_text()
     code = re.search(r"```python\n(import rgbd_repair.*?)```", readme, re.S).group(1)
     write_rgb(tmp_path / "color.png", small_frame.rgb)
     write_depth(tmp_path / "depth.png", small_frame.depth_raw, "uint16_mm")
@@ -241,7 +239,7 @@ def test_readme_snippet_runs_as_written(tmp_path, small_frame):
 
 
 def test_no_setuptools_licence_warning():
-    text = open(os.path.join(os.path.dirname(__file__), "..", "pyproject.toml")).read()
+    text = open(ROOT / "pyproject.toml").read()
     assert 'license = "MIT"' in text and "license = {" not in text
 
 

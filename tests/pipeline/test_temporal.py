@@ -273,8 +273,8 @@ def test_a_frame_without_a_pose_restarts_the_history():
 def test_odometry_tracks_a_sequence_without_poses(random_weights):
     """Open3D's RGB-D odometry (the real library) gives the poses; a real network fills."""
     pytest.importorskip("open3d", reason="the 'mesh' extra (open3d) is not installed")
-    from rgbd_repair.pipeline.repairer import Repairer
     from rgbd_repair.data.synthetic import demo_frame
+    from rgbd_repair.pipeline.repairer import Repairer
     from rgbd_repair.pipeline.temporal import TemporalRepairer
 
     f = demo_frame(160, 120, seed=0)

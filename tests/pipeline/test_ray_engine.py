@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rgbd_repair.data.synthetic import demo_frame
 from rgbd_repair.io.depth import read_depth_raw, write_depth
 from rgbd_repair.io.images import write_rgb
-from rgbd_repair.data.synthetic import demo_frame
 
 W, H = 64, 48
 N = 8

@@ -9,9 +9,9 @@ import torch
 from rgbd_repair import Repairer
 from rgbd_repair.classical.fills import COMPLETION_BASELINES, initial_fill, nearest_fill
 from rgbd_repair.classical.propagation import colour_propagation
-from rgbd_repair.data.sources import FrameStore, completion_donors, completion_frames
-from rgbd_repair.data.pairs import GuidedCompletionPairs
 from rgbd_repair.data.holes import HoleGenerator
+from rgbd_repair.data.pairs import GuidedCompletionPairs
+from rgbd_repair.data.sources import FrameStore, completion_donors, completion_frames
 from rgbd_repair.nn.completion import GuidedCompletion
 from rgbd_repair.training.config import TrainConfig, init_from
 from rgbd_repair.training.loop import save_weights

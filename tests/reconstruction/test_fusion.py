@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.test_recordings import N, W, H, _tum_folder, frames, weights, cli, write_ros_bag  # noqa: F401
+from tests.support import N, _tum_folder, write_ros_bag
 
 pytest.importorskip("open3d", reason="the 'mesh' extra (Open3D) is not installed")
 

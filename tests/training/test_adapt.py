@@ -12,12 +12,11 @@ from safetensors.torch import load_file
 
 from rgbd_repair import Repairer
 from rgbd_repair.core.errors import RgbdError
-from rgbd_repair.io.index import Frame
+from rgbd_repair.data.synthetic import demo_frame
 from rgbd_repair.io.depth import read_depth, write_depth
 from rgbd_repair.io.images import write_rgb
-from rgbd_repair.data.synthetic import demo_frame
-
-from .test_cli import assert_one_line_error, run
+from rgbd_repair.io.index import Frame
+from tests.support import assert_one_line_error, run
 
 SMALL = {"widths": [8, 8, 8, 8, 8], "mid_blocks": 1, "step": 1}
 
@@ -94,8 +93,8 @@ def test_adapt_keeps_the_error_head_with_a_bound_calibrated_on_the_held_out_fram
 
     from rgbd_repair.nn.error_head import ErrorHead
     from rgbd_repair.pipeline.calibration import apply_bound_calibration
-    from rgbd_repair.training.config import TrainConfig
     from rgbd_repair.training.adapt import adapt
+    from rgbd_repair.training.config import TrainConfig
     from rgbd_repair.training.loop import save_weights
 
     with_head = tmp_path / "with_head"
@@ -173,7 +172,7 @@ def test_adapt_cli_end_to_end(tmp_path, camera_frames, small_set):
 
 def test_adapt_reads_a_recording(tmp_path, small_set):
     """--input: a TUM folder read through rgbd_repair.recordings, every --every-th frame up to --limit."""
-    from .test_recordings import _tum_folder
+    from tests.support import _tum_folder
 
     frames = []
     for i in range(12):

@@ -8,12 +8,12 @@ import pytest
 import torch
 
 from rgbd_repair.classical.fills import nearest_fill, nearest_fill_distance
-from rgbd_repair.nn.error_head import ErrorHead
-from rgbd_repair.nn.completion import GuidedCompletion
-from rgbd_repair.training.config import TrainConfig
 from rgbd_repair.evaluation.metrics import error_calibration
-from rgbd_repair.training.losses import error_head_loss
+from rgbd_repair.nn.completion import GuidedCompletion
+from rgbd_repair.nn.error_head import ErrorHead
+from rgbd_repair.training.config import TrainConfig
 from rgbd_repair.training.loop import save_weights, train
+from rgbd_repair.training.losses import error_head_loss
 
 
 def test_nearest_fill_distance_matches_the_formula():
@@ -147,8 +147,8 @@ def test_bound_scale_per_camera_kind(head_repairer, small_frame):
     """The 90 % bound through the camera kind's calibration knots (unchanged for a kind not
     calibrated), proportional past the last knot, and max_error compares the calibrated bound."""
     from rgbd_repair.core.cameras import CAMERAS
-    from rgbd_repair.data.sources import SOURCE_KINDS
     from rgbd_repair.core.errors import RgbdError
+    from rgbd_repair.data.sources import SOURCE_KINDS
 
     kinds = {"structured_light", "stereo", "tof"}
     assert {c.kind for c in CAMERAS.values()} <= kinds | {""} and set(SOURCE_KINDS.values()) <= kinds

@@ -6,13 +6,24 @@ import json
 import numpy as np
 import pytest
 
-from rgbd_repair.data.sources import COMPLETION_FOLDS, fold_of
-from rgbd_repair.data.pairs import GuidedCompletionPairs
-from rgbd_repair.data.augment import border_sample_holes, edge_crop
 from rgbd_repair.core.errors import RgbdError
-from rgbd_repair.evaluation.unseen import evaluate_unseen
-from rgbd_repair.data.holes import HOLE_VARIANTS, VALIDATION_VARIANTS, HoleGenerator, border_touching_holes, edge_band, full_bands, large_holes, own_band_holes, own_border_bands, variant_holes
+from rgbd_repair.data.augment import border_sample_holes, edge_crop
+from rgbd_repair.data.holes import (
+    HOLE_VARIANTS,
+    VALIDATION_VARIANTS,
+    HoleGenerator,
+    border_touching_holes,
+    edge_band,
+    full_bands,
+    large_holes,
+    own_band_holes,
+    own_border_bands,
+    variant_holes,
+)
+from rgbd_repair.data.pairs import GuidedCompletionPairs
+from rgbd_repair.data.sources import COMPLETION_FOLDS, fold_of
 from rgbd_repair.evaluation.metrics import border_band, depth_edges, near
+from rgbd_repair.evaluation.unseen import evaluate_unseen
 from rgbd_repair.training.config import TrainConfig
 
 

@@ -9,8 +9,7 @@ import pytest
 
 from rgbd_repair import io as rio
 from rgbd_repair.core.errors import RgbdError
-
-from .conftest import shared_data_or_skip
+from tests.support import shared_data_or_skip
 
 INTEGER_FORMATS = ["uint16_mm", "uint16_tum_5000", "uint16_scale4000", "uint16_scale10000_m65535", "uint8_nyu_10m",
                    "sunrgbd_png", "middlebury_disp8_dmin200"]

@@ -10,12 +10,12 @@ import torch
 import torch.multiprocessing as mp
 from safetensors.torch import load_file
 
+from rgbd_repair.core.errors import RgbdError
+from rgbd_repair.core.sampling import downsample, upsample
+from rgbd_repair.data.holes import HoleGenerator, evaluation_holes, grow_hole_map, shadow_band_holes
 from rgbd_repair.data.pairs import CompletionPairs, SRPairs
 from rgbd_repair.data.sources import hole_bank, training_frames
-from rgbd_repair.core.errors import RgbdError
-from rgbd_repair.data.holes import HoleGenerator, evaluation_holes, grow_hole_map, shadow_band_holes
 from rgbd_repair.io.index import read_index
-from rgbd_repair.core.sampling import downsample, upsample
 from rgbd_repair.training.config import TrainConfig, load_config
 from rgbd_repair.training.loop import train
 
@@ -206,7 +206,6 @@ def test_guided_sr_pairs_and_validation_on_one_grid(tiny_dataset):
     """A network for one pixel grid: every training sample and every validation frame on it,
     the rest of each sample (frame, crop, scale) as in the mix."""
     import rgbd_repair.data as data
-    from rgbd_repair.data import pairs
     from rgbd_repair.training.validators import _GuidedValidator
 
     by_source, val = data.guided_sr_frames(tiny_dataset)

@@ -8,18 +8,17 @@ import torch
 
 from rgbd_repair import Repairer, RgbdError
 from rgbd_repair.classical.fills import initial_fill
-from rgbd_repair.data.sources import FrameStore, completion_frames
-from rgbd_repair.data.pairs import GuidedCompletionPairs
-from rgbd_repair.data.augment import border_band_holes, completion_holes, photometric_jitter, zoom_frame
-from rgbd_repair.nn.export import Cascade, export_onnx
-from rgbd_repair.data.holes import HoleGenerator
-from rgbd_repair.nn.completion import GuidedCompletion, Refiner
 from rgbd_repair.classical.pushpull import push_pull_fill
-from rgbd_repair.training.validators import CompletionValidator
+from rgbd_repair.data.augment import border_band_holes, completion_holes, photometric_jitter, zoom_frame
+from rgbd_repair.data.holes import HoleGenerator
+from rgbd_repair.data.pairs import GuidedCompletionPairs
+from rgbd_repair.data.sources import FrameStore, completion_frames
+from rgbd_repair.nn.completion import GuidedCompletion, Refiner
+from rgbd_repair.nn.export import Cascade, export_onnx
 from rgbd_repair.training.config import TrainConfig
 from rgbd_repair.training.loop import save_weights
-
-from .conftest import shared_data_or_skip
+from rgbd_repair.training.validators import CompletionValidator
+from tests.support import shared_data_or_skip
 
 
 def _inputs(h, w, seed=0, holes=0.3):

@@ -7,8 +7,8 @@ import torch
 from PIL import Image
 
 from rgbd_repair.core.errors import RgbdError
-from rgbd_repair.nn.super_resolution import GuidedSR, guided_inputs
 from rgbd_repair.core.sampling import downsample, regrid, upsample, upsample_torch
+from rgbd_repair.nn.super_resolution import GuidedSR, guided_inputs
 
 
 @pytest.mark.parametrize("scale", [2, 3, 4, 8])
@@ -55,8 +55,9 @@ def test_depth_holes_never_leak():
 
 
 def test_guided_sr_starts_at_bicubic_and_exports():
-    from rgbd_repair.nn.export import export_onnx
     import onnxruntime as ort
+
+    from rgbd_repair.nn.export import export_onnx
 
     net = GuidedSR(widths=(4, 8, 8), mid_blocks=1).eval()
     rgb = torch.rand(1, 3, 36, 52) * 255

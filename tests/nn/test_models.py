@@ -6,11 +6,11 @@ import torch
 
 from rgbd_repair import Repairer, RgbdError
 from rgbd_repair.classical.fills import initial_fill
-from rgbd_repair.nn.export import Cascade, export_onnx
-from rgbd_repair.nn.completion import CompletionNet, Refiner
-from rgbd_repair.nn.super_resolution import GuidedSR, SuperResolutionNet
-from rgbd_repair.nn.common import count_parameters, to_rgbd
 from rgbd_repair.core.sampling import upsample_torch
+from rgbd_repair.nn.common import count_parameters, to_rgbd
+from rgbd_repair.nn.completion import CompletionNet, Refiner
+from rgbd_repair.nn.export import Cascade, export_onnx
+from rgbd_repair.nn.super_resolution import GuidedSR, SuperResolutionNet
 from rgbd_repair.pipeline.stages import completion_step
 
 
@@ -348,9 +348,9 @@ def test_a_corner_grid_network_serves_corner_input_only(tmp_path, small_frame):
     (``sr_grid`` ``corner`` in its config): corner-grid input goes to the second, center-grid
     input to the first, at every scale; module names parse back to (scale, grid)."""
     from rgbd_repair.nn.factory import build_model
+    from rgbd_repair.nn.weights import load_module, parse_sr_key, sr_key
     from rgbd_repair.training.config import TrainConfig
     from rgbd_repair.training.loop import save_weights
-    from rgbd_repair.nn.weights import load_module, parse_sr_key, sr_key
 
     assert parse_sr_key(sr_key(4)) == (4, "center") and parse_sr_key(sr_key(2, "corner")) == (2, "corner")
     assert parse_sr_key("completion") is None and parse_sr_key("sr_x4_edge") is None
@@ -381,8 +381,8 @@ def test_joint_bilateral_base_network_in_the_repairer_and_from_a_bicubic_file(tm
     at zero, so it too starts at its new base; saved and loaded, it keeps its base."""
     from rgbd_repair.classical.upsampling import joint_bilateral_upsample
     from rgbd_repair.nn.factory import build_model
-    from rgbd_repair.training.config import init_from
     from rgbd_repair.nn.weights import load_module
+    from rgbd_repair.training.config import init_from
 
     lr = small_frame.depth_raw[::4, ::4].copy()
     lr[lr == 0] = 1.0
@@ -418,11 +418,11 @@ def test_joint_bilateral_with_bicubic_base_adds_a_channel_that_starts_ignored(tm
     Started by ``init_from`` from a ``joint_bilateral`` file, the first layer's weights for that
     channel start at zero and the last layer is kept, so it computes exactly what the file's
     network did; the Repairer (both backends) and a saved file carry the base."""
+    from rgbd_repair.core.sampling import upsample_torch
     from rgbd_repair.nn.factory import build_model
     from rgbd_repair.nn.super_resolution import guided_inputs, sr_input_channels
-    from rgbd_repair.core.sampling import upsample_torch
-    from rgbd_repair.training.config import init_from
     from rgbd_repair.nn.weights import load_module
+    from rgbd_repair.training.config import init_from
 
     assert [sr_input_channels(b) for b in ("bicubic", "joint_bilateral", "joint_bilateral+bicubic")] == [6, 6, 7]
     rgb = torch.rand(2, 3, 40, 56) * 255
@@ -460,11 +460,11 @@ def test_joint_bilateral_taps_base_starts_as_its_file_and_picks_samples(tmp_path
     ``init_from`` from a ``joint_bilateral+bicubic`` file the network computes exactly what the
     file's did; a large logit on one tap makes the start that tap's low-resolution sample;
     gradients reach the head; the Repairer (both backends) and a saved file carry the base."""
+    from rgbd_repair.core.sampling import joint_bilateral_taps
     from rgbd_repair.nn.factory import build_model
     from rgbd_repair.nn.super_resolution import guided_inputs, sr_input_channels, sr_seen_channels
-    from rgbd_repair.core.sampling import joint_bilateral_taps
-    from rgbd_repair.training.config import init_from
     from rgbd_repair.nn.weights import load_module
+    from rgbd_repair.training.config import init_from
 
     base = "joint_bilateral_taps+bicubic"
     assert (sr_seen_channels(base), sr_input_channels(base)) == (7, 39)
@@ -519,8 +519,8 @@ def test_fine_blocks_start_as_their_file_and_learn(tmp_path, small_frame):
     survives save/load, and the ONNX Runtime backend agrees with torch."""
     from rgbd_repair.nn.factory import build_model
     from rgbd_repair.nn.super_resolution import guided_inputs
-    from rgbd_repair.training.config import init_from
     from rgbd_repair.nn.weights import load_module
+    from rgbd_repair.training.config import init_from
 
     base = "joint_bilateral_taps+bicubic"
     rgb = torch.rand(2, 3, 40, 56) * 255
