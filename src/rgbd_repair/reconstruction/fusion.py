@@ -95,6 +95,9 @@ def fuse_frames(frames: Iterable[RecordedFrame], voxel: float = 0.01, max_depth:
         raise RgbdError("no frames to fuse")
     res.cloud = vol.extract_point_cloud()
     if len(res.cloud.points) == 0:  # some Open3D builds (0.20 wheels here) integrate nothing into the hashed volume
+        print(f"note: Open3D {o3d.__version__}'s ScalableTSDFVolume integrated nothing; fusing into a bounded "
+              "UniformTSDFVolume instead (coarser past 5 m, more memory); pip install 'open3d>=0.19,<0.20' fixes it",
+              file=sys.stderr)
         vol = _uniform_volume(o3d, kept, voxel, max_depth)
         res.cloud = vol.extract_point_cloud()
         res.volume = "UniformTSDFVolume"
