@@ -343,3 +343,32 @@ def test_temporal_repair_of_a_sequence_with_poses(tmp_path, frames, weights, cli
     rc, _, err = cli("repair", "--input", root, "--out", f"{tmp_path / 'r2'}/", "--weights", weights, "--refine-poses")
     assert_error_line(rc, err, "add --temporal")
     assert not (tmp_path / "r2").exists()
+
+
+def test_realsense_recording_without_extrinsics(tmp_path, frames, weights, cli):
+    """A software device's recording with no depth-to-colour extrinsics (tools that write .db3 files
+    from frames make them): read as registered where the sizes and intrinsics agree, else one line."""
+    pytest.importorskip("pyrealsense2", reason="the 'recordings' extra (pyrealsense2) is not installed")
+    from rgbd_repair.io.recordings.open import open_recording
+    from rgbd_repair.io.recordings.realsense import RealSenseWriter
+
+    K = frames[0][2]
+    path = tmp_path / "registered.db3"
+    wr = RealSenseWriter(path, K, extrinsics=False)
+    for i, (rgb, depth, _) in enumerate(frames):
+        wr.write(rgb, depth, 10.0 + i / 30.0)
+    wr.close()
+    got = list(open_recording(path))
+    assert N - 1 <= len(got) <= N and got
+    first = N - len(got)
+    for f in got:
+        np.testing.assert_allclose(f.depth, np.rint(frames[first + f.index][1] * 1000) / 1000, atol=1e-6)
+    rc, _, err = cli("repair", "--input", path, "--out", f"{tmp_path / 'pngs'}/", "--weights", weights, "--quiet")
+    assert rc == 0, err
+    other = tmp_path / "unregistered.db3"
+    wr = RealSenseWriter(other, Intrinsics(K.fx, K.fy, K.cx + 2.0, K.cy, W, H), depth_intrinsics=K, extrinsics=False)
+    for i, (rgb, depth, _) in enumerate(frames):
+        wr.write(rgb, depth, 10.0 + i / 30.0)
+    wr.close()
+    rc, _, err = cli("repair", "--input", other, "--out", f"{tmp_path / 'pngs2'}/", "--weights", weights, "--quiet")
+    assert_error_line(rc, err, "no depth-to-colour extrinsics")

@@ -331,3 +331,45 @@ def test_missing_ray_is_one_line_naming_the_extra(tmp_path):
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert p.returncode == 2 and len(lines) == 1, p.stderr
     assert lines[0].startswith("error: ") and "pip install 'rgbd-repair[ray]'" in lines[0]
+
+
+def test_an_address_without_a_cluster_fails_at_once_and_creates_nothing(tmp_path):
+    """No cluster at --address: one line and exit 2 within the connect timeout, no output folder, no
+    manifest (ray.init itself waits without end there, deaf to Ctrl-C and SIGTERM)."""
+    import socket
+    import time
+
+    pytest.importorskip("ray", reason="the Ray tests need the ray extra: pip install rgbd-repair[ray]")
+    rgb_dir, depth_dir, _ = make_frames(tmp_path, 1)
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "out"
+    for address, pattern in ((f"127.0.0.1:{port}", "no Ray cluster answered within 3 s"),
+                             ("not-an-address", "give the head's HOST:PORT")):
+        t0 = time.time()
+        p = subprocess.run([sys.executable, "-m", "rgbd_repair.cli", "repair", "--rgb-dir", rgb_dir, "--depth-dir",
+                            depth_dir, "--out-dir", out, "--engine", "ray", "--address", address, "--connect-timeout",
+                            "3"], capture_output=True, text=True, timeout=120)
+        lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+        assert p.returncode == 2 and len(lines) == 1 and pattern in lines[0], p.stderr
+        assert time.time() - t0 < 60 and not out.exists()
+
+
+def test_sigterm_stops_a_command_with_nothing_partial(tmp_path):
+    """A kill (SIGTERM) mid-run stops folder mode as Ctrl-C does: exit 130, no temporary files left."""
+    import signal
+    import time
+
+    rgb_dir, depth_dir, _ = make_frames(tmp_path, fifo=BLOCKED)  # the run waits on that frame's colour
+    out = tmp_path / "out"
+    p = subprocess.Popen([sys.executable, "-m", "rgbd_repair.cli", "repair", "--rgb-dir", rgb_dir, "--depth-dir",
+                          depth_dir, "--out-dir", out, "--weights", "realtime", "--quiet"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not (out.exists() and any(out.glob("*.png"))):
+        time.sleep(0.05)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130 and "interrupted" in err, err
+    assert not [q for q in out.iterdir() if q.name.startswith(".")], list(out.iterdir())

@@ -86,10 +86,19 @@ def test_adapt_writes_a_weight_folder_that_repairs(tmp_path, camera_frames, smal
     assert (res.depth > 0).all()
 
 
-def test_adapt_keeps_the_error_head_with_a_bound_calibrated_on_the_held_out_frames(tmp_path, camera_frames, small_set):
+@pytest.mark.parametrize("min_frames", [2, None])
+def test_adapt_keeps_the_error_head_with_a_bound_calibrated_on_the_held_out_frames(tmp_path, camera_frames, small_set, monkeypatch,
+                                                                                      min_frames):
     """A set with an error head: the folder keeps the head, and its bound is calibrated ('*') on
-    the held-out frames' hidden pixels against the adapted network's fills, so max_error works."""
+    the held-out frames' hidden pixels against the adapted network's fills, so max_error works;
+    with too few held-out frames (the default minimum is 8; these are 2) or an unchanged network
+    the set's own calibration stays, and the summary says why."""
     import shutil
+
+    import rgbd_repair.training.adapt as adapt_module
+
+    if min_frames is not None:
+        monkeypatch.setattr(adapt_module, "CALIBRATION_MIN_FRAMES", min_frames)
 
     from rgbd_repair.nn.error_head import ErrorHead
     from rgbd_repair.pipeline.calibration import apply_bound_calibration
@@ -109,20 +118,25 @@ def test_adapt_keeps_the_error_head_with_a_bound_calibrated_on_the_held_out_fram
     summary = adapt(str(with_head), _frames(camera_frames), out, steps=2, threads=1, progress=False)
     assert (out / "error_head.safetensors").read_bytes() == (with_head / "error_head.safetensors").read_bytes()
     cal = summary["error_head"]
-    assert cal["pixels"] > 0 and set(cal) == {"pixels", "knots", "5cm_before", "5cm_after"}
+    assert cal["pixels"] > 0 and {"pixels", "knots", "5cm_before", "5cm_after"} <= set(cal)
     settings = json.loads((out / "settings.json").read_text())
-    assert "tof" not in settings.get("bound_calibration", {})  # the set's calibration was for its own fills
-    if len(cal["knots"][0]) > 1:
-        assert settings["bound_calibration"] == {"*": cal["knots"]}
+    fresh = not cal.get("kept_starting")
+    if min_frames is None:  # 2 held-out frames: too few
+        assert not fresh and "too few" in cal["kept_starting"] or "started from" in cal["kept_starting"]
+    if fresh:
+        assert set(cal) == {"pixels", "knots", "5cm_before", "5cm_after"} and len(cal["knots"][0]) > 1
+        assert settings["bound_calibration"] == {"*": cal["knots"]}  # the set's calibration was for its own fills
+    else:  # the starting set's calibration, per camera kind, stays
+        assert settings["bound_calibration"] == {"tof": [[0.0, 1.0], [0.0, 2.0]]}
     f = demo_frame(128, 96, seed=42)
     plain = Repairer.from_pretrained(out)
     assert not plain.confidence  # the set's own setting: the head runs when asked
     res = Repairer.from_pretrained(out, confidence=True, camera_kind="tof").complete(f.rgb, f.depth_raw)
     raw = Repairer.from_pretrained(out, confidence=True, bound_calibration={}).complete(f.rgb, f.depth_raw)
-    if len(cal["knots"][0]) > 1:
-        np.testing.assert_allclose(res.error_bound, apply_bound_calibration(raw.error_bound, cal["knots"]), rtol=1e-5)
+    knots = cal["knots"] if fresh else [[0.0, 1.0], [0.0, 2.0]]
+    np.testing.assert_allclose(res.error_bound, apply_bound_calibration(raw.error_bound, knots), rtol=1e-5)
     bound = float(np.median(res.error_bound[f.depth_raw == 0]))
-    cut = Repairer.from_pretrained(out, max_error=bound).complete(f.rgb, f.depth_raw)
+    cut = Repairer.from_pretrained(out, max_error=bound, camera_kind="tof").complete(f.rgb, f.depth_raw)
     assert not cut.filled[(f.depth_raw == 0) & (res.error_bound > bound)].any()
 
 

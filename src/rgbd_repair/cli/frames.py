@@ -89,6 +89,8 @@ def add_parsers(add) -> None:
                              "verified frames; needs pip install rgbd-repair[ray])")
         sp.add_argument("--address", help="--engine ray: a running Ray cluster to join (ray start --head prints it; "
                                           "default: a local Ray with this machine's cores)")
+        sp.add_argument("--connect-timeout", type=float, default=15.0, metavar="SECONDS",
+                        help="--engine ray --address: how long the cluster may take to answer (default 15)")
         sp.add_argument("--num-gpus-per-worker", type=float, default=0.0,
                         help="--engine ray: GPUs per actor (e.g. 1 or 0.5; default 0: CPU)")
         model_opts(sp)  # refine: the weight set's refiner settings (realtime: 5x5 window)
@@ -160,7 +162,7 @@ def _folder(args: argparse.Namespace) -> int:
         s = run_dataset(job, pairs, args.out_dir, unpaired=unpaired,
                         workers=None if args.workers == 1 else args.workers,  # default: one actor per CPU
                         address=args.address, num_gpus_per_worker=args.num_gpus_per_worker or 0.0,
-                        progress=not args.quiet, debug=args.debug)
+                        progress=not args.quiet, debug=args.debug, connect_timeout=args.connect_timeout)
         extra = f"; {s.skipped} already complete (verified), skipped" if s.skipped else ""
         print(f"{s.written} of {s.total} frames written to {Path(args.out_dir).absolute()} "
               f"({s.frames_per_second:.2f} frames/s, {s.workers} Ray workers{extra}); manifest {s.manifest}")

@@ -38,13 +38,14 @@ def add_parsers(add) -> None:
 
 
 def cmd_demo(args) -> int:
+    from ..core.files import write_all
     from ..core.geometry import to_point_cloud
     from ..data.synthetic import demo_frame
     from ..evaluation.metrics import depth_errors
     from ..io.depth import write_depth
     from ..io.images import write_rgb
     from ..io.ply import write_ply
-    from ..pipeline.frames import write_all, write_mask
+    from ..pipeline.frames import write_mask
     from ..pipeline.repairer import Repairer
     from ..viz.preview import depth_panel
 

@@ -99,7 +99,10 @@ def cmd_adapt(args) -> int:
         print("no step did better than the network it started from on the held-out frames: the folder holds that "
               "network unchanged (more frames or --steps may help)")
     cal = summary.get("error_head")
-    if cal and len(cal["knots"][0]) > 1:
+    if cal and cal.get("kept_starting"):
+        print(f"its error head keeps the bound calibration of {summary['adapted_from']} ({cal['kept_starting']}); "
+              "pass --camera at repair time for that camera kind's bound")
+    elif cal and len(cal["knots"][0]) > 1:
         a = cal["5cm_after"]
         print(f"its error head's bound calibrated on the held-out frames ({cal['pixels']} hidden pixels): --max-error "
               f"0.05 keeps {a['kept']:.0%} of their fills, {a['within']:.0%} of those within 5 cm")

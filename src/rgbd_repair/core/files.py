@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path
+from typing import Callable
 
 from .errors import RgbdError
 
@@ -39,4 +40,20 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
             os.unlink(tmp)
         except OSError:
             pass
+        raise
+
+
+def write_all(writes: list[tuple[Path, Callable[[Path], None]]]) -> None:
+    """Run every write; if one fails, remove the ones already written for this frame."""
+    done: list[Path] = []
+    try:
+        for path, fn in writes:
+            fn(path)
+            done.append(path)
+    except BaseException:
+        for p in done:
+            try:
+                p.unlink()
+            except OSError:
+                pass
         raise

@@ -21,9 +21,6 @@ from ..data.synthetic import demo_frame
 from ..io.depth import read_depth
 from ..io.images import read_rgb
 from ..io.index import read_index
-from ..nn.common import to_rgbd
-from ..nn.super_resolution import GuidedSR, guided_inputs
-from ..nn.weights import sr_key
 from ..pipeline.repairer import Repairer
 
 
@@ -38,12 +35,12 @@ def measure_peak_gflops(n: int = 2048, repeats: int = 5) -> float:
     return 2 * n**3 / best / 1e9
 
 
-def count_gflop(module: torch.nn.Module, *inputs: torch.Tensor) -> float:
+def count_gflop(call) -> float:
+    """GFLOP of the matmuls and convolutions PyTorch runs in ``call()`` (the counter sees those
+    only: an element-wise call, the bilateral filter, has no FLOP floor and reports NaN)."""
     with FlopCounterMode(display=False) as fc, torch.inference_mode():
-        module(*inputs)
+        call()
     total = fc.get_total_flops()
-    # the counter sees matmuls and convolutions only: an element-wise module (the bilateral
-    # filter) has no FLOP floor to compare with, and reports NaN
     return total / 1e9 if total > 0 else float("nan")
 
 
@@ -137,34 +134,21 @@ def run_bench(weights: str = "default", size: tuple[int, int] = (640, 480), back
     rep = Repairer.from_pretrained(weights, backend=backend)
     frame = demo_frame(w, h)
     rows = []
-    d = torch.from_numpy(frame.depth_raw)[None, None]
-    rgb = torch.from_numpy(frame.rgb.astype(np.float32)).permute(2, 0, 1)[None]
+    # the FLOPs are counted on the same calls through PyTorch (ONNX Runtime's are not visible to the counter)
+    counter = rep if backend == "torch" else Repairer.from_pretrained(weights, backend="torch")
     cs = rep.completion_grid((h, w))  # the grid it runs on
-    full = cs > 1 and getattr(rep.modules["completion"], "step", 1) == cs  # the network samples the grid itself
-    dc = d if full else d[..., ::cs, ::cs].contiguous()
-    colour = ((rgb if full else rgb[..., ::cs, ::cs].contiguous()),) if rep.modules["completion"].takes_rgb else ()
-    cin = (dc, (dc > 0).float(), *colour, d[..., ::cs, ::cs].contiguous())
-    mods = [("complete", rep.modules["completion"], cin, lambda: rep.complete(frame.rgb, frame.depth_raw)),
-            ("refine", rep.modules["refiner"], (d, rgb), lambda: rep.refine(frame.rgb, frame.depth_raw))]
+    calls = [("complete", lambda r: r.complete(frame.rgb, frame.depth_raw)),
+             ("refine", lambda r: r.refine(frame.rgb, frame.depth_raw))]
     for s in rep.scales:
         lr_d = np.ascontiguousarray(frame.depth_true[s // 2 :: s, s // 2 :: s][: h // s, : w // s])
-        module = rep.modules[sr_key(s)]
-        if isinstance(module, GuidedSR):
-            inputs = guided_inputs(rgb[..., : (h // s) * s, : (w // s) * s], torch.from_numpy(lr_d)[None, None], s,
-                                   base=module.base)
-        else:
-            lr_rgb = frame.rgb[::s, ::s][: h // s, : w // s]
-            inputs = (to_rgbd(torch.from_numpy(lr_rgb.astype(np.float32)).permute(2, 0, 1)[None],
-                              torch.from_numpy(lr_d)[None, None]),)  # base: bilinear inside
-        mods.append((f"upsample x{s}", module, inputs, lambda lr_d=lr_d, s=s: rep.upsample(frame.rgb, lr_d, s)))
-    mods.append(("complete + refine", None, None, lambda: rep.repair(frame.rgb, frame.depth_raw)))
+        calls.append((f"upsample x{s}", lambda r, lr_d=lr_d, s=s: r.upsample(frame.rgb, lr_d, s)))
+    calls.append(("complete + refine", lambda r: r.repair(frame.rgb, frame.depth_raw)))
     if 4 in rep.scales:  # the largest output a user asks for: 4x the frame, in tiles
-        mods.append((f"repair x4 ({w}x{h} -> {4 * w}x{4 * h})", None, None,
-                     lambda: rep.repair(frame.rgb, frame.depth_raw, scale=4)))
-    for name, module, inputs, call in mods:
-        gflop = count_gflop(module, *inputs) if module is not None else float("nan")
-        if name.startswith("upsample") and rep.sr_flip_average and isinstance(module, GuidedSR):
-            gflop *= 2  # the network also runs on the mirrored input (the bench's input is center-grid)
+        calls.append((f"repair x4 ({w}x{h} -> {4 * w}x{4 * h})", lambda r: r.repair(frame.rgb, frame.depth_raw, scale=4)))
+    for name, fn in calls:
+        big = name.startswith("repair x4")
+        gflop = float("nan") if big else count_gflop(lambda fn=fn: fn(counter))
+        call = (lambda fn=fn: fn(rep))
         ms = time_call(call, warmup=1 if name.startswith("repair x4") else 3,
                        runs=max(3, runs // 5) if name.startswith("repair x4") else runs)
         with _PeakRss() as mem:  # apart from the timed calls: the sampling thread takes the GIL

@@ -15,14 +15,15 @@ import cv2
 import numpy as np
 
 from ..core.errors import RgbdError
-from ..core.files import write_bytes_atomic
+from ..core.files import write_all, write_bytes_atomic
+from ..io.confidence import write_error
 from ..io.depth import get_format, read_depth, write_depth
 from ..io.images import check_pair, read_rgb, write_rgb
 from ..viz.preview import depth_panel
 from .options import RepairOptions, input_depth_format
 from .repairer import Repairer
 
-__all__ = ["COMMANDS", "FrameJob", "repair_frame_files", "write_error", "write_mask", "write_all", "refuse_overwrite"]
+__all__ = ["COMMANDS", "FrameJob", "repair_frame_files", "write_mask", "refuse_overwrite"]
 
 COMMANDS = ("repair", "complete", "refine", "upsample")
 
@@ -69,7 +70,7 @@ class FrameJob:
         return (out_dir / f"{stem}{self.out_suffix}",
                 out_dir / f"{stem}_filled.png" if self.save_mask else None,
                 out_dir / f"{stem}_preview.png" if self.save_preview else None,
-                out_dir / f"{stem}_error.png" if self.save_confidence else None)
+                out_dir / f"{stem}_error{self.out_suffix}" if self.save_confidence else None)
 
     def settings(self) -> dict:
         """What decides an output's bytes (the Ray engine's manifest repairs a frame again when it changes)."""
@@ -103,39 +104,10 @@ def refuse_overwrite(outputs: list[Path], inputs: list[Path]) -> None:
                 raise RgbdError(f"{o}: is an input file; refusing to overwrite it, choose another output name")
 
 
-def write_all(writes: list[tuple[Path, callable]]) -> None:
-    """Run every write; if one fails, remove the ones already written for this frame."""
-    done: list[Path] = []
-    try:
-        for path, fn in writes:
-            fn(path)
-            done.append(path)
-    except BaseException:
-        for p in done:
-            try:
-                p.unlink()
-            except OSError:
-                pass
-        raise
-
-
 def write_mask(path: Path, mask: np.ndarray) -> None:
     """A boolean mask as an 8-bit PNG (255 where set), atomically."""
     ok, buf = cv2.imencode(".png", mask.astype(np.uint8) * 255)
     write_bytes_atomic(path, buf.tobytes())
-
-
-def write_error(path: Path, error: np.ndarray) -> None:
-    """The expected error of each fill: 16-bit millimetres in a PNG (at most 65.5 m; 0 at
-    measured pixels), float32 metres in a ``.npy`` or ``.pfm``; atomically."""
-    path = Path(path)
-    if path.suffix.lower() in (".npy", ".pfm"):
-        write_depth(path, error.astype(np.float32), "float_m")
-    elif path.suffix.lower() == ".png":
-        write_depth(path, np.minimum(error, 65.0).astype(np.float32), "uint16_mm")
-    else:
-        raise RgbdError(f"{path}: the confidence is written as .png (16-bit mm), .npy or .pfm (float metres); "
-                        "choose one of those extensions")
 
 
 def repair_frame_files(job: FrameJob, rep: Repairer, rgb_path: Path, depth_path: Path, out: Path,
@@ -165,7 +137,7 @@ def repair_frame_files(job: FrameJob, rep: Repairer, rgb_path: Path, depth_path:
     if mask_out:
         writes.append((mask_out, lambda p: write_mask(p, res.filled)))
     if confidence_out and res.error is not None:
-        writes.append((confidence_out, lambda p: write_error(p, res.error)))
+        writes.append((confidence_out, lambda p: write_error(p, res.error, res.filled)))
     if preview_out:
         panel = depth_panel(res.rgb, depth, res.depth, res.filled,
                             raw_title="input depth" if res.scale == 1 else f"input depth (1/{res.scale})",

@@ -61,6 +61,9 @@ DEFAULT_BATCH_SIZE = 4
 DEFAULT_RETRIES = 3
 
 
+DEFAULT_CONNECT_TIMEOUT_S = 15.0  # how long a cluster address may take to answer
+
+
 
 
 @dataclass
@@ -207,9 +210,10 @@ class FrameRepairer:
         base = {"frame": frame, "rgb": str(rgb), "depth": str(depth), "worker": self.worker}
         if err is not None:
             return {**base, "status": "failed", "error": err}
-        # the confidence (<stem>_error.png) is written only where a fill has one
-        files = [p for p in self.job.outputs(self.out_dir, frame) if p is not None and (p.exists() or not
-                 p.name.endswith("_error.png"))]
+        *files, confidence = self.job.outputs(self.out_dir, frame)
+        files = [p for p in files if p is not None]
+        if confidence is not None and confidence.exists():  # written only where a fill has one
+            files.append(confidence)
         outputs = [_file_entry(self.out_dir, p) for p in files]
         return {**base, "status": "ok", "settings": self.settings, "inputs": inputs, "outputs": outputs,
                 "ms": round(1e3 * (time.perf_counter() - t0), 1)}
@@ -265,6 +269,26 @@ def _ray_session(ray, address: str | None):
         ray.shutdown()
 
 
+def check_address(address: str, timeout: float = DEFAULT_CONNECT_TIMEOUT_S) -> None:
+    """The head of the Ray cluster at ``address`` (``HOST:PORT``, ``ray://HOST:PORT`` or ``auto``) answers
+    a TCP connection within ``timeout`` seconds; else one clear error (``ray.init`` itself waits
+    for an absent cluster without end, deaf to Ctrl-C)."""
+    if address == "auto":
+        return
+    hostport = address.split("://", 1)[-1]
+    host, _, port = hostport.rpartition(":")
+    if not host or not port.isdigit():
+        raise RgbdError(f"--address {address}: give the head's HOST:PORT ('ray start --head' prints it, e.g. "
+                        "10.0.0.5:6379), ray://HOST:PORT or auto")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout):
+            pass
+    except OSError as e:
+        why = "no answer" if isinstance(e, TimeoutError) else (e.strerror or type(e).__name__)
+        raise RgbdError(f"--address {address}: no Ray cluster answered within {timeout:g} s ({why}); start one with "
+                        "'ray start --head' and pass the address it prints, or raise --connect-timeout") from None
+
+
 def _pool(ray, workers: int | None, gpus: float) -> tuple[int, float, int]:
     """(actors, CPUs per actor, torch threads per actor) for the cluster Ray reports."""
     res = ray.cluster_resources()
@@ -296,7 +320,8 @@ def _remove_stale_temporaries(job: FrameJob, out_dir: Path, stems: list[str]) ->
 def run_dataset(job: FrameJob, pairs: list[tuple[str, Path, Path]], out_dir: str | os.PathLike, *,
                 unpaired: list[str] | None = None, workers: int | None = None, address: str | None = None,
                 num_gpus_per_worker: float = 0.0, batch_size: int = DEFAULT_BATCH_SIZE,
-                retries: int = DEFAULT_RETRIES, progress: bool = False, debug: bool = False) -> BatchSummary:
+                retries: int = DEFAULT_RETRIES, progress: bool = False, debug: bool = False,
+                connect_timeout: float = DEFAULT_CONNECT_TIMEOUT_S) -> BatchSummary:
     """The frames ``pairs`` (``(stem, rgb, depth)``, as :func:`rgbd_repair.pipeline.folder.folder_pairs`
     gives them) run through ``job`` by a pool of Ray actors, into ``out_dir`` with its manifest."""
     if batch_size < 1:
@@ -306,6 +331,8 @@ def run_dataset(job: FrameJob, pairs: list[tuple[str, Path, Path]], out_dir: str
     if num_gpus_per_worker < 0:
         raise RgbdError(f"--num-gpus-per-worker {num_gpus_per_worker:g}: give 0 (CPU) or more")
     ray = extras.ray()
+    if address and not ray.is_initialized():
+        check_address(address, connect_timeout)  # before anything is created
     out_dir = prepare_out_dir(Path(out_dir).absolute())
     if Path(str(job.repair.weights)).exists():
         job = replace(job, repair=replace(job.repair, weights=str(Path(job.repair.weights).absolute())))
@@ -456,7 +483,7 @@ def repair_dataset(out_dir: str | os.PathLike, rgb_dir: str | os.PathLike | None
                    save_mask: bool = False, save_preview: bool = False, workers: int | None = None,
                    num_gpus_per_worker: float = 0.0, address: str | None = None,
                    batch_size: int = DEFAULT_BATCH_SIZE, retries: int = DEFAULT_RETRIES,
-                   progress: bool = False) -> BatchSummary:
+                   progress: bool = False, connect_timeout: float = DEFAULT_CONNECT_TIMEOUT_S) -> BatchSummary:
     """Repair a folder of frames (or a TUM association file) on Ray; the Python form of
     ``rgbd-repair COMMAND --rgb-dir ... --depth-dir ... --out-dir ... --engine ray``.
 
@@ -473,4 +500,4 @@ def repair_dataset(out_dir: str | os.PathLike, rgb_dir: str | os.PathLike | None
     pairs, unpaired = folder_pairs(rgb_dir, depth_dir, associations)
     return run_dataset(job, pairs, out_dir, unpaired=unpaired, workers=workers, address=address,
                        num_gpus_per_worker=num_gpus_per_worker, batch_size=batch_size, retries=retries,
-                       progress=progress)
+                       progress=progress, connect_timeout=connect_timeout)

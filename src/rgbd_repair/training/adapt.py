@@ -28,7 +28,8 @@ from .validators import CompletionValidator
 ADAPT_STEPS = 400  # the default fine-tuning length of :func:`adapt` (4-5 min of `default` on 2 cores)
 
 
-ADAPT_MIN_FRAMES = 8  # at least this many frames: every 8th is held out to choose the step
+ADAPT_MIN_FRAMES = 8
+CALIBRATION_MIN_FRAMES = 8  # held-out frames needed to calibrate the bound afresh (adapt on 64 or more)  # at least this many frames: every 8th is held out to choose the step
 
 
 def bound_samples(rep: Repairer, validator: CompletionValidator):
@@ -109,6 +110,7 @@ def adapt(weights: str, frames: list, out: str | Path, steps: int = ADAPT_STEPS,
         raise RgbdError(f"{source}: a {meta['arch']} network; adapt fine-tunes a GuidedCompletion (the default and "
                         "realtime sets)")
     # the error head's settings: its bound is calibrated below for this camera; without a head none apply
+    starting_calibration = settings.get("bound_calibration")
     for k in ("bound_calibration", "camera_kind") if head else ("bound_calibration", "confidence", "max_error",
                                                                  "camera_kind", "fallback"):
         settings.pop(k, None)
@@ -151,8 +153,20 @@ def adapt(weights: str, frames: list, out: str | Path, steps: int = ADAPT_STEPS,
     if head:
         shutil.copyfile(head, work / "error_head.safetensors")
         calibration = _adapted_bound_calibration(work / "completion.safetensors", head, held, donors, settings)
-        if len(calibration["knots"][0]) > 1:
+        reason = None
+        if best["step"] == 0:
+            reason = "the network is the one it started from"
+        elif len(held) < CALIBRATION_MIN_FRAMES:
+            reason = (f"{len(held)} held-out frames are too few to calibrate on (at least {CALIBRATION_MIN_FRAMES}: "
+                      f"adapt on {8 * CALIBRATION_MIN_FRAMES} frames or more)")
+        elif len(calibration["knots"][0]) <= 1 or not calibration["5cm_after"]["kept"]:
+            reason = "a bound fitted on the held-out frames would keep no fill at 5 cm"
+        if reason is None:
             settings["bound_calibration"] = {"*": calibration["knots"]}
+        else:  # the starting set's calibration (per camera kind) stays
+            calibration["kept_starting"] = reason
+            if starting_calibration:
+                settings["bound_calibration"] = starting_calibration
     (work / "settings.json").write_text(json.dumps({**settings, **({"refiner": refiner} if refiner else {})}, indent=2) + "\n")
     own = float(np.mean([missing[f.key] >= OWN_HOLES_MIN for f in held]))
     summary = {"adapted_from": label, "file": str(source), "frames": len(used), "held_out": len(held),

@@ -121,8 +121,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
     model = build_model(cfg.arch, **cfg.model).to(device)
     if cfg.init and not resume:  # a resumed run has its weights in the checkpoint
         zeroed = init_from(model, cfg.arch, cfg.init)
-        if rank == 0:
-            print(f"started from {cfg.init}; at zero: {', '.join(zeroed) or 'none'}", flush=True)
+        if rank == 0 and progress:
+            print(f"started from {cfg.init}" + (f"; layers new in this architecture, started at zero: "
+                                                f"{', '.join(zeroed)}" if zeroed else ""), flush=True)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     # the averaged weights are what is validated and saved; the model keeps training
     ema = AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(cfg.ema), use_buffers=True) if cfg.ema > 0 else None

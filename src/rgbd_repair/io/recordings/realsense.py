@@ -121,9 +121,19 @@ def _realsense_sdk_frames(rec: Recording, rs) -> Iterator[RecordedFrame]:
         intr = Intrinsics(ci.fx, ci.fy, ci.ppx, ci.ppy, ci.width, ci.height)
         align = rs.align(rs.stream.color)
         dprof = streams[rs.stream.depth].as_video_stream_profile()
-        di, ex = dprof.get_intrinsics(), dprof.get_extrinsics_to(streams[rs.stream.color])
-        registered = ((di.width, di.height, di.fx, di.fy, di.ppx, di.ppy) == (ci.width, ci.height, ci.fx, ci.fy, ci.ppx, ci.ppy)
-                      and np.allclose(ex.rotation, np.eye(3).reshape(-1)) and np.allclose(ex.translation, 0))
+        di = dprof.get_intrinsics()
+        same = (di.width, di.height, di.fx, di.fy, di.ppx, di.ppy) == (ci.width, ci.height, ci.fx, ci.fy, ci.ppx, ci.ppy)
+        try:
+            ex = dprof.get_extrinsics_to(streams[rs.stream.color])
+        except RuntimeError:  # a software device's recording may carry none ("Requested extrinsics are not available!")
+            if not same:
+                raise RgbdError(f"{rec.path}: the recording has no depth-to-colour extrinsics and its depth "
+                                f"({di.width}x{di.height}, fx {di.fx:g}) is not registered to the colour ({ci.width}x"
+                                f"{ci.height}, fx {ci.fx:g}); record with the extrinsics (the SDK's recorder of the "
+                                "camera) or align the depth to the colour first") from None
+            ex = None  # the same size and intrinsics: read as registered
+        registered = same and (ex is None or (np.allclose(ex.rotation, np.eye(3).reshape(-1))
+                                              and np.allclose(ex.translation, 0)))
         if registered:  # depth already aligned to the colour (e.g. written by repair): keep it as it is
             align = None
         index, misses, seen = 0, 0, set()
@@ -228,7 +238,8 @@ class RealSenseWriter:
 
     def __init__(self, path: str | os.PathLike, intrinsics: Intrinsics, depth_units: float = RS_DEPTH_UNITS,
                  fps: int = 30, depth_intrinsics: Intrinsics | None = None, colour_from_depth: np.ndarray | None = None,
-                 depth_shape: tuple[int, int] | None = None, colour_shape: tuple[int, int] | None = None):
+                 depth_shape: tuple[int, int] | None = None, colour_shape: tuple[int, int] | None = None,
+                 extrinsics: bool = True):
         rs = self.rs = require("pyrealsense2")
         self.path = Path(path)
         if self.path.suffix.lower() != ".db3":
@@ -265,7 +276,8 @@ class RealSenseWriter:
         ex = rs.extrinsics()
         ex.rotation = [float(v) for v in T[:3, :3].T.reshape(-1)]  # column-major, as the SDK stores it
         ex.translation = [float(v) for v in T[:3, 3]]
-        self.dp.register_extrinsics_to(self.cp, ex)
+        if extrinsics:  # False: a recording without them, as tools that write .db3 files from frames make
+            self.dp.register_extrinsics_to(self.cp, ex)
         self.dev.create_matcher(rs.matchers.default)
         self.recorder = rs.recorder(str(self.tmp), self.dev)
         self.ds.open(self.dp)

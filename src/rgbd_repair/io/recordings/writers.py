@@ -13,9 +13,10 @@ import numpy as np
 
 from ...core.errors import RgbdError
 from ...core.extras import require
-from ...core.files import write_bytes_atomic
+from ...core.files import write_all, write_bytes_atomic
 from ...io.depth import get_format, write_depth
 from ...io.images import write_rgb
+from ..confidence import write_error
 from .bags import depth_from_metres
 from .frame import RecordedFrame
 from .poses import write_trajectory
@@ -48,11 +49,12 @@ class _FolderOutput:
             name = f"{name}_{frame.index:06d}"
         self.names.add(name)
         est = np.ones(res.depth.shape, bool) if res.measured is None else ~res.measured
-        write_depth(self.out / "depth" / f"{name}.png", res.depth, self.fmt, est)
-        write_rgb(self.out / "rgb" / f"{name}.png", res.rgb)
+        writes = [(self.out / "depth" / f"{name}.png", lambda p: write_depth(p, res.depth, self.fmt, est)),
+                  (self.out / "rgb" / f"{name}.png", lambda p: write_rgb(p, res.rgb))]
         if res.error is not None:  # the confidence: expected absolute error of each fill, 16-bit mm (0: measured)
             (self.out / "error").mkdir(exist_ok=True)
-            write_depth(self.out / "error" / f"{name}.png", res.error, "uint16_mm")
+            writes.append((self.out / "error" / f"{name}.png", lambda p: write_error(p, res.error, res.filled)))
+        write_all(writes)  # the frame's files all, or none of them
         self.rows.append(f"{frame.timestamp:.6f} rgb/{name}.png {frame.timestamp:.6f} depth/{name}.png")
         if frame.pose is not None:
             self.stamps.append(frame.timestamp)
