@@ -107,9 +107,9 @@ def write_ros_bag(path: Path, frames, storage: str, encoding: str = "16UC1", ext
             dmsg = _image(ts, t, d, encoding, "depth", ros1)
             if i == damage_at:
                 dmsg.data = dmsg.data[: dmsg.data.size // 2]
-            for topic, msg, tt in (("/camera/depth/camera_info", _info(ts, t, K, W, H, "depth", ros1), t),
+            for topic, msg, tt in (("/camera/depth/camera_info", _info(ts, t, K, depth.shape[1], depth.shape[0], "depth", ros1), t),
                                    ("/camera/depth/image_raw", dmsg, t),
-                                   ("/camera/color/camera_info", _info(ts, t, K, W, H, "color", ros1), t),
+                                   ("/camera/color/camera_info", _info(ts, t, K, depth.shape[1], depth.shape[0], "color", ros1), t),
                                    ("/camera/color/image_raw", _image(ts, t + colour_offset, rgb, "rgb8", "color", ros1),
                                     t + colour_offset),
                                    ("/chatter", String(data=f"hello {i}"), t)):

@@ -230,11 +230,11 @@ def test_mesh_with_open3d(frame_files, tmp_path):
     assert (tmp_path / "m.ply").stat().st_size > 0 and "triangles" in out
 
 
-def test_bench_prints_a_table_and_strict_json(random_weights):
-    rc, out, err = run("bench", "--size", "64x48", "--runs", "1", "--weights", random_weights)
+def test_bench_prints_a_table_and_strict_json(random_weights, cli):
+    rc, out, err = cli("bench", "--size", "64x48", "--runs", "1", "--weights", random_weights)
     assert rc == 0, err
     assert "| module | median ms | fps | GFLOP | GFLOP/s | floor ms | x floor | peak MB |" in out and "matmul peak" in out
-    rc, out, err = run("bench", "--size", "64x48", "--runs", "1", "--weights", random_weights, "--json", "--worst-case")
+    rc, out, err = cli("bench", "--size", "64x48", "--runs", "1", "--weights", random_weights, "--json", "--worst-case")
     assert rc == 0, err
     assert "NaN" not in out and "Infinity" not in out  # strict JSON
     res = json.loads(out)

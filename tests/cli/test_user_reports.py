@@ -236,6 +236,8 @@ def test_readme_snippet_runs_as_written(tmp_path, small_frame):
     finally:
         os.chdir(cwd)
     assert len(ns["points"]) == int((ns["out"].depth > 0).sum())
+    out = ns["out"]  # the expected error the README's text names, at every fill
+    assert out.error is not None and (out.error[out.filled] > 0).all() and (out.error[~out.filled] == 0).all()
 
 
 def test_no_setuptools_licence_warning():

@@ -141,6 +141,7 @@ def _one_frame(args: argparse.Namespace) -> int:
         if not p.is_file():
             raise RgbdError(f"{p}: no such file; check --{name}")
     job = frame_job(args, progress=not args.quiet)
+    check_frame_outputs(job, args)  # before the weights load and the frame is computed
     rep = build_repairer(job.repair)
     info = repair_frame_files(job, rep, Path(args.rgb), Path(args.depth), Path(args.out),
                               Path(args.save_mask) if args.save_mask else None,
@@ -149,6 +150,22 @@ def _one_frame(args: argparse.Namespace) -> int:
     times = ", ".join(f"{k} {v:.0f} ms" for k, v in info.items() if k not in ("filled", "size"))
     print(f"wrote {args.out} ({info['size']}, {info['filled']} pixels filled; {times})")
     return 0
+
+
+def check_frame_outputs(job, args: argparse.Namespace) -> None:
+    """Every output of a single-frame command writable, with an extension its format has."""
+    from ..core.files import check_writable
+    from ..io.confidence import CONFIDENCE_SUFFIXES
+    from ..io.depth import get_format
+
+    fmt = get_format(job.out_format or job.input_format)
+    check_writable(args.out, (".npy", ".pfm") if fmt.kind == "float" else (".png", ".pgm", ".tif", ".tiff"),
+                   f"depth ({fmt.name})")
+    for opt in ("save_mask", "save_preview"):
+        if getattr(args, opt, None):
+            check_writable(getattr(args, opt))
+    if getattr(args, "save_confidence", None):
+        check_writable(args.save_confidence, CONFIDENCE_SUFFIXES, "confidence")
 
 
 def _folder(args: argparse.Namespace) -> int:
@@ -164,8 +181,9 @@ def _folder(args: argparse.Namespace) -> int:
                         address=args.address, num_gpus_per_worker=args.num_gpus_per_worker or 0.0,
                         progress=not args.quiet, debug=args.debug, connect_timeout=args.connect_timeout)
         extra = f"; {s.skipped} already complete (verified), skipped" if s.skipped else ""
-        print(f"{s.written} of {s.total} frames written to {Path(args.out_dir).absolute()} "
-              f"({s.frames_per_second:.2f} frames/s, {s.workers} Ray workers{extra}); manifest {s.manifest}")
+        print(f"{s.written} of {s.total} frames written to {Path(args.out_dir).absolute()} in {s.seconds:.1f} s "
+              f"({s.running_frames_per_second:.2f} frames/s once the {s.workers} Ray workers ran, "
+              f"{s.frames_per_second:.2f} with their {s.startup_seconds:.1f} s start-up{extra}); manifest {s.manifest}")
         report_leftovers(s.unpaired, s.failed)
         return s.exit_status
     from ..pipeline.folder import repair_folder

@@ -13,7 +13,9 @@ EPILOG = {
   rgbd-repair demo --out /tmp/demo""",
     "export": """examples:
   rgbd-repair export --model completion --out completion.onnx
-  rgbd-repair export --model cascade --scale 4 --out cascade_x4.onnx""",
+  rgbd-repair export --model cascade --out cascade.onnx                 # complete + refine
+  rgbd-repair export --model sr --scale 4 --out sr_x4.onnx
+  rgbd-repair export --model cascade --scale 4 --weights paper --out cascade_x4.onnx   # with x4 inside the graph""",
     "formats": """examples:
   rgbd-repair formats"""
 }
@@ -28,7 +30,9 @@ def add_parsers(add) -> None:
     sp = add("export", "export a network (or the whole cascade) to ONNX with dynamic height and width", EPILOG["export"])
     sp.add_argument("--model", required=True, choices=["completion", "refiner", "sr", "cascade"])
     sp.add_argument("--out", required=True)
-    sp.add_argument("--scale", type=int, default=4, help="super-resolution scale for sr / cascade (cascade: 1 = none)")
+    sp.add_argument("--scale", type=int, default=None, choices=[1, 2, 4, 8],
+                    help="super-resolution scale: --model sr (default 4) or inside the cascade (default 1: none; "
+                         "weight sets whose super-resolution is GuidedSR, default and realtime, export it apart)")
     grid_opt(sp)  # --model sr: which pixel grid's network (weights with one network per grid)
     model_opts(sp)
     sp.set_defaults(func=cmd_export)
@@ -38,6 +42,8 @@ def add_parsers(add) -> None:
 
 
 def cmd_demo(args) -> int:
+    import numpy as np
+
     from ..core.files import write_all
     from ..core.geometry import to_point_cloud
     from ..data.synthetic import demo_frame
@@ -46,17 +52,21 @@ def cmd_demo(args) -> int:
     from ..io.images import write_rgb
     from ..io.ply import write_ply
     from ..pipeline.frames import write_mask
-    from ..pipeline.repairer import Repairer
+    from ..pipeline.options import build_repairer
     from ..viz.preview import depth_panel
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     frame = demo_frame()
-    rep = Repairer.from_pretrained(args.weights, backend=args.backend)
+    rep = build_repairer(repair_options(args))
     t = time.perf_counter()
     rep.repair(frame.rgb, frame.depth_raw)  # the first call pays one-time costs (allocator, kernels, graphs)
     first_ms = 1e3 * (time.perf_counter() - t)
-    res = rep.repair(frame.rgb, frame.depth_raw)  # warm: what every later frame costs
+    warm = []
+    for _ in range(3):  # warm: what every later frame costs, the median of three (one call can catch a busy moment)
+        t = time.perf_counter()
+        res = rep.repair(frame.rgb, frame.depth_raw)
+        warm.append(1e3 * (time.perf_counter() - t))
     hidden = frame.depth_raw == 0
     err = depth_errors(res.depth, frame.depth_true, hidden)
     files = {
@@ -83,22 +93,27 @@ def cmd_demo(args) -> int:
         line = f"; x4 from 160x120: RMSE {e4['rmse'] * 100:.1f} cm over all pixels"
     write_all(writes)
     print(f"rgbd-repair demo ({rep.name}): a rendered 640x480 room, {int(hidden.sum())} of {hidden.size} depth pixels missing")
-    print(f"filled every hole in {sum(res.timings_ms.values()):.0f} ms a frame (warm; the first call took "
-          f"{first_ms:.0f} ms); hidden-pixel RMSE {err['rmse'] * 100:.1f} cm against the rendered truth{line}")
+    print(f"filled every hole in {float(np.median(warm)):.0f} ms a frame (the median of 3 warm calls; the first "
+          f"took {first_ms:.0f} ms); hidden-pixel RMSE {err['rmse'] * 100:.1f} cm against the rendered truth{line}")
     for k, p in files.items():
         print(f"  {k:30s} {p}")
     return 0
 
 
 def cmd_export(args) -> int:
+    from ..core.files import check_writable
     from ..nn.export import Cascade, export_onnx
     from ..nn.super_resolution import GuidedSR
     from ..nn.weights import sr_key
+    from ..pipeline.options import build_repairer
+
+    if args.scale is None:
+        args.scale = 4 if args.model == "sr" else 1
 
     out = Path(args.out)
     if out.suffix.lower() != ".onnx":
         raise RgbdError(f"{out}: the output should end in .onnx")
-    from ..pipeline.options import build_repairer
+    check_writable(out)
 
     rep = build_repairer(repair_options(args))  # the refiner's settings belong to the weight set too
     if args.model == "refiner":

@@ -51,7 +51,11 @@ def cmd_pointcloud(args) -> int:
     if args.weights is not None:
         raise RgbdError("pointcloud runs no network, so --weights does not apply; repair the frame first "
                         "(rgbd-repair repair --weights NAME ...), then back-project the result")
-    out = Path(args.out)
+    from ..core.files import check_writable
+
+    out = check_writable(args.out, (".ply",), "point cloud (PLY)")
+    if args.mesh:
+        check_writable(args.mesh, (".ply",), "mesh (PLY)")
     refuse_overwrite([out] + ([Path(args.mesh)] if args.mesh else []), [Path(args.rgb), Path(args.depth)])
     cam = get_camera(args.camera) if args.camera else None
     depth = read_depth(args.depth, depth_format(args))

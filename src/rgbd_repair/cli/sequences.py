@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 from ..core.errors import RgbdError
 from .common import camera_opts, model_opts, recording_opts, repair_options
@@ -82,11 +83,16 @@ def repair_recording_command(args: argparse.Namespace) -> int:
 def cmd_fuse(args: argparse.Namespace) -> int:
     """``rgbd-repair fuse --input RECORDING-or-FOLDER --out MESH.ply``."""
     from ..core import extras
+    from ..core.files import check_writable
     from ..io.recordings import camera_kind_of
     from ..pipeline.options import build_repairer
     from ..pipeline.sequence import fuse_recording
 
     extras.open3d()  # say how to install Open3D before reading anything
+    check_writable(args.out, (".ply",), "mesh (PLY)")
+    check_writable(Path(args.out).with_name(f"{Path(args.out).stem}_cloud.ply"))
+    if args.rerun:
+        check_writable(args.rerun)
     if (args.temporal or args.max_error) and not args.repair:
         raise RgbdError("--temporal and --max-error act on the repaired fills; add --repair")
     rec = _open(args)

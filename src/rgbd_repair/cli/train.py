@@ -10,7 +10,8 @@ from .common import camera_opts, depth_format, input_opts
 EPILOG = {
     "train": """examples:
   rgbd-repair train completion --data ../shared/data --out runs/completion --config configs/paper/completion_default.json
-  rgbd-repair train sr --data ../shared/data --out runs/sr_x4 --resume
+  rgbd-repair train sr --data ../shared/data --out runs/sr_x4 --config configs/paper/sr_x4_default.json
+  rgbd-repair train sr --data ../shared/data --out runs/sr_x4 --resume     # a stopped run, on from its checkpoint
   torchrun --nproc_per_node 2 -m rgbd_repair.cli train completion --data ../shared/data --out runs/ddp"""
 }
 

@@ -33,7 +33,9 @@ def require(module: str, needed_for: str = "this"):
 
 def open3d():
     """Open3D (the 'mesh' extra): meshes, TSDF fusion, odometry, Open3D point clouds."""
-    return require("open3d", "meshes and fusion")
+    o3d = require("open3d", "meshes and fusion")
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # its warnings are not the user's to read
+    return o3d
 
 
 def ray():

@@ -57,3 +57,21 @@ def write_all(writes: list[tuple[Path, Callable[[Path], None]]]) -> None:
             except OSError:
                 pass
         raise
+
+
+def check_writable(path: str | os.PathLike, suffixes: tuple[str, ...] | None = None, what: str = "output") -> Path:
+    """Before any work: ``path``'s folder exists and is writable, and its extension is one of
+    ``suffixes`` (lower case, with the dot) where given; else one clear error."""
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if suffixes and path.suffix.lower() not in suffixes:
+        raise RgbdError(f"{path}: the {what} is written as {' or '.join(suffixes)}; change the extension")
+    if folder.exists() and not folder.is_dir():
+        raise RgbdError(f"{path}: {folder} is a file, not a folder; choose another output path")
+    if not folder.is_dir():
+        raise RgbdError(f"{path}: the output folder {folder} does not exist; create it first")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise RgbdError(f"{path}: the output folder {folder} is not writable; choose a writable folder")
+    if path.is_dir():
+        raise RgbdError(f"{path}: is a folder; give a file name")
+    return path

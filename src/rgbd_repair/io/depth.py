@@ -294,9 +294,11 @@ def read_depth(path: str | os.PathLike, fmt: str | DepthFormat, validate: bool =
         if raw.dtype != want:
             bits = raw.dtype.itemsize * 8
             if f.bits == 16 and bits == 8:
-                fix = "8-bit depth is usually NYU's filled depth (uint8_nyu_10m) or a Middlebury disparity (middlebury_disp8_dmin<N>)"
+                fix = ("8-bit depth is usually NYU's filled depth (--depth-format uint8_nyu_10m) or a Middlebury "
+                       "disparity (--depth-format middlebury_disp8_dmin<N>)")
             else:
-                fix = "16-bit depth is usually millimetres (uint16_mm) or TUM's value/5000 (uint16_tum_5000)"
+                fix = ("16-bit depth is usually millimetres (--depth-format uint16_mm) or TUM's value/5000 "
+                       "(--depth-format uint16_tum_5000)")
             raise RgbdError(f"{path}: holds {bits}-bit values but format {f.name} expects {f.bits}-bit; {fix}")
     depth = f.to_metres(raw)
     if validate:

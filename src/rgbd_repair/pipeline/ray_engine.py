@@ -79,6 +79,13 @@ class BatchSummary:
     unpaired: list[str] = field(default_factory=list)
     workers: int = 0
     run_id: str = ""
+    started_at: float = 0.0  # time.time() when the run began
+    startup_seconds: float = 0.0  # until the first frame came back: Ray, the actors, their weights
+
+    @property
+    def running_frames_per_second(self) -> float:
+        """Frames written per second once the workers ran (what the progress bar reads)."""
+        return self.written / max(self.seconds - self.startup_seconds, 1e-9)
 
     @property
     def exit_status(self) -> int:
@@ -360,7 +367,7 @@ def run_dataset(job: FrameJob, pairs: list[tuple[str, Path, Path]], out_dir: str
                           "settings": sid, "settings_detail": settings, "frames": len(rows)}])
         summary = BatchSummary(total=len(rows), written=0, skipped=0, manifest=manifest.path,
                                unpaired=list(unpaired or []), run_id=run_id)
-        t0 = time.time()
+        t0 = summary.started_at = time.time()
         if rows:
             with _quiet_stderr(not debug) as err, _ray_session(ray, address):
                 _execute(ray, job, out_dir, workers, rows, manifest, summary, run_id, num_gpus_per_worker,
@@ -403,10 +410,15 @@ def _execute(ray, job: FrameJob, out_dir: Path, workers: int | None, rows, manif
 
     actors = [start() for _ in range(workers)]
     idle, running = list(range(workers)), {}  # running: object ref -> (actor slot, batch index)
+    def recs_time(recs: list[dict]) -> float:  # the batch's own work, which is not start-up
+        return sum(r.get("ms", 0.0) for r in recs) / 1e3
+
     bar = tqdm(total=len(rows), unit="frame", desc=f"{job.command} (ray, {workers} workers)", disable=not progress,
                file=err)
 
     def record(recs: list[dict]) -> None:
+        if not summary.startup_seconds:
+            summary.startup_seconds = max(time.time() - summary.started_at - recs_time(recs), 0.0)
         new = []
         for rec in recs:
             pending.pop(rec["frame"], None)

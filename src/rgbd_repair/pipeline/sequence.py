@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import os
-import sys
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from ..core import extras
 from ..core.errors import RgbdError
@@ -52,6 +52,9 @@ def repair_recording(rec: Recording, out: str | os.PathLike, repairer, scale: in
     log = RerunLog(rerun) if rerun else None
     writer = None
     n = 0
+    total = rec.frame_count() if progress else None
+    bar = tqdm(total=min(total, limit) if total and limit else total, unit="frame", desc=f"repair {rec.kind}",
+               disable=not progress)
     events = None
     try:
         if folder:
@@ -103,10 +106,14 @@ def repair_recording(rec: Recording, out: str | os.PathLike, repairer, scale: in
                 log.log(f, f.depth if scale == 1 else None, res.depth, res.filled, res.rgb if scale > 1 else None, intr,
                         res.error)
             n += 1
-            if progress:
-                print(f"\rframe {n}", end="", file=sys.stderr, flush=True)
+            bar.update(1)
             if limit is not None and n >= limit:
                 break
+    except KeyboardInterrupt:  # stopped by the user: nothing partial
+        if writer is not None:
+            writer.abort()
+            writer = None
+        raise
     except RgbdError as e:
         if writer is not None:
             writer.close()
@@ -121,8 +128,7 @@ def repair_recording(rec: Recording, out: str | os.PathLike, repairer, scale: in
             writer.close()
         if log is not None:
             log.close()
-        if progress:
-            print(file=sys.stderr)
+        bar.close()
     if n == 0:
         raise RgbdError(f"{rec.path}: no frame with both depth and colour (paired within "
                         f"{PAIR_MIN_DT * 1000:.0f} ms); check the topics (--depth-topic, --rgb-topic)")
@@ -162,8 +168,10 @@ def fuse_recording(rec: Recording, out: str | os.PathLike, repairer: Repairer | 
             log.log(replace(f, pose=pose), f.depth, depth, repaired.pop(f.index, None))
 
     try:
+        total = rec.frame_count() if progress else None
         res = fuse_frames(rec, voxel=voxel, max_depth=max_depth, depth_fn=depth_fn,
-                          odometry=True if odometry else None, on_frame=on_frame, limit=limit, progress=progress)
+                          odometry=True if odometry else None, on_frame=on_frame, limit=limit, progress=progress,
+                          total=min(total, limit) if total and limit else total)
         mesh, cloud = write_mesh(out, res)
         if log is not None:
             log.log_mesh(np.asarray(res.mesh.vertices, np.float32), np.asarray(res.mesh.triangles, np.uint32),

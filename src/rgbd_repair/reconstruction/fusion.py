@@ -19,6 +19,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 from scipy.spatial import cKDTree
+from tqdm import tqdm
 
 from ..core import extras
 from ..core.errors import RgbdError
@@ -40,17 +41,19 @@ class FusionResult:
 def fuse_frames(frames: Iterable[RecordedFrame], voxel: float = 0.01, max_depth: float = 4.0,
                 depth_fn: Callable[[RecordedFrame], np.ndarray] | None = None, odometry: bool | None = None,
                 on_frame: Callable[[RecordedFrame, np.ndarray, np.ndarray], None] | None = None,
-                limit: int | None = None, progress: bool = False) -> FusionResult:
+                limit: int | None = None, progress: bool = False, total: int | None = None) -> FusionResult:
     """Integrate ``frames`` into a ScalableTSDFVolume (``voxel`` metres, truncation 4 voxels).
 
     ``depth_fn(frame)`` gives the depth to integrate (default: the frame's own, e.g. a repaired
     one); ``odometry`` None tracks with Open3D's RGB-D odometry only when a frame has no pose,
     True always (the first pose: the frame's own or the identity). ``on_frame(frame, depth,
-    pose)`` is called after each integration (the Rerun log)."""
+    pose)`` is called after each integration (the Rerun log); ``progress``: a bar, with ``total``
+    frames where the caller knows them."""
     o3d = extras.open3d()
     vol = o3d.pipelines.integration.ScalableTSDFVolume(
         voxel_length=voxel, sdf_trunc=4 * voxel, color_type=o3d.pipelines.integration.TSDFVolumeColorType.RGB8)
     res = FusionResult(None, None)
+    bar = tqdm(total=total, unit="frame", desc="fuse", disable=not progress)
     prev, pose_prev = None, None
     kept = []
     for f in frames:
@@ -87,10 +90,8 @@ def fuse_frames(frames: Iterable[RecordedFrame], voxel: float = 0.01, max_depth:
         res.frames += 1
         if on_frame is not None:
             on_frame(f, depth, pose)
-        if progress:
-            print(f"\rfused {res.frames} frames", end="", file=sys.stderr, flush=True)
-    if progress:
-        print(file=sys.stderr)
+        bar.update(1)
+    bar.close()
     if res.frames == 0:
         raise RgbdError("no frames to fuse")
     res.cloud = vol.extract_point_cloud()

@@ -113,6 +113,8 @@ class CompletionValidator:
         band = border_band(ref.shape)
         rgb, ref, hidden = (np.ascontiguousarray(a) for a in (rgb, ref, hidden))
         raw = np.where(hidden, 0, ref).astype(np.float32)
+        if not hidden.any() or not (raw > 0).any():  # nothing hidden to score, or nothing left to fill from
+            return
         telea = initial_fill(raw)
         self.items.append((key, t(raw)[None, None], t(raw > 0)[None, None], t(rgb).permute(2, 0, 1)[None],
                            t(initial_fill(raw, "nearest"))[None, None], ref, hidden,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -290,3 +291,16 @@ def _transform_matrix(msg) -> np.ndarray:
     T[:3, :3] = quaternion_to_matrix(r.x, r.y, r.z, r.w)
     T[:3, 3] = (t.x, t.y, t.z)
     return T
+
+
+_RS_DEPTH_TOPIC = re.compile(r"^/device_0/sensor_\d+/Depth_0/image/data$")
+
+
+def bag_depth_count(rec: Recording) -> int | None:
+    """The depth messages of a bag (the chosen depth topic), or of a RealSense recording's depth stream."""
+    with _any_reader(rec.path) as reader:
+        if rec.kind == "realsense":
+            conns = [c for c in reader.connections if _RS_DEPTH_TOPIC.match(c.topic)]
+        else:
+            conns = _choose_topics(reader, rec)[0]
+        return sum(c.msgcount for c in conns) or None

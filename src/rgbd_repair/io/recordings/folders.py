@@ -147,3 +147,8 @@ def _folder_frames(rec: Recording) -> Iterator[RecordedFrame]:
         rgb = read_rgb(r)
         yield RecordedFrame(rgb, depth, t, _fit_intrinsics(intr, depth.shape, d), pose, i, d.stem,
                             {"rgb_path": r, "depth_path": d})
+
+
+def folder_frame_count(rec: Recording) -> int:
+    """The frames of a TUM or 7-Scenes folder, without reading them."""
+    return len(_tum_pairs(rec.path)) if rec.kind == "tum" else len(_7scenes_items(rec.path))

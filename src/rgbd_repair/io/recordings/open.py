@@ -35,8 +35,8 @@ from typing import Iterator
 from ...core.cameras import get_camera
 from ...core.errors import RgbdError
 from ...core.geometry import Intrinsics
-from .bags import _any_reader, _bag_events
-from .folders import _folder_frames
+from .bags import _any_reader, _bag_events, bag_depth_count
+from .folders import _folder_frames, folder_frame_count
 from .frame import RS_DEPTH_UNITS, RecordedFrame, _bag_storage
 from .realsense import _realsense_frames
 
@@ -126,6 +126,17 @@ class Recording:
             for ev in _bag_events(self):
                 if ev[0] == "frame":
                     yield ev[1]
+
+    def frame_count(self) -> int | None:
+        """How many frames the recording holds, for a progress bar's total: a folder's pairs, a
+        bag's depth messages; None where that is not known before reading (the count of frames
+        with both depth and colour may be lower)."""
+        try:
+            if self.kind in ("tum", "7scenes"):
+                return folder_frame_count(self)
+            return bag_depth_count(self)
+        except (RgbdError, OSError, ValueError, KeyError):
+            return None
 
     def __repr__(self) -> str:
         return f"Recording({str(self.path)!r}, kind={self.kind!r}, storage={self.storage!r})"

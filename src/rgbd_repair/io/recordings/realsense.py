@@ -285,7 +285,7 @@ class RealSenseWriter:
         self.ds.start(lambda f: None)
         self.cs.start(lambda f: None)
         self.count = 0
-        self.closed = False
+        self.closed = self.aborted = False
 
     def write(self, rgb: np.ndarray, depth_m: np.ndarray, timestamp: float, estimated: np.ndarray | None = None) -> None:
         rs = self.rs
@@ -310,6 +310,13 @@ class RealSenseWriter:
             except RuntimeError:
                 pass
         del self.recorder  # the recorder writes the file when it is released
-
         gc.collect()
-        os.replace(self.tmp, self.path)
+        if self.aborted:
+            self.tmp.unlink(missing_ok=True)
+        else:
+            os.replace(self.tmp, self.path)
+
+    def abort(self) -> None:
+        """Stopped by the user (Ctrl-C, SIGTERM): no output at all, the temporary recording removed."""
+        self.aborted = True
+        self.close()

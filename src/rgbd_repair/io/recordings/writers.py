@@ -63,6 +63,9 @@ class _FolderOutput:
             self.intr = frame.intrinsics if res.scale == 1 else frame.intrinsics.scaled(res.scale, self.grid)
         return name
 
+    def abort(self) -> None:
+        """Stopped by the user: the frames written so far stay, each complete; no index is written."""
+
     def close(self) -> None:
         write_bytes_atomic(self.out / "associations.txt", ("\n".join(self.rows) + "\n").encode() if self.rows else b"")
         cam = {"depth_format": self.fmt.name}
@@ -180,6 +183,16 @@ class _BagOutput:
             shutil.rmtree(self.tmp, ignore_errors=True)
         else:
             os.replace(self.tmp, self.out)
+
+    def abort(self) -> None:
+        """Stopped by the user (Ctrl-C, SIGTERM): no output at all, the temporary bag removed."""
+        try:
+            self.writer.close()
+        finally:
+            if self.tmp.is_dir():
+                shutil.rmtree(self.tmp, ignore_errors=True)
+            elif self.tmp.exists():
+                self.tmp.unlink()
 
 
 def _scaled_info(msg, s: int, grid: str, header):
