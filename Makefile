@@ -20,7 +20,7 @@ demo: $(STAMP)
 	$(BIN)/rgbd-repair demo --out rgbd-repair-demo
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -n 2 --dist loadgroup
+	$(BIN)/python -m pytest
 
 # the wheel, with the shipped weights, in dist/ (built from this environment's setuptools)
 wheel: $(STAMP)

@@ -25,6 +25,38 @@ def shared_data_or_skip() -> Path:
 
 
 def run(*args, cwd=None):
+    """The command line's ``main`` in this process, as ``rgbd-repair ARGS`` runs it (exit status,
+    stdout, stderr): the same parser, library and messages without a second PyTorch start-up. What
+    a real process shows beyond that (a C++ library writing to the terminal, a signal, start-up
+    imports) is :func:`run_subprocess`'s."""
+    import contextlib
+    import io
+    import os
+    import signal
+
+    import torch
+
+    from rgbd_repair.cli.main import main
+
+    out, err = io.StringIO(), io.StringIO()
+    threads, here, term = torch.get_num_threads(), os.getcwd(), signal.getsignal(signal.SIGTERM)
+    try:
+        if cwd is not None:
+            os.chdir(cwd)
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                rc = main([str(a) for a in args])
+            except SystemExit as e:  # --help, --version, argparse's usage errors
+                rc = e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
+    finally:  # what a command may change for its process: not for the next test's
+        os.chdir(here)
+        torch.set_num_threads(threads)
+        signal.signal(signal.SIGTERM, term)
+    return rc, out.getvalue(), err.getvalue()
+
+
+def run_subprocess(*args, cwd=None):
+    """The command line in a process of its own, as a user runs it."""
     p = subprocess.run([sys.executable, "-m", "rgbd_repair.cli", *map(str, args)], capture_output=True, text=True,
                        cwd=cwd, timeout=300)
     return p.returncode, p.stdout, p.stderr

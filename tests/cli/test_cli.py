@@ -8,13 +8,13 @@ import pytest
 
 from rgbd_repair.io.depth import read_depth, read_depth_raw, write_depth
 from rgbd_repair.io.images import write_rgb
-from tests.support import assert_one_line_error, run  # noqa: F401
+from tests.support import assert_one_line_error, run, run_subprocess  # noqa: F401
 
 
 def test_version_and_help(capsys):
     from rgbd_repair.cli.main import main
 
-    rc, out, _ = run("--version")
+    rc, out, _ = run_subprocess("--version")  # a real process: the entry point, and no PyTorch for it
     assert rc == 0 and out.startswith("rgbd-repair ")
     for cmd in ("repair", "complete", "refine", "upsample", "pointcloud", "demo", "export", "train", "evaluate", "bench"):
         with pytest.raises(SystemExit) as e:

@@ -282,7 +282,7 @@ def _example_argv(line: str) -> list[str]:
     return argv
 
 
-@pytest.mark.xdist_group("examples")  # in order, in one workspace: a line may read what an earlier one wrote
+# in order, in one workspace: a line may read what an earlier one wrote
 @pytest.mark.parametrize("where,line", _examples(), ids=lambda v: v[:80])
 def test_every_documented_example_runs_as_written(where, line, workspace):
     for key, answer in NOT_HERE.items():
