@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import io
 import json
 import re
@@ -71,6 +72,7 @@ def _smoke_dataset(root: Path) -> Path:
     2 'tum_fr1_xyz' test frames with holes, 2 'middlebury' test disparities; 320x256."""
     rows = ["source,split,frame,rgb,depth,depth_format,fx,fy,cx,cy,registered,holes"]
     h, w = 256, 320
+    rooms = [demo_frame(w, h, seed=s) for s in range(3)]  # rendered once, shifted per frame
     for src, split, n, fmt in (("nyuv2", "train", 48, "uint8_nyu_10m"), ("nyuv2", "test", 2, "uint8_nyu_10m"),
                                ("7scenes_redkitchen", "train", 6, "uint16_mm"),
                                ("tum_fr1_xyz", "test", 2, "uint16_tum_5000"),
@@ -78,7 +80,10 @@ def _smoke_dataset(root: Path) -> Path:
         (root / src / split / "rgb").mkdir(parents=True, exist_ok=True)
         (root / src / split / "depth").mkdir(parents=True, exist_ok=True)
         for i in range(n):
-            f = demo_frame(w, h, seed=i + (100 if split == "test" else 0))
+            room = rooms[i % len(rooms)]
+            k = 7 * i + (3 if split == "test" else 0)
+            f = dataclasses.replace(room, **{a: np.roll(getattr(room, a), k, axis=1)
+                                             for a in ("rgb", "depth_true", "depth_raw")})
             rgb_p, d_p = f"{src}/{split}/rgb/{i:04d}.png", f"{src}/{split}/depth/{i:04d}.png"
             write_rgb(root / rgb_p, f.rgb)
             if fmt == "uint8_nyu_10m":

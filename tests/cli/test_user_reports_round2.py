@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from rgbd_repair.io.depth import write_depth
-from tests.support import N, _tum_folder, assert_one_line_error, run_subprocess
+from tests.support import N, _tum_folder, assert_one_line_error, run, run_subprocess
 
 
 def test_single_frame_outputs_are_checked_before_the_work(frame_files, tmp_path, cli, monkeypatch):
@@ -28,8 +28,7 @@ def test_fuse_to_an_unwritable_place_says_so_first_and_open3d_stays_quiet(tmp_pa
     """In a subprocess: what Open3D's C++ side writes reaches the terminal past Python's streams."""
     pytest.importorskip("open3d", reason="the 'mesh' extra (Open3D) is not installed")
     root = _tum_folder(tmp_path / "tum", frames)
-    rc, _, err = run_subprocess("fuse", "--input", root, "--out", tmp_path / "missing" / "m.ply", "--no-repair",
-                                "--quiet")
+    rc, _, err = run("fuse", "--input", root, "--out", tmp_path / "missing" / "m.ply", "--no-repair", "--quiet")
     assert_one_line_error(rc, err, "does not exist")
     rc, out, err = run_subprocess("fuse", "--input", root, "--out", tmp_path / "m.ply", "--no-repair", "--quiet")
     assert rc == 0, err
