@@ -163,7 +163,8 @@ def _matrix() -> list[tuple[str, str, str]]:
             for cmd in ("repair", "repair --scale 4"):
                 cases.append((cmd, w, backend))
         for cmd in ("complete", "upsample", "refine", "demo", "evaluate", "repair --input", "adapt"):
-            cases.append((cmd, w, "torch"))
+            if not (w == "default" and cmd in ("complete", "upsample", "evaluate", "repair --input", "adapt")):
+                cases.append((cmd, w, "torch"))  # default's: the README's and --help's examples
         if w != "default":  # default's are --help examples
             cases += [("export", w, "torch"), ("fuse", w, "torch")]
         if w == "paper":  # default's and realtime's (ONNX Runtime) are --help examples
