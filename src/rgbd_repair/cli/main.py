@@ -17,8 +17,13 @@ from pathlib import Path
 
 from ..core.errors import RgbdError
 from ..core.version import __version__
-from . import evaluate, frames, models, pointcloud, sequences, train
 from .common import EXIT_FAILED, EXIT_USAGE
+from .evaluate import add_parsers as add_evaluate
+from .frames import add_parsers as add_frames
+from .models import add_parsers as add_models
+from .pointcloud import add_parsers as add_pointcloud
+from .sequences import add_parsers as add_sequences
+from .train import add_parsers as add_train
 
 __all__ = ["build_parser", "main"]
 
@@ -49,13 +54,10 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--debug", action="store_true", help="show the traceback of an error")
         return sp
 
-    # the order of 'rgbd-repair --help'
-    frames.add_parsers(add)
-    pointcloud.add_parsers(add)
-    models.add_parsers(add)  # demo, export, formats
-    train.add_parsers(add)   # train, adapt
-    evaluate.add_parsers(add)  # evaluate, bench
-    sequences.add_parsers(add)  # fuse
+    # the order of 'rgbd-repair --help': repair/complete/refine/upsample, pointcloud, demo/export/formats,
+    # train/adapt, evaluate/bench, fuse
+    for add_group in (add_frames, add_pointcloud, add_models, add_train, add_evaluate, add_sequences):
+        add_group(add)
     return p
 
 
