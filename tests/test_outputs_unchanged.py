@@ -10,9 +10,7 @@ commit.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
-import io
 import json
 import platform
 import shutil
@@ -72,16 +70,14 @@ def compute(tmp: Path) -> dict[str, str]:
     import cv2
     import torch
 
-    from rgbd_repair.cli.main import main
+    from tests.support import run as run_cli
 
     torch.set_num_threads(2)
     out: dict[str, str] = {}
 
     def run(name: str, *argv, files: list[Path]) -> None:
-        buf_out, buf_err = io.StringIO(), io.StringIO()
-        with contextlib.redirect_stdout(buf_out), contextlib.redirect_stderr(buf_err):
-            rc = main([str(a) for a in argv] + ["--quiet"] * ("--quiet" not in argv and argv[0] in _QUIET))
-        assert rc == 0, f"{name}: exit {rc}\n{buf_err.getvalue()}"
+        rc, _, err = run_cli(*argv, *["--quiet"] * ("--quiet" not in argv and argv[0] in _QUIET))
+        assert rc == 0, f"{name}: exit {rc}\n{err}"
         for f in files:
             if f.is_dir():
                 for g in sorted(f.rglob("*")):
@@ -159,7 +155,7 @@ def test_outputs_bit_identical(tmp_path):
 if __name__ == "__main__":  # regenerate
     import tempfile
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
+    sys.path[:0] = [str(Path(__file__).resolve().parents[1] / "src"), str(Path(__file__).resolve().parents[1])]
     with tempfile.TemporaryDirectory() as d:
         hashes = compute(Path(d))
     GOLDEN.write_text(json.dumps({"environment": _environment(), "hashes": hashes}, indent=1, sort_keys=True) + "\n")

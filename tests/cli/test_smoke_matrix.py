@@ -12,10 +12,8 @@ at ``HEAD:6379``, ``torchrun``, ``make``) is checked for its one-line answer or 
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import dataclasses
-import io
 import json
 import re
 import shlex
@@ -26,27 +24,17 @@ import cv2
 import numpy as np
 import pytest
 
-from rgbd_repair.cli.main import build_parser, main
+from rgbd_repair.cli.main import build_parser
 from rgbd_repair.core.geometry import Intrinsics
 from rgbd_repair.data.synthetic import demo_frame
 from rgbd_repair.io.depth import write_depth
 from rgbd_repair.io.images import write_rgb
-from tests.support import ROOT, SHARED_DATA, _tum_folder, write_ros_bag
+from tests.support import ROOT, SHARED_DATA, _tum_folder, run, write_ros_bag
 
 WEIGHTS = ("default", "realtime", "paper")
 BOUNDED = {"train": {"--steps": "1"}, "evaluate": {"--limit": "1"}, "adapt": {"--steps": "1"},
            "bench": {"--runs": "1", "--size": "96x72"}}
 pytestmark = pytest.mark.slow
-
-
-def _run(argv: list[str], cwd: Path) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.chdir(cwd), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            rc = main(argv)
-        except SystemExit as e:  # --help, argparse's usage errors
-            rc = e.code if isinstance(e.code, int) else 2
-    return rc, out.getvalue(), err.getvalue()
 
 
 def _real_frame(h: int, w: int, seed: int = 0):
@@ -224,7 +212,7 @@ REFUSED = {("adapt", "paper"): "adapt fine-tunes a GuidedCompletion"}
 @pytest.mark.parametrize("cmd,weights,backend", _matrix(), ids=lambda v: v or "-")
 def test_every_command_on_every_weight_set(cmd, weights, backend, workspace, tmp_path):
     for argv in _argv(cmd, weights, backend, tmp_path):
-        rc, out, err = _run(argv, workspace)
+        rc, out, err = run(*argv, cwd=workspace)
         refusal = REFUSED.get((cmd, weights))
         if refusal:  # what the set cannot do: one line saying so
             lines = [ln for ln in err.splitlines() if ln.strip()]
@@ -295,7 +283,7 @@ def test_every_documented_example_runs_as_written(where, line, workspace):
         if key in line:
             if answer is None:
                 pytest.skip(f"{line!r} needs what a test has not ({key.strip()})")
-            rc, _, err = _run(_example_argv(line) + ["--connect-timeout", "2"], workspace)
+            rc, _, err = run(*_example_argv(line), "--connect-timeout", "2", cwd=workspace)
             assert rc == 2 and answer in err and len(err.strip().splitlines()) == 1, err
             return
     argv = _example_argv(line)
@@ -304,7 +292,7 @@ def test_every_documented_example_runs_as_written(where, line, workspace):
             target = workspace / argv[argv.index(flag) + 1]
             if target.is_dir() and flag == "--out" and argv[0] == "adapt":
                 shutil.rmtree(target)
-    rc, out, err = _run(argv, workspace)
+    rc, out, err = run(*argv, cwd=workspace)
     assert rc == 0, f"{where}: {line}\nexit {rc}\n{err[-2000:]}"
     assert "Traceback" not in err, err
 

@@ -51,6 +51,19 @@ def recording_opts(sp, fuse: bool = False) -> None:
                          "started at them (external poses such as motion capture; slower)")
 
 
+def open_input(args: argparse.Namespace):
+    """The recording of --input and its topic options; a bag or RealSense recording without the
+    'recordings' extra is one line naming it."""
+    from ..core.extras import require
+    from ..io.recordings import open_recording
+
+    rec = open_recording(args.input, args.depth_topic, args.rgb_topic, args.info_topic, camera=args.camera,
+                         depth_format=args.depth_format)
+    if rec.kind in ("ros1", "ros2", "realsense"):
+        require("pyrealsense2" if rec.kind == "realsense" else "rosbags", f"reading a {rec.kind} recording")
+    return rec
+
+
 def repair_options(args: argparse.Namespace, progress: bool = False):
     """The command's options as :class:`rgbd_repair.pipeline.RepairOptions`: the one way every command
     builds its Repairer (:func:`rgbd_repair.pipeline.build_repairer`)."""

@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 from ..core.errors import RgbdError
-from .common import camera_opts, model_opts, recording_opts, repair_options
+from .common import camera_opts, model_opts, open_input, recording_opts, repair_options
 
 FUSE_EPILOG = """examples:
   rgbd-repair fuse --input rgbd_dataset_freiburg1_xyz --out mesh.ply
@@ -37,17 +37,6 @@ def add_parsers(add) -> None:
     sp.set_defaults(func=cmd_fuse)
 
 
-def _open(args: argparse.Namespace):
-    from ..core.extras import require
-    from ..io.recordings import open_recording
-
-    rec = open_recording(args.input, args.depth_topic, args.rgb_topic, args.info_topic, camera=args.camera,
-                         depth_format=args.depth_format)
-    if rec.kind in ("ros1", "ros2", "realsense"):
-        require("pyrealsense2" if rec.kind == "realsense" else "rosbags", f"reading a {rec.kind} recording")
-    return rec
-
-
 def repair_recording_command(args: argparse.Namespace) -> int:
     """``rgbd-repair repair --input RECORDING --out OUTPUT`` (the command line's recording mode)."""
     from ..io.recordings import camera_kind_of
@@ -60,7 +49,7 @@ def repair_recording_command(args: argparse.Namespace) -> int:
     if not args.out:
         raise RgbdError("give --out: a bag of the input's kind (ROS 1 *.bag; ROS 2 folder, *.db3 or *.mcap; "
                         "RealSense *.db3) or a folder ending in / for 16-bit PNGs")
-    rec = _open(args)
+    rec = open_input(args)
     rep = build_repairer(repair_options(args), camera_kind=camera_kind_of(rec))
     t0 = time.time()
     info = repair_recording(rec, args.out, rep, scale=args.scale or 1, grid=args.lr_grid,
@@ -95,7 +84,7 @@ def cmd_fuse(args: argparse.Namespace) -> int:
         check_writable(args.rerun)
     if (args.temporal or args.max_error) and not args.repair:
         raise RgbdError("--temporal and --max-error act on the repaired fills; add --repair")
-    rec = _open(args)
+    rec = open_input(args)
     rep = build_repairer(repair_options(args), camera_kind=camera_kind_of(rec)) if args.repair else None
     t0 = time.time()
     res, mesh, cloud = fuse_recording(rec, args.out, rep, temporal=args.temporal, refine_poses=args.refine_poses,

@@ -5,7 +5,7 @@ import json
 from pathlib import Path
 
 from ..core.errors import RgbdError
-from .common import camera_opts, depth_format, input_opts
+from .common import camera_opts, depth_format, input_opts, open_input
 
 EPILOG = {
     "train": """examples:
@@ -70,10 +70,8 @@ def cmd_adapt(args) -> int:
 
     if args.input:  # a recording: every --every-th frame, the first --limit of them
         from ..data.sources import MemoryFrame
-        from ..io.recordings.open import open_recording
 
-        rec = open_recording(args.input, depth_topic=args.depth_topic, rgb_topic=args.rgb_topic,
-                             info_topic=args.info_topic, camera=args.camera, depth_format=args.depth_format)
+        rec = open_input(args)
         frames = []
         for i, fr in enumerate(rec.frames()):
             if i % max(args.every, 1) == 0:

@@ -16,14 +16,20 @@ def _umask() -> int:
     return mask
 
 
-def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename."""
-    path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
+def _output_folder(path: Path) -> Path:
+    """``path``'s folder, which must exist as a folder; else one clear error."""
+    folder = path.parent
     if folder.exists() and not folder.is_dir():
         raise RgbdError(f"{path}: {folder} is a file, not a folder; choose another output path")
     if not folder.is_dir():
         raise RgbdError(f"{path}: the output folder {folder} does not exist; create it first")
+    return folder
+
+
+def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename."""
+    path = Path(path)
+    folder = _output_folder(path)
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
     except OSError as e:
@@ -63,13 +69,9 @@ def check_writable(path: str | os.PathLike, suffixes: tuple[str, ...] | None = N
     """Before any work: ``path``'s folder exists and is writable, and its extension is one of
     ``suffixes`` (lower case, with the dot) where given; else one clear error."""
     path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
     if suffixes and path.suffix.lower() not in suffixes:
         raise RgbdError(f"{path}: the {what} is written as {' or '.join(suffixes)}; change the extension")
-    if folder.exists() and not folder.is_dir():
-        raise RgbdError(f"{path}: {folder} is a file, not a folder; choose another output path")
-    if not folder.is_dir():
-        raise RgbdError(f"{path}: the output folder {folder} does not exist; create it first")
+    folder = _output_folder(path)
     if not os.access(folder, os.W_OK | os.X_OK):
         raise RgbdError(f"{path}: the output folder {folder} is not writable; choose a writable folder")
     if path.is_dir():

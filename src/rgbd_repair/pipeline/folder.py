@@ -115,7 +115,6 @@ class FolderSummary:
     seconds: float
     out_dir: Path
     failed: list[tuple[str, str]] = field(default_factory=list)
-    unpaired: list[str] = field(default_factory=list)
 
     @property
     def frames_per_second(self) -> float:

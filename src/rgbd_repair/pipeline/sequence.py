@@ -24,6 +24,12 @@ from .repairer import Repairer
 from .temporal import TemporalRepairer
 
 
+def _bar_total(rec: Recording, progress: bool, limit: int | None) -> int | None:
+    """The frames a progress bar over ``rec`` counts to (None: not known, or no bar)."""
+    total = rec.frame_count() if progress else None
+    return min(total, limit) if total and limit else total
+
+
 def repair_recording(rec: Recording, out: str | os.PathLike, repairer, scale: int = 1, grid: str = "center",
                      keep_measured: bool = True, rerun: str | os.PathLike | None = None, progress: bool = False,
                      limit: int | None = None, temporal: bool = False, refine_poses: bool = False) -> dict:
@@ -52,8 +58,7 @@ def repair_recording(rec: Recording, out: str | os.PathLike, repairer, scale: in
     log = RerunLog(rerun) if rerun else None
     writer = None
     n = 0
-    total = rec.frame_count() if progress else None
-    bar = tqdm(total=min(total, limit) if total and limit else total, unit="frame", desc=f"repair {rec.kind}",
+    bar = tqdm(total=_bar_total(rec, progress, limit), unit="frame", desc=f"repair {rec.kind}",
                disable=not progress)
     events = None
     try:
@@ -168,10 +173,9 @@ def fuse_recording(rec: Recording, out: str | os.PathLike, repairer: Repairer | 
             log.log(replace(f, pose=pose), f.depth, depth, repaired.pop(f.index, None))
 
     try:
-        total = rec.frame_count() if progress else None
         res = fuse_frames(rec, voxel=voxel, max_depth=max_depth, depth_fn=depth_fn,
                           odometry=True if odometry else None, on_frame=on_frame, limit=limit, progress=progress,
-                          total=min(total, limit) if total and limit else total)
+                          total=_bar_total(rec, progress, limit))
         mesh, cloud = write_mesh(out, res)
         if log is not None:
             log.log_mesh(np.asarray(res.mesh.vertices, np.float32), np.asarray(res.mesh.triangles, np.uint32),
