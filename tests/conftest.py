@@ -1,8 +1,17 @@
 """Shared fixtures: small generated frames, a tiny generated dataset in index.csv form, and
-randomly initialised weight files (test-only; never shipped)."""
+randomly initialised weight files (test-only; never shipped), and one local Ray cluster for the
+whole session (``ray start --head`` in its own process; each run joins it as its own job)."""
 
 from __future__ import annotations
 
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
 from pathlib import Path
 
 import cv2
@@ -112,3 +121,54 @@ def frames():
 @pytest.fixture(scope="module")
 def weights(random_weights):
     return random_weights
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="session")
+def ray_head():
+    """One real local Ray cluster for the session, as a user starts one: ``ray start --head --block``
+    in a process of its own (killed with its process group at the end). Yields (address, pid)."""
+    pytest.importorskip("ray", reason="the Ray tests need the ray extra: pip install 'rgbd-repair[ray]'")
+    tmp = Path(tempfile.mkdtemp(prefix="rr-ray-"))  # short: Ray's socket paths must fit 107 characters
+    port = _free_port()
+    log = tmp / "head.log"
+    cmd = [str(Path(sys.executable).parent / "ray"), "start", "--head", "--block", f"--port={port}",
+           "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={tmp}",
+           f"--dashboard-agent-listen-port={_free_port()}"]  # not the default port a local ray.init takes
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0")
+    with open(log, "w") as fh:
+        head = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True, env=env)
+    try:
+        t0 = time.time()
+        while "Ray runtime started" not in log.read_text():
+            if head.poll() is not None or time.time() - t0 > 120:
+                pytest.fail(f"'ray start --head' did not start (exit {head.poll()}):\n{log.read_text()[-2000:]}")
+            time.sleep(0.1)
+        yield f"127.0.0.1:{port}", head.pid
+    finally:
+        try:
+            os.killpg(head.pid, signal.SIGTERM)  # the head's processes end; 'ray start --block' may linger
+            head.wait(5)
+        except (ProcessLookupError, subprocess.TimeoutExpired):
+            pass
+        try:
+            os.killpg(head.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        head.wait(30)
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+@pytest.fixture()
+def ray_cluster(ray_head):
+    """The session's cluster address for one test; a driver the test left connected is shut down after it."""
+    import ray
+
+    yield ray_head[0]
+    if ray.is_initialized():
+        ray.shutdown()

@@ -1,4 +1,5 @@
-"""--engine ray / rgbd_repair.batch on a real local Ray cluster: real files, real kills.
+"""--engine ray / rgbd_repair.batch on a real local Ray cluster (one for the session, started with
+``ray start --head``; see conftest.ray_head): real files, real kills.
 
 A frame whose colour file is a named pipe (FIFO) blocks the actor that reads it until the test
 writes into the pipe, so a run cannot finish before the test has killed what it means to kill."""
@@ -155,27 +156,9 @@ def assert_complete(out_dir: Path, n: int = N) -> None:
     assert sorted(p.name for p in out_dir.glob("*.png")) == [f"f{i:03d}.png" for i in range(n)]
 
 
-RAY_TEST_LIMIT_S = 420  # a Ray test that has not finished by then fails instead of hanging the suite
-
-
-@pytest.fixture()
-def ray_cluster():
-    """A fresh local cluster for each test (a run after killed actors in the same cluster once
-    stalled), and a time limit: SIGALRM raises in the test, so a stall fails it."""
-    ray = pytest.importorskip("ray", reason="the Ray tests need the ray extra: pip install rgbd-repair[ray]")
-
-    def expired(*_):
-        raise TimeoutError(f"Ray test still running after {RAY_TEST_LIMIT_S} s")
-
-    old = signal.signal(signal.SIGALRM, expired)
-    signal.alarm(RAY_TEST_LIMIT_S)
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    try:
-        yield ray.get_runtime_context().gcs_address
-    finally:
-        signal.alarm(0)
-        signal.signal(signal.SIGALRM, old)
-        ray.shutdown()
+# A Ray test that has not finished by then fails (pytest-timeout's SIGALRM) instead of hanging the suite;
+# each run joins the session's cluster (conftest.ray_head) as a job of its own, as a user's command does.
+pytestmark = pytest.mark.timeout(420, method="signal")
 
 
 def test_actor_killed_mid_run_is_restarted_and_its_batch_retried(tmp_path, ray_cluster):
@@ -184,7 +167,7 @@ def test_actor_killed_mid_run_is_restarted_and_its_batch_retried(tmp_path, ray_c
     rgb_dir, depth_dir, data = make_frames(tmp_path, fifo=BLOCKED)
     out = tmp_path / "out"
     kill = kill_actors_after(out, 3, then=lambda: feed(rgb_dir, data), unblock_on_failure=lambda: feed(rgb_dir, data))
-    s = repair_dataset(out, rgb_dir, depth_dir, weights="realtime", workers=2, batch_size=1)
+    s = repair_dataset(out, rgb_dir, depth_dir, weights="realtime", workers=2, batch_size=1, address=ray_cluster)
     kill["thread"].join(5)
     assert kill["killed"], "no actor was running when the test meant to kill it"
     assert s.exit_status == 0 and s.written == N and not s.failed, s
@@ -201,7 +184,8 @@ def test_actor_killed_without_retries_then_rerun_repairs_exactly_the_missing(tmp
     rgb_dir, depth_dir, data = make_frames(tmp_path, fifo=BLOCKED)
     out = tmp_path / "out"
     kill = kill_actors_after(out, 3, unblock_on_failure=lambda: feed(rgb_dir, data))
-    s = repair_dataset(out, rgb_dir, depth_dir, weights="realtime", workers=2, batch_size=1, retries=0)
+    s = repair_dataset(out, rgb_dir, depth_dir, weights="realtime", workers=2, batch_size=1, retries=0,
+                       address=ray_cluster)
     assert kill["killed"]
     lost = {f for f, _ in s.failed}
     assert s.exit_status == 1 and BLOCKED in lost and s.written + len(lost) == N, s
@@ -210,10 +194,7 @@ def test_actor_killed_without_retries_then_rerun_repairs_exactly_the_missing(tmp
     first = read_manifest(out)
     assert {f for f, r in first.items() if r["status"] == "failed"} == lost
     unblock(rgb_dir, data)
-    # the rerun is a new run, as a user reruns the command: its own local Ray
-    import ray
-
-    ray.shutdown()
+    # the rerun is a new run on a local Ray of its own (no --address: the run starts one, beside the cluster)
     again = repair_dataset(out, rgb_dir, depth_dir, weights="realtime", workers=2, batch_size=1)
     assert again.exit_status == 0 and again.skipped == N - len(lost) and again.written == len(lost), again
     assert {r["frame"] for r in frame_records(out) if r.get("run") == again.run_id} == lost
@@ -229,7 +210,7 @@ def test_bad_frame_reported_and_rerun_redoes_only_what_does_not_verify(tmp_path,
     good = (depth_dir / "f002.png").read_bytes()
     (depth_dir / "f002.png").write_bytes(b"\x89PNG\r\n\x1a\n broken")
     out = tmp_path / "out"
-    s = repair_dataset(out, rgb_dir, depth_dir, weights="realtime", workers=2, batch_size=2)
+    s = repair_dataset(out, rgb_dir, depth_dir, weights="realtime", workers=2, batch_size=2, address=ray_cluster)
     assert s.exit_status == 1 and s.written == n - 1 and [f for f, _ in s.failed] == ["f002"]
     rec = read_manifest(out)["f002"]
     assert rec["status"] == "failed" and "f002.png" in rec["error"]
@@ -243,7 +224,7 @@ def test_bad_frame_reported_and_rerun_redoes_only_what_does_not_verify(tmp_path,
     (depth_dir / "f002.png").write_bytes(good)
     with open(out / "rgbd-repair-manifest.jsonl", "a") as fh:
         fh.write('{"frame":"f004","status":"ok","outp')
-    again = repair_dataset(out, rgb_dir, depth_dir, weights="realtime", workers=2, batch_size=2)
+    again = repair_dataset(out, rgb_dir, depth_dir, weights="realtime", workers=2, batch_size=2, address=ray_cluster)
     assert again.exit_status == 0 and again.skipped == 3 and again.written == 3, again
     assert {r["frame"] for r in frame_records(out) if r.get("run") == again.run_id} == {"f000", "f001", "f002"}
     assert_complete(out, n)
@@ -258,7 +239,8 @@ def test_worker_that_cannot_start_stops_the_run_with_its_reason(tmp_path, ray_cl
     bad = tmp_path / "broken.safetensors"
     bad.write_bytes(b"not a weight file")
     t0 = time.time()
-    s = repair_dataset(tmp_path / "out", rgb_dir, depth_dir, weights=bad, workers=2, batch_size=1)
+    s = repair_dataset(tmp_path / "out", rgb_dir, depth_dir, weights=bad, workers=2, batch_size=1,
+                       address=ray_cluster)
     assert s.exit_status == 1 and s.written == 0 and len(s.failed) == 4, s
     assert all("could not start" in msg and "rerun" in msg for _, msg in s.failed), s.failed
     assert {r["status"] for r in read_manifest(tmp_path / "out").values()} == {"failed"}

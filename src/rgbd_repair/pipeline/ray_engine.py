@@ -264,7 +264,9 @@ def _ray_session(ray, address: str | None):
             ray.init(address=address, **opts)
         else:
             os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-            ray.init(num_cpus=os.cpu_count() or 1, include_dashboard=False, **opts)
+            # "local": a Ray of this run's own, even where 'ray start' left a cluster on this machine
+            # (ray.init() would join that one, and refuse num_cpus there); --address auto joins it
+            ray.init(address="local", num_cpus=os.cpu_count() or 1, include_dashboard=False, **opts)
     except (ConnectionError, RuntimeError, ValueError) as e:
         where = f"the Ray cluster at {address}" if address else "a local Ray"
         fix = ("check the address ('ray start --head' prints it) and that this machine can reach it"
