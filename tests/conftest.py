@@ -7,7 +7,6 @@ from __future__ import annotations
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -21,7 +20,7 @@ import torch
 
 from rgbd_repair.data.synthetic import demo_frame
 
-from .support import H, N, W, shared_data_or_skip  # noqa: F401
+from .support import H, N, W, free_port, shared_data_or_skip  # noqa: F401
 
 
 @pytest.fixture(scope="session")
@@ -123,23 +122,17 @@ def weights(random_weights):
     return random_weights
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="session")
 def ray_head():
     """One real local Ray cluster for the session, as a user starts one: ``ray start --head --block``
     in a process of its own (killed with its process group at the end). Yields (address, pid)."""
     pytest.importorskip("ray", reason="the Ray tests need the ray extra: pip install 'rgbd-repair[ray]'")
     tmp = Path(tempfile.mkdtemp(prefix="rr-ray-"))  # short: Ray's socket paths must fit 107 characters
-    port = _free_port()
+    port = free_port()
     log = tmp / "head.log"
     cmd = [str(Path(sys.executable).parent / "ray"), "start", "--head", "--block", f"--port={port}",
            "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={tmp}",
-           f"--dashboard-agent-listen-port={_free_port()}"]  # not the default port a local ray.init takes
+           f"--dashboard-agent-listen-port={free_port()}"]  # not the default port a local ray.init takes
     env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0")
     with open(log, "w") as fh:
         head = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True, env=env)

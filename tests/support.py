@@ -3,6 +3,7 @@ errors, and recordings built with the real libraries' writers (rosbags) from ren
 
 from __future__ import annotations
 
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -193,3 +194,10 @@ def assert_error_line(rc, err, pattern):
     lines = [ln for ln in lines if ln.startswith("error: ") or "Traceback" in ln or "Error" in ln]
     assert len(lines) == 1 and lines[0].startswith("error: "), err
     assert pattern in lines[0], lines[0]
+
+
+def free_port() -> int:
+    """A TCP port on the loopback that nothing listens on now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

@@ -21,6 +21,7 @@ import pytest
 from rgbd_repair.data.synthetic import demo_frame
 from rgbd_repair.io.depth import read_depth_raw, write_depth
 from rgbd_repair.io.images import write_rgb
+from tests.support import free_port
 
 W, H = 64, 48
 N = 8
@@ -178,7 +179,7 @@ def test_actor_killed_mid_run_is_restarted_and_its_batch_retried(tmp_path, ray_c
     assert_complete(out)
 
 
-def test_actor_killed_without_retries_then_rerun_repairs_exactly_the_missing(tmp_path, ray_cluster):
+def test_actor_killed_without_retries_then_rerun_repairs_exactly_the_missing(tmp_path, ray_cluster, monkeypatch):
     from rgbd_repair.pipeline.ray_engine import read_manifest, repair_dataset
 
     rgb_dir, depth_dir, data = make_frames(tmp_path, fifo=BLOCKED)
@@ -194,7 +195,9 @@ def test_actor_killed_without_retries_then_rerun_repairs_exactly_the_missing(tmp
     first = read_manifest(out)
     assert {f for f, r in first.items() if r["status"] == "failed"} == lost
     unblock(rgb_dir, data)
-    # the rerun is a new run on a local Ray of its own (no --address: the run starts one, beside the cluster)
+    # the rerun is a new run on a local Ray of its own (no --address: the run starts one, beside the cluster),
+    # even where a cluster that is gone left its address behind (a plain ray.init() would try to join it)
+    monkeypatch.setenv("RAY_ADDRESS", f"127.0.0.1:{free_port()}")
     again = repair_dataset(out, rgb_dir, depth_dir, weights="realtime", workers=2, batch_size=1)
     assert again.exit_status == 0 and again.skipped == N - len(lost) and again.written == len(lost), again
     assert {r["frame"] for r in frame_records(out) if r.get("run") == again.run_id} == lost
@@ -318,14 +321,9 @@ def test_missing_ray_is_one_line_naming_the_extra(tmp_path):
 def test_an_address_without_a_cluster_fails_at_once_and_creates_nothing(tmp_path):
     """No cluster at --address: one line and exit 2 within the connect timeout, no output folder, no
     manifest (ray.init itself waits without end there, deaf to Ctrl-C and SIGTERM)."""
-    import socket
-    import time
-
     pytest.importorskip("ray", reason="the Ray tests need the ray extra: pip install rgbd-repair[ray]")
     rgb_dir, depth_dir, _ = make_frames(tmp_path, 1)
-    with socket.socket() as s:  # a port nothing listens on
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()  # nothing listens there
     out = tmp_path / "out"
     for address, pattern in ((f"127.0.0.1:{port}", "no Ray cluster answered within 3 s"),
                              ("not-an-address", "give the head's HOST:PORT")):
