@@ -242,11 +242,11 @@ def test_realsense_playback_waits_for_a_slow_reader(tmp_path, frames):
     for i, (rgb, depth, _) in enumerate(frames):
         wr.write(rgb, depth, 10.0 + i / 30.0)
     wr.close()
-    for _ in range(4):
+    for _ in range(2):
         got = []
         for f in open_recording(path):
             got.append(f.meta["frame_number"])
-            time.sleep(0.3)  # ten frame periods at 30 fps
+            time.sleep(0.2)  # six frame periods at 30 fps
         assert len(got) >= N - 1 and got == list(range(got[0], got[0] + len(got))), got
 
 

@@ -60,8 +60,14 @@ def _realsense_frames(rec: Recording) -> Iterator[RecordedFrame]:
     """The SDK's playback where it opens the file, else the SDK's topic layout through rosbags."""
     rs = require("pyrealsense2")
     try:
-        it = _realsense_sdk_frames(rec, rs)
-        first = next(it, None)
+        # the SDK's non-real-time playback now and then delivers no frame at all from a file it plays
+        # back in full the next time (librealsense#10312): a second try before the file counts as empty
+        for _ in range(2):
+            it = _realsense_sdk_frames(rec, rs)
+            first = next(it, None)
+            if first is not None:
+                break
+            it.close()
     except _SdkCannotOpen:
         rec.backend = "rosbags"
         yield from _realsense_bag_frames(rec)
