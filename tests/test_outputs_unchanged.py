@@ -119,11 +119,14 @@ def compute(tmp: Path) -> dict[str, str]:
     run("pointcloud", "pointcloud", "--rgb", tum_rgb, "--depth", t / "a.png", "--camera", "tum", "--out", t / "a.ply",
         files=[t / "a.ply"])
     seq = _tum_subset(t)
-    run("sequence_realtime", "repair", "--input", seq, "--weights", "realtime", "--out", f"{t / 'seq'}/",
-        files=[t / "seq"])
+    run("sequence_realtime", "repair", "--input", seq, "--weights", "realtime", "--no-temporal", "--out",
+        f"{t / 'seq'}/", files=[t / "seq"])
     run("sequence_temporal", "repair", "--input", seq, "--temporal", "--out", f"{t / 'seq_t'}/", files=[t / "seq_t"])
-    run("fuse_realtime", "fuse", "--input", seq, "--weights", "realtime", "--voxel", "0.02", "--out", t / "m.ply",
-        files=[t / "m.ply", t / "m_cloud.ply"])
+    run("fuse_realtime", "fuse", "--input", seq, "--weights", "realtime", "--voxel", "0.02", "--no-temporal",
+        "--fills", "together", "--out", t / "m.ply", files=[t / "m.ply", t / "m_cloud.ply"])
+    # the default fusion of a sequence: temporal repair, fills apart from the measurements
+    run("fuse_default", "fuse", "--input", seq, "--weights", "realtime", "--voxel", "0.02", "--out", t / "d.ply",
+        files=[t / "d.ply", t / "d_cloud.ply"])
     run("evaluate", "evaluate", "--task", "completion", "--data", DATA, "--source", "tum_fr1_xyz", "--limit", "2",
         "--methods", "nearest,opencv_telea,ours_complete", "--out", t / "ev", files=[t / "ev" / "per_frame.csv"])
     # the metric columns only: per_frame.csv also holds timings

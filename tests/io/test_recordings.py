@@ -310,15 +310,18 @@ def test_tum_and_7scenes_folders_with_poses(tmp_path, frames, weights, cli):
 
 
 def test_temporal_repair_of_a_sequence_with_poses(tmp_path, frames, weights, cli):
-    """--temporal on a TUM folder: the fills are smoothed with the re-projected history, measured
-    pixels are the input's, and a frame or folder without a sequence is one clear line."""
+    """Temporal repair, the default on a TUM folder (its poses): the fills are smoothed with the
+    re-projected history, measured pixels are the input's, --no-temporal repairs each frame alone,
+    and --temporal on a frame or folder without a sequence is one clear line."""
     from rgbd_repair.io.recordings.open import open_recording
 
     root = _tum_folder(tmp_path / "tum", frames, True)
-    rc, out, err = cli("repair", "--input", root, "--out", f"{tmp_path / 'rep'}/", "--weights", weights, "--temporal",
-                       "--quiet")
+    rc, out, err = cli("repair", "--input", root, "--out", f"{tmp_path / 'rep'}/", "--weights", weights, "--quiet")
     assert rc == 0, err
     assert "temporal:" in out and "% of the fills smoothed" in out
+    rc, out1, err = cli("repair", "--input", root, "--out", f"{tmp_path / 'alone'}/", "--weights", weights,
+                        "--no-temporal", "--quiet")
+    assert rc == 0 and "temporal:" not in out1, err
     back = list(open_recording(tmp_path / "rep"))
     assert len(back) == N
     for f, (_, raw, _) in zip(back, frames):
@@ -335,13 +338,14 @@ def test_temporal_repair_of_a_sequence_with_poses(tmp_path, frames, weights, cli
     rc, _, err = cli("repair", "--rgb", tmp_path / "a.png", "--depth", tmp_path / "b.png", "--out", tmp_path / "c.png",
                      "--temporal")
     assert_error_line(rc, err, "--temporal needs a sequence")
-    # --refine-poses: the TUM poses refined by Open3D odometry; without --temporal one clear line
+    # --refine-poses: the TUM poses refined by Open3D odometry; with --no-temporal one clear line
     rc, out, err = cli("repair", "--input", root, "--out", f"{tmp_path / 'refined'}/", "--weights", weights,
                        "--temporal", "--refine-poses", "--quiet")
     assert rc == 0, err
     assert "% of the fills smoothed" in out and len(list(open_recording(tmp_path / "refined"))) == N
-    rc, _, err = cli("repair", "--input", root, "--out", f"{tmp_path / 'r2'}/", "--weights", weights, "--refine-poses")
-    assert_error_line(rc, err, "add --temporal")
+    rc, _, err = cli("repair", "--input", root, "--out", f"{tmp_path / 'r2'}/", "--weights", weights, "--refine-poses",
+                     "--no-temporal")
+    assert_error_line(rc, err, "drop --no-temporal")
     assert not (tmp_path / "r2").exists()
 
 

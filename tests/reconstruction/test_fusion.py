@@ -17,7 +17,8 @@ def test_fuse_folder_with_poses_and_odometry(tmp_path, frames, weights, cli):  #
     from rgbd_repair.reconstruction.fusion import surface_distances
 
     root = _tum_folder(tmp_path / "tum", frames)
-    for extra in ([], ["--odometry", "--no-repair"], ["--temporal"], ["--max-error", "0.05", "--weights", "default"]):
+    for extra in ([], ["--odometry", "--no-repair"], ["--no-temporal", "--fills", "together"],
+                  ["--max-error", "0.05", "--weights", "default"]):
         out = tmp_path / f"mesh{len(extra)}.ply"
         rc, stdout, err = cli("fuse", "--input", root, "--out", out, "--weights", weights, "--quiet",
                               *extra)
@@ -32,13 +33,13 @@ def test_fuse_folder_with_poses_and_odometry(tmp_path, frames, weights, cli):  #
     rc, _, err = cli("fuse", "--input", root, "--out", tmp_path / "m.obj", "--weights", weights, "--quiet")
     assert rc == 2 and "PLY" in err
     rc, _, err = cli("fuse", "--input", root, "--out", tmp_path / "m.ply", "--no-repair", "--temporal", "--quiet")
-    assert rc == 2 and "add --repair" in err
+    assert rc == 2 and "drop --no-repair" in err
     rc, stdout, err = cli("fuse", "--input", root, "--out", tmp_path / "r.ply", "--weights", weights, "--temporal",
                           "--refine-poses", "--quiet")
     assert rc == 0 and f"fused {N}" in stdout, err
     rc, _, err = cli("fuse", "--input", root, "--out", tmp_path / "m.ply", "--weights", weights, "--refine-poses",
-                     "--quiet")
-    assert rc == 2 and "add --temporal" in err and not (tmp_path / "m.ply").exists()
+                     "--no-temporal", "--quiet")
+    assert rc == 2 and "drop --no-temporal" in err and not (tmp_path / "m.ply").exists()
     rc, _, err = cli("fuse", "--input", root, "--out", tmp_path / "m.ply", "--weights", weights, "--max-error", "0.05",
                      "--quiet")
     assert rc == 2 and "error head" in err  # the random test weights have none

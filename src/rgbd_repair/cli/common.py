@@ -42,12 +42,13 @@ def recording_opts(sp, fuse: bool = False) -> None:
     input_opts(sp, required=fuse)
     sp.add_argument("--rerun", metavar="FILE.rrd", help="also log colour, raw and repaired depth and the camera "
                                                        "to a Rerun recording (needs the 'viewer' extra)")
-    sp.add_argument("--temporal", action="store_true",
+    sp.add_argument("--temporal", action=argparse.BooleanOptionalAction, default=None,
                     help="sequences: weigh each frame's fills with the previous output re-projected with the poses "
-                         "(Open3D RGB-D odometry where the input has none), by their expected errors; see "
-                         "docs/RECORDINGS.md")
+                         "(Open3D RGB-D odometry where the input has none), by their expected errors: the default "
+                         "wherever the input has its camera's intrinsics and poses or Open3D; --no-temporal repairs "
+                         "each frame alone; see docs/RECORDINGS.md")
     sp.add_argument("--refine-poses", action="store_true",
-                    help="with --temporal: refine the input's poses frame to frame with Open3D RGB-D odometry "
+                    help="temporal repair: refine the input's poses frame to frame with Open3D RGB-D odometry "
                          "started at them (external poses such as motion capture; slower)")
 
 

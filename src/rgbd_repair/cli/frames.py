@@ -113,7 +113,7 @@ def cmd_frames(args: argparse.Namespace) -> int:
         from .sequences import repair_recording_command
 
         return repair_recording_command(args)
-    if getattr(args, "temporal", False):
+    if getattr(args, "temporal", None):
         raise RgbdError("--temporal needs a sequence in order, with its camera: give it as --input (a recording or a "
                         "TUM / 7-Scenes folder)")
     if args.command in ("upsample",) and not args.scale:

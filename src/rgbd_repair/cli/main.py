@@ -75,8 +75,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return EXIT_USAGE
     try:
-        if getattr(args, "refine_poses", False) and not args.temporal:  # repair and fuse alike
-            raise RgbdError("--refine-poses refines the poses --temporal warps with; add --temporal")
+        if getattr(args, "refine_poses", False) and args.temporal is False:  # repair and fuse alike
+            raise RgbdError("--refine-poses refines the poses --temporal warps with; drop --no-temporal")
         return args.func(args)
     except RgbdError as e:
         if args.debug:

@@ -29,6 +29,10 @@ def add_parsers(add) -> None:
     sp.add_argument("--max-error", type=float, metavar="METRES",
                     help="fuse only the fills whose 90%% error bound is at most this (e.g. 0.05: a map as accurate as "
                          "the raw frames, more complete); needs weights with an error head")
+    sp.add_argument("--fills", choices=("apart", "together"), default="apart",
+                    help="apart (default): the measured depth in a volume of its own, the fills' surface added only "
+                         "where it is neither on the measured surface nor in space a camera saw through, so a fill "
+                         "never erases what was measured; together: one volume for all (fills averaged in)")
     sp.add_argument("--drop-outliers", action="store_true",
                     help="treat isolated readings far from every neighbour (sensor specks) as holes before filling")
     sp.add_argument("--limit", type=int, help="fuse at most this many frames")
@@ -83,16 +87,19 @@ def cmd_fuse(args: argparse.Namespace) -> int:
     if args.rerun:
         check_writable(args.rerun)
     if (args.temporal or args.max_error) and not args.repair:
-        raise RgbdError("--temporal and --max-error act on the repaired fills; add --repair")
+        raise RgbdError("--temporal and --max-error act on the repaired fills; drop --no-repair")
     rec = open_input(args)
     rep = build_repairer(repair_options(args), camera_kind=camera_kind_of(rec)) if args.repair else None
     t0 = time.time()
     res, mesh, cloud = fuse_recording(rec, args.out, rep, temporal=args.temporal, refine_poses=args.refine_poses,
                                       voxel=args.voxel, max_depth=args.max_depth, odometry=args.odometry,
-                                      limit=args.limit, rerun=args.rerun, progress=not args.quiet)
+                                      limit=args.limit, rerun=args.rerun, progress=not args.quiet,
+                                      fills=args.fills)
     poses = "Open3D RGB-D odometry" + (f", {res.lost} frames not registered" if res.lost else "") if res.odometry \
         else "the recording's poses"
-    print(f"fused {res.frames} {'repaired' if rep else 'raw'} frames of {rec.kind} {args.input} "
+    how = ("raw" if rep is None else "repaired" + (" with their history" if args.temporal is not False else "")
+           + (f", fills {res.fills}" if rep is not None else ""))
+    print(f"fused {res.frames} {how} frames of {rec.kind} {args.input} "
           f"({res.volume}, voxel {args.voxel * 100:g} cm, {poses}) in {time.time() - t0:.1f} s: wrote {mesh} "
           f"({len(res.mesh.triangles)} triangles) and {cloud} ({len(res.cloud.points)} points)"
           + (f"; Rerun log {args.rerun}" if args.rerun else ""))

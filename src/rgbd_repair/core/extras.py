@@ -8,10 +8,11 @@ one line: what needs it and the ``pip install`` that brings it.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 
 from .errors import RgbdError
 
-__all__ = ["EXTRAS", "require", "open3d", "ray"]
+__all__ = ["EXTRAS", "require", "available", "open3d", "ray"]
 
 # top-level module -> (the package's extra, the PyPI name)
 EXTRAS = {"pyrealsense2": ("recordings", "pyrealsense2"), "rosbags": ("recordings", "rosbags"),
@@ -29,6 +30,11 @@ def require(module: str, needed_for: str = "this"):
         why = "" if isinstance(e, ModuleNotFoundError) and (e.name or "").split(".")[0] == top else f" (importing it failed: {e})"
         how = f"pip install 'rgbd-repair[{extra}]' (or pip install {pip})" if extra else f"pip install {pip}"
         raise RgbdError(f"{needed_for} needs {pip}: {how}{why}") from None
+
+
+def available(module: str) -> bool:
+    """Whether an optional dependency is installed (found, not imported)."""
+    return importlib.util.find_spec(module) is not None
 
 
 def open3d():

@@ -14,7 +14,7 @@ from ..core.errors import RgbdError
 from ..io.depth import get_format
 from ..io.recordings.bags import _bag_events
 from ..io.recordings.folders import _folder_defaults
-from ..io.recordings.frame import PAIR_MIN_DT
+from ..io.recordings.frame import PAIR_MIN_DT, RecordedFrame
 from ..io.recordings.open import Recording
 from ..io.recordings.realsense import RealSenseWriter
 from ..io.recordings.writers import _BagOutput, _FolderOutput, _out_is_folder
@@ -32,7 +32,7 @@ def _bar_total(rec: Recording, progress: bool, limit: int | None) -> int | None:
 
 def repair_recording(rec: Recording, out: str | os.PathLike, repairer, scale: int = 1, grid: str = "center",
                      keep_measured: bool = True, rerun: str | os.PathLike | None = None, progress: bool = False,
-                     limit: int | None = None, temporal: bool = False, refine_poses: bool = False) -> dict:
+                     limit: int | None = None, temporal: bool | None = None, refine_poses: bool = False) -> dict:
     """Repair every frame of ``rec`` and write the result: a folder of 16-bit PNGs when ``out``
     ends in ``/``; else a bag of the input's kind (ROS 1 .bag; ROS 2 bag folder, .db3 or .mcap) with
     every message copied and the repaired depth on ``<depth topic>_repaired``, or for a RealSense
@@ -41,13 +41,13 @@ def repair_recording(rec: Recording, out: str | os.PathLike, repairer, scale: in
     raised as :class:`RgbdError`. ``temporal``: the frames' fills are smoothed toward the
     previous output re-projected with the poses (:class:`rgbd_repair.pipeline.temporal.TemporalRepairer`;
     Open3D odometry where the recording has none; ``refine_poses``: the given poses' motion refined
-    by that odometry). Returns a summary dict."""
+    by that odometry); None (the default): so wherever :func:`temporal_possible`, False: each frame
+    alone. Returns a summary dict."""
     out_s = str(out)
     seq = None
-    if refine_poses and not temporal:
-        raise RgbdError("--refine-poses refines the poses --temporal warps with; add --temporal")
+    if refine_poses and temporal is False:
+        raise RgbdError("--refine-poses refines the poses --temporal warps with; drop --no-temporal")
     if temporal:
-
         seq = TemporalRepairer(repairer, refine_pose=refine_poses)
     out = Path(out_s)
     if out.resolve() == rec.path.resolve():
@@ -89,6 +89,8 @@ def repair_recording(rec: Recording, out: str | os.PathLike, repairer, scale: in
                 raise RgbdError(f"{rec.path}: depth is {f.depth.shape[1]}x{f.depth.shape[0]} but colour "
                                 f"{f.rgb.shape[1]}x{f.rgb.shape[0]}; record the depth registered to the colour "
                                 "(e.g. aligned_depth_to_color) or give --scale when the colour is larger")
+            if temporal is None and n == 0 and temporal_possible(f):
+                seq = TemporalRepairer(repairer, refine_pose=refine_poses)
             try:
                 if seq is not None:
                     res = seq.repair(f.rgb, f.depth, f.intrinsics, f.pose, keep_measured=keep_measured, scale=scale,
@@ -141,13 +143,22 @@ def repair_recording(rec: Recording, out: str | os.PathLike, repairer, scale: in
             "temporal": None if seq is None else dict(seq.stats)}
 
 
-def fuse_recording(rec: Recording, out: str | os.PathLike, repairer: Repairer | None = None, temporal: bool = False,
-                   refine_poses: bool = False, voxel: float = 0.01, max_depth: float = 4.0, odometry: bool = False,
-                   limit: int | None = None, rerun: str | os.PathLike | None = None,
-                   progress: bool = False) -> tuple[FusionResult, Path, Path]:
-    """Fuse ``rec`` into a TSDF volume (:func:`rgbd_repair.reconstruction.fuse_frames`), each frame
-    repaired first by ``repairer`` (None: the raw depth; ``temporal``: through a
-    :class:`TemporalRepairer`), and write the mesh to ``out`` and the point cloud beside it
+def temporal_possible(frame: RecordedFrame) -> bool:
+    """Whether a sequence whose first frame is ``frame`` can be repaired with its history (the
+    default): it has the camera's intrinsics, and poses or Open3D for the odometry."""
+    return frame.intrinsics is not None and (frame.pose is not None or extras.available("open3d"))
+
+
+def fuse_recording(rec: Recording, out: str | os.PathLike, repairer: Repairer | None = None,
+                   temporal: bool | None = None, refine_poses: bool = False, voxel: float = 0.01,
+                   max_depth: float = 4.0, odometry: bool = False, limit: int | None = None,
+                   rerun: str | os.PathLike | None = None, progress: bool = False,
+                   fills: str = "apart") -> tuple[FusionResult, Path, Path]:
+    """Fuse ``rec`` into a TSDF volume (:func:`rgbd_repair.reconstruction.fuse_frames`, ``fills``
+    apart from the measurements by default), each frame repaired first by ``repairer`` (None: the
+    raw depth) through a :class:`TemporalRepairer` unless ``temporal`` is False (None, the
+    default: with its history, as fusion has the intrinsics and Open3D it needs), and write the
+    mesh to ``out`` and the point cloud beside it
     (``*_cloud.ply``); ``odometry``: track the camera with Open3D's RGB-D odometry even where the
     recording has poses; ``rerun``: also log every frame and the mesh. Returns the fusion's result
     and the two paths."""
@@ -156,7 +167,10 @@ def fuse_recording(rec: Recording, out: str | os.PathLike, repairer: Repairer | 
     if out.suffix.lower() != ".ply":
         raise RgbdError(f"{out}: the mesh is written as PLY; name the output *.ply")
     rep = repairer
-    if temporal and rep is not None:
+    temporal = temporal is not False and rep is not None
+    if refine_poses and not temporal:
+        raise RgbdError("--refine-poses refines the poses --temporal warps with; drop --no-temporal")
+    if temporal:
         rep = TemporalRepairer(rep, refine_pose=refine_poses)
     log = RerunLog(rerun) if rerun else None
     repaired: dict[int, tuple] = {}
@@ -175,7 +189,7 @@ def fuse_recording(rec: Recording, out: str | os.PathLike, repairer: Repairer | 
     try:
         res = fuse_frames(rec, voxel=voxel, max_depth=max_depth, depth_fn=depth_fn,
                           odometry=True if odometry else None, on_frame=on_frame, limit=limit, progress=progress,
-                          total=_bar_total(rec, progress, limit))
+                          total=_bar_total(rec, progress, limit), fills=fills)
         mesh, cloud = write_mesh(out, res)
         if log is not None:
             log.log_mesh(np.asarray(res.mesh.vertices, np.float32), np.asarray(res.mesh.triangles, np.uint32),
