@@ -32,6 +32,8 @@ from .odometry import _fit_rgb, _o3d_rgbd, rgbd_odometry
 
 TRUNC_VOXELS = 4      # the TSDF's truncation, in voxels
 GAP_VOXELS = 2        # a fill surface within this many voxels of the measured one is that surface
+FILL_VOXELS = 2       # the fills' volume is this many times coarser (a quarter of the memory a square metre;
+                      # fills are centimetres off in any case)
 
 
 @dataclass
@@ -112,10 +114,11 @@ def fuse_frames(frames: Iterable[RecordedFrame], voxel: float = 0.01, max_depth:
             measured = _measured_only(depth, f.depth)
             views.add(np.where(measured < max_depth, measured, 0.0), intr, pose)
             if fill_vol is None and (measured != depth).any():
-                fill_vol = _volume(o3d, voxel)
+                fill_vol = _volume(o3d, FILL_VOXELS * voxel)
         images = [(measured_vol, _o3d_rgbd(o3d, rgb, measured, max_depth, False))]
-        if fill_vol is not None:
-            images.append((fill_vol, _o3d_rgbd(o3d, rgb, depth, max_depth, False)))
+        if fill_vol is not None:  # the fills alone: the measured surface is the other volume's
+            images.append((fill_vol, _o3d_rgbd(o3d, rgb, np.where(measured > 0, 0.0, depth).astype(np.float32),
+                                               max_depth, False)))
         for vol, rgbd in images:
             vol.integrate(rgbd, K, ext)
         if not hashed:
@@ -158,7 +161,8 @@ def _measured_only(depth: np.ndarray, raw: np.ndarray) -> np.ndarray:
 
 def _add_fill_surface(res: FusionResult, fill_vol, views: MeasuredViews, voxel: float) -> None:
     """The repaired volume's surface where it adds to the measured one (see :func:`fuse_frames`)."""
-    ref = np.asarray(res.mesh.vertices) if len(res.mesh.vertices) else np.asarray(res.cloud.points)
+    # a copy: the tree keeps the array it is given, and the mesh's buffer moves when fills are added
+    ref = np.array(res.mesh.vertices if len(res.mesh.vertices) else res.cloud.points, np.float64)
     tree = cKDTree(ref) if len(ref) else None
 
     def keep(points: np.ndarray) -> np.ndarray:
