@@ -57,8 +57,13 @@ def unblock(rgb_dir: Path, data: bytes, frame: str = BLOCKED) -> None:
 def feed(rgb_dir: Path, data: bytes, frame: str = BLOCKED) -> threading.Thread:
     """Write the frame into its FIFO once a reader opens it (in a thread: open blocks until then)."""
     def run():
-        with open(rgb_dir / f"{frame}.png", "wb") as fh:
-            fh.write(data)
+        for _ in range(100):
+            try:  # a reader that opened and then died leaves the pipe broken: open it again for the next one
+                with open(rgb_dir / f"{frame}.png", "wb") as fh:
+                    fh.write(data)
+                return
+            except BrokenPipeError:
+                time.sleep(0.05)
     t = threading.Thread(target=run, daemon=True)
     t.start()
     return t
@@ -115,6 +120,14 @@ def wait_for(cond, timeout=300.0, what="condition"):
     raise AssertionError(f"timed out waiting for {what}")
 
 
+def _gone(pid: int) -> bool:
+    """The process has exited (a zombie holds no file open) or been reaped."""
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+    except (OSError, IndexError):
+        return True
+
+
 def kill_actors_after(out_dir: Path, n_records: int, then=None, unblock_on_failure=None) -> dict:
     """In a thread: once the manifest holds n_records frames, SIGKILL every repair actor, then call then().
     If that never happens, unblock_on_failure() lets the run end (the test then fails instead of hanging)."""
@@ -130,6 +143,9 @@ def kill_actors_after(out_dir: Path, n_records: int, then=None, unblock_on_failu
                     state["killed"].append(pid)
                 except ProcessLookupError:
                     pass
+            # then() may feed the FIFO: only once the killed actors are gone, else its writer can pair with
+            # a dying reader, its data vanish with the pipe, and the retried reader wait for a writer for ever
+            wait_for(lambda: all(_gone(pid) for pid in state["killed"]), timeout=60.0, what="the killed actors gone")
             state["at"] = len(frame_records(out_dir))
         finally:
             if then and state["killed"]:

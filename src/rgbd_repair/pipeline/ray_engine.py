@@ -451,7 +451,9 @@ def _execute(ray, job: FrameJob, out_dir: Path, workers: int | None, rows, manif
             while queue and idle:
                 slot, b = idle.pop(), queue.popleft()
                 running[actors[slot].repair.remote(batches[b])] = (slot, b)
-            done, _ = ray.wait(list(running), num_returns=1)
+            done = []
+            while not done:  # a second at a time: ray.wait blocks in native code, deaf to signals until it returns
+                done, _ = ray.wait(list(running), num_returns=1, timeout=1.0)
             slot, b = running.pop(done[0])
             try:
                 recs = ray.get(done[0])
