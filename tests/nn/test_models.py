@@ -165,7 +165,7 @@ def test_onnx_matches_torch_at_untraced_sizes(kind, random_weights):
         sr.out.weight.normal_(0, 0.05)
     model = {"completion": comp, "refiner": Refiner(), "sr": sr, "cascade": Cascade(comp, Refiner(), sr)}[kind]
     sess = _ort(export_onnx(kind, model))
-    for h, w in ((37, 53), (80, 120)):
+    for h, w in ((37, 53), (44, 72)):
         d = torch.rand(1, 1, h, w) * 3 + 0.5
         d[torch.rand_like(d) < 0.3] = 0
         rgb = torch.rand(1, 3, h, w) * 255

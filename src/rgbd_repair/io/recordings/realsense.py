@@ -156,10 +156,10 @@ def _realsense_sdk_frames(rec: Recording, rs) -> Iterator[RecordedFrame]:
         playback = active.get_device().as_playback()
         playback.set_real_time(False)
         while True:
-            ok, fs = pipe.try_wait_for_frames(2000)
+            ok, fs = pipe.try_wait_for_frames(250)
             if not ok:  # the end, or a busy machine: before the first frame give it 20 s
                 stopped = playback.current_status() == rs.playback_status.stopped
-                if (stopped and (seen or misses >= 3)) or misses >= 10:
+                if (stopped and (seen or misses >= 24)) or misses >= 80:
                     break
                 misses += 1
                 continue
