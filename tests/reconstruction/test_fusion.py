@@ -27,6 +27,14 @@ def test_fuse_folder_with_poses_and_odometry(tmp_path, frames, weights, cli):  #
         mesh = o3d.io.read_triangle_mesh(str(out))
         cloud = o3d.io.read_point_cloud(str(tmp_path / f"mesh{len(extra)}_cloud.ply"))
         assert len(mesh.triangles) > 100 and len(cloud.points) > 100
+    # the default bound where the weights have an error head (default's), every fill with --all-fills
+    for extra, said in (([], "within a 0.2 m bound"), (["--all-fills"], "every fill")):
+        rc, stdout, err = cli("fuse", "--input", root, "--out", tmp_path / "b.ply", "--weights", "default", "--quiet",
+                              "--limit", "3", *extra)
+        assert rc == 0 and said in stdout, (stdout, err)
+    rc, _, err = cli("fuse", "--input", root, "--out", tmp_path / "b.ply", "--weights", "default", "--all-fills",
+                     "--max-error", "0.1", "--quiet")
+    assert rc == 2 and "give one" in err
     pts = np.asarray(cloud.points)
     s = surface_distances(pts, pts)
     assert s["completeness"] == 1.0 and s["accuracy_mean_m"] == 0.0

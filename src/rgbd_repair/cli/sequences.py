@@ -4,10 +4,15 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from ..core.errors import RgbdError
 from .common import camera_opts, model_opts, open_input, recording_opts, repair_options
+
+# fuse's fill bound where the weights have an error head: on 7-Scenes (a train source) as complete as
+# every fill (0.942) and more accurate (median 0.09 against 0.10 cm; docs/RECORDINGS.md)
+FUSE_MAX_ERROR = 0.2
 
 FUSE_EPILOG = """examples:
   rgbd-repair fuse --input rgbd_dataset_freiburg1_xyz --out mesh.ply
@@ -27,8 +32,11 @@ def add_parsers(add) -> None:
     sp.add_argument("--odometry", action="store_true",
                     help="track the camera with Open3D's RGB-D odometry even where the input has poses")
     sp.add_argument("--max-error", type=float, metavar="METRES",
-                    help="fuse only the fills whose 90%% error bound is at most this (e.g. 0.05: a map as accurate as "
-                         "the raw frames, more complete); needs weights with an error head")
+                    help=f"fuse only the fills whose 90%% error bound is at most this (default {FUSE_MAX_ERROR:g} "
+                         "where the weights have an error head; 0.05: a map as accurate as the raw frames, less "
+                         "complete); needs weights with an error head")
+    sp.add_argument("--all-fills", action="store_true",
+                    help="fuse every fill, whatever its error bound (no default --max-error)")
     sp.add_argument("--fills", choices=("apart", "together"), default="apart",
                     help="apart (default): the measured depth in a volume of its own, the fills' surface added only "
                          "where it is neither on the measured surface nor in space a camera saw through, so a fill "
@@ -89,7 +97,10 @@ def cmd_fuse(args: argparse.Namespace) -> int:
     if (args.temporal or args.max_error) and not args.repair:
         raise RgbdError("--temporal and --max-error act on the repaired fills; drop --no-repair")
     rec = open_input(args)
-    rep = build_repairer(repair_options(args), camera_kind=camera_kind_of(rec)) if args.repair else None
+    if args.all_fills and args.max_error is not None:
+        raise RgbdError("--all-fills fuses every fill and --max-error only some: give one")
+    opts = replace(repair_options(args), default_max_error=None if args.all_fills else FUSE_MAX_ERROR)
+    rep = build_repairer(opts, camera_kind=camera_kind_of(rec)) if args.repair else None
     t0 = time.time()
     res, mesh, cloud = fuse_recording(rec, args.out, rep, temporal=args.temporal, refine_poses=args.refine_poses,
                                       voxel=args.voxel, max_depth=args.max_depth, odometry=args.odometry,
@@ -98,7 +109,7 @@ def cmd_fuse(args: argparse.Namespace) -> int:
     poses = "Open3D RGB-D odometry" + (f", {res.lost} frames not registered" if res.lost else "") if res.odometry \
         else "the recording's poses"
     how = ("raw" if rep is None else "repaired" + (" with their history" if args.temporal is not False else "")
-           + (f", fills {res.fills}" if rep is not None else ""))
+           + f", fills {res.fills}" + (f" within a {rep.max_error:g} m bound" if rep.max_error else ", every fill"))
     print(f"fused {res.frames} {how} frames of {rec.kind} {args.input} "
           f"({res.volume}, voxel {args.voxel * 100:g} cm, {poses}) in {time.time() - t0:.1f} s: wrote {mesh} "
           f"({len(res.mesh.triangles)} triangles) and {cloud} ({len(res.cloud.points)} points)"

@@ -17,7 +17,9 @@ class RepairOptions:
     ``weights``: a shipped set's name, a ``.safetensors`` file or a weight folder; ``camera``: a
     camera preset (``rgbd-repair formats``), whose kind picks the error bound's calibration;
     ``max_error``: leave a hole where a fill's 90 % bound is above it (metres); ``confidence``:
-    compute the expected error of each fill; ``progress``: a bar over super-resolution tiles."""
+    compute the expected error of each fill; ``default_max_error``: the bound taken where
+    ``max_error`` is None and the weights have an error head (``fuse``'s; weights without one then
+    keep every fill); ``progress``: a bar over super-resolution tiles."""
 
     weights: str = "default"
     backend: str = "torch"
@@ -26,6 +28,7 @@ class RepairOptions:
     drop_outliers: bool = False
     max_error: float | None = None
     confidence: bool = False
+    default_max_error: float | None = None
     progress: bool = False
 
 
@@ -40,9 +43,15 @@ def build_repairer(opts: RepairOptions, camera_kind: str | None = None) -> Repai
     kind = (get_camera(opts.camera).kind or None) if opts.camera else camera_kind
     if kind:
         extra["camera_kind"] = kind
-    return Repairer.from_pretrained(opts.weights, backend=opts.backend, device=opts.device,
-                                    outliers="drop" if opts.drop_outliers else "keep", progress=opts.progress,
-                                    **extra)
+    def build(**more):
+        return Repairer.from_pretrained(opts.weights, backend=opts.backend, device=opts.device,
+                                        outliers="drop" if opts.drop_outliers else "keep", progress=opts.progress,
+                                        **extra, **more)
+
+    rep = build()
+    if opts.max_error is None and opts.default_max_error is not None and "error_head" in rep.modules:
+        rep = build(max_error=opts.default_max_error)
+    return rep
 
 
 def input_depth_format(depth_format: str | None, camera: str | None) -> str:
