@@ -128,15 +128,26 @@ def _gone(pid: int) -> bool:
         return True
 
 
+def _opening_a_fifo(pid: int) -> bool:
+    """A thread of the process waits in open() for the other end of a FIFO (Linux: wait_for_partner)."""
+    try:
+        return any((t / "wchan").read_text().strip() == "wait_for_partner" for t in (Path("/proc") / str(pid) / "task").iterdir())
+    except OSError:
+        return False
+
+
 def kill_actors_after(out_dir: Path, n_records: int, then=None, unblock_on_failure=None) -> dict:
-    """In a thread: once the manifest holds n_records frames, SIGKILL every repair actor, then call then().
-    If that never happens, unblock_on_failure() lets the run end (the test then fails instead of hanging)."""
+    """In a thread: once the manifest holds n_records frames and an actor waits on the FIFO (on a busy
+    machine the second actor may still be starting when the first has done its frames: it would escape
+    the kill and then wait on the FIFO for ever), SIGKILL every repair actor, then call then(). If that
+    never happens, unblock_on_failure() lets the run end (the test then fails instead of hanging)."""
     state: dict = {"killed": []}
 
     def run():
         try:
             wait_for(lambda: (out_dir / "rgbd-repair-manifest.jsonl").exists()
-                     and len(frame_records(out_dir)) >= n_records, what=f"{n_records} frames in the manifest")
+                     and len(frame_records(out_dir)) >= n_records and any(map(_opening_a_fifo, actor_pids())),
+                     what=f"{n_records} frames in the manifest and an actor waiting on the FIFO")
             for pid in actor_pids():
                 try:
                     os.kill(pid, signal.SIGKILL)
