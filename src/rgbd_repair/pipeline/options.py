@@ -43,14 +43,11 @@ def build_repairer(opts: RepairOptions, camera_kind: str | None = None) -> Repai
     kind = (get_camera(opts.camera).kind or None) if opts.camera else camera_kind
     if kind:
         extra["camera_kind"] = kind
-    def build(**more):
-        return Repairer.from_pretrained(opts.weights, backend=opts.backend, device=opts.device,
-                                        outliers="drop" if opts.drop_outliers else "keep", progress=opts.progress,
-                                        **extra, **more)
-
-    rep = build()
+    rep = Repairer.from_pretrained(opts.weights, backend=opts.backend, device=opts.device,
+                                   outliers="drop" if opts.drop_outliers else "keep", progress=opts.progress,
+                                   **extra)
     if opts.max_error is None and opts.default_max_error is not None and "error_head" in rep.modules:
-        rep = build(max_error=opts.default_max_error)
+        rep = rep.with_max_error(opts.default_max_error)
     return rep
 
 

@@ -16,6 +16,7 @@ Measured pixels are kept exactly unless ``keep_measured=False`` (the raw network
 
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -170,6 +171,17 @@ def drop_outliers(depth: np.ndarray, max_size: int | None = None, max_jump: floa
     return valid & (cleaned == 0)
 
 
+_NO_ERROR_HEAD = ("a confidence, the nearest-fill fallback and max_error need weights with an error head "
+                  "(--weights default); these weights have none")
+
+
+def _check_max_error(max_error: float, has_error_head: bool) -> None:
+    if not has_error_head:
+        raise RgbdError(_NO_ERROR_HEAD)
+    if not max_error > 0:
+        raise RgbdError(f"max_error is a bound in metres > 0, got {max_error}")
+
+
 class Repairer:
     """Runs the three modules on NumPy frames with the torch or onnxruntime backend.
 
@@ -232,11 +244,10 @@ class Repairer:
             self.bound_calibration[kind] = (b, g)
         self.camera_kind = camera_kind
         self.confidence = (error_head is not None) if confidence is None else bool(confidence)
-        if (self.confidence or fallback or max_error is not None) and error_head is None:
-            raise RgbdError("a confidence, the nearest-fill fallback and max_error need weights with an error "
-                            "head (--weights default); these weights have none")
-        if max_error is not None and not max_error > 0:
-            raise RgbdError(f"max_error is a bound in metres > 0, got {max_error}")
+        if (self.confidence or fallback) and error_head is None:
+            raise RgbdError(_NO_ERROR_HEAD)
+        if max_error is not None:
+            _check_max_error(max_error, error_head is not None)
         self.fallback, self.max_error = bool(fallback), max_error
         self.confidence = self.confidence or self.fallback or max_error is not None
         if outliers not in ("keep", "drop"):
@@ -263,6 +274,14 @@ class Repairer:
         if getattr(completion, "step", 1) > 1 and completion_scale != 1:
             raise RgbdError(f"this completion network samples every {completion.step}th pixel itself; "
                             f"use completion_scale 1, not {completion_scale}")
+
+    def with_max_error(self, max_error: float) -> "Repairer":
+        """This Repairer (the same networks, nothing loaded again) leaving a hole where a fill's
+        90 % error bound is above ``max_error`` metres."""
+        _check_max_error(max_error, "error_head" in self.modules)
+        rep = copy.copy(self)
+        rep.max_error, rep.confidence = max_error, True
+        return rep
 
     # ------------------------------------------------------------------ construction
     @classmethod

@@ -45,8 +45,7 @@ def repair_recording(rec: Recording, out: str | os.PathLike, repairer, scale: in
     alone. Returns a summary dict."""
     out_s = str(out)
     seq = None
-    if refine_poses and temporal is False:
-        raise RgbdError("--refine-poses refines the poses --temporal warps with; drop --no-temporal")
+    _check_refine_poses(refine_poses, temporal is not False)
     if temporal:
         seq = TemporalRepairer(repairer, refine_pose=refine_poses)
     out = Path(out_s)
@@ -143,6 +142,11 @@ def repair_recording(rec: Recording, out: str | os.PathLike, repairer, scale: in
             "temporal": None if seq is None else dict(seq.stats)}
 
 
+def _check_refine_poses(refine_poses: bool, temporal: bool) -> None:
+    if refine_poses and not temporal:
+        raise RgbdError("--refine-poses refines the poses --temporal warps with; drop --no-temporal")
+
+
 def temporal_possible(frame: RecordedFrame) -> bool:
     """Whether a sequence whose first frame is ``frame`` can be repaired with its history (the
     default): it has the camera's intrinsics, and poses or Open3D for the odometry."""
@@ -168,8 +172,7 @@ def fuse_recording(rec: Recording, out: str | os.PathLike, repairer: Repairer | 
         raise RgbdError(f"{out}: the mesh is written as PLY; name the output *.ply")
     rep = repairer
     temporal = temporal is not False and rep is not None
-    if refine_poses and not temporal:
-        raise RgbdError("--refine-poses refines the poses --temporal warps with; drop --no-temporal")
+    _check_refine_poses(refine_poses, temporal)
     if temporal:
         rep = TemporalRepairer(rep, refine_pose=refine_poses)
     log = RerunLog(rerun) if rerun else None

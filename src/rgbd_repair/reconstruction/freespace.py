@@ -32,15 +32,14 @@ class MeasuredViews:
     every: int = 1      # a view kept every this many frames
     seen: int = 0
 
-    def add(self, depth: np.ndarray, intrinsics: Intrinsics, pose: np.ndarray) -> None:
-        """``depth`` metres (0 = none: only measured pixels), ``pose`` camera-to-world."""
+    def add(self, depth: np.ndarray, intrinsics: Intrinsics, world_to_camera: np.ndarray) -> None:
+        """``depth`` metres (0 = none: only measured pixels) seen by a camera at ``world_to_camera``
+        (4x4, the inverse of its pose)."""
         self.seen += 1
         if (self.seen - 1) % self.every:
             return
-        h, w = depth.shape
-        K = Intrinsics(intrinsics.fx / STRIDE, intrinsics.fy / STRIDE, (intrinsics.cx + 0.5) / STRIDE - 0.5,
-                       (intrinsics.cy + 0.5) / STRIDE - 0.5, w // STRIDE, h // STRIDE)  # the cells' camera
-        self.views.append((min_pool(depth), K, np.linalg.inv(pose)))
+        # the cells' camera: each cell's centre on the frame's pixel-centre grid
+        self.views.append((min_pool(depth), intrinsics.scaled(1.0 / STRIDE, "center"), world_to_camera))
         if len(self.views) > MAX_VIEWS:
             self.views = self.views[::2]
             self.every *= 2

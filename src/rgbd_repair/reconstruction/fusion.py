@@ -60,7 +60,7 @@ def fuse_frames(frames: Iterable[RecordedFrame], voxel: float = 0.01, max_depth:
     ``depth_fn(frame)`` gives the depth to integrate (default: the frame's own), e.g. a repaired
     one: its pixels that differ from the frame's measured depth are fills. ``fills="apart"`` (the
     default) fuses the measured pixels alone into one volume, exactly as the raw frames would be,
-    and the whole repaired frames into a second; the map is the measured surface plus the
+    and the fills alone into a second at twice the voxel; the map is the measured surface plus the
     second's surface where it is neither on the measured one (within 2 voxels) nor in space a
     camera measured empty (seen through, more than the truncation in front of a measured
     surface): a wrong fill never erases or bends what the cameras measured, and the map is at
@@ -112,7 +112,7 @@ def fuse_frames(frames: Iterable[RecordedFrame], voxel: float = 0.01, max_depth:
         measured = depth
         if fills == "apart" and depth is not f.depth:
             measured = _measured_only(depth, f.depth)
-            views.add(np.where(measured < max_depth, measured, 0.0), intr, pose)
+            views.add(np.where(measured < max_depth, measured, 0.0), intr, ext)
             if fill_vol is None and (measured != depth).any():
                 fill_vol = _volume(o3d, FILL_VOXELS * voxel)
         images = [(measured_vol, _o3d_rgbd(o3d, rgb, measured, max_depth, False))]

@@ -6,7 +6,6 @@ import os
 import re
 import tempfile
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -21,14 +20,12 @@ from .frame import (
     PAIR_MIN_DT,
     RS_DEPTH_UNITS,
     RecordedFrame,
+    RecordingState,
     _bag_storage,
     _fit_intrinsics,
     _reason,
 )
 from .poses import quaternion_to_matrix
-
-if TYPE_CHECKING:  # annotations only: the Recording dispatches to this reader
-    from .open import Recording
 
 
 _SUFFIX = {"ros1": ".bag", "sqlite3": ".db3", "mcap": ".mcap"}
@@ -157,7 +154,7 @@ def _first_message(reader, conn):
     return None
 
 
-def _choose_topics(reader, rec: Recording, use_info: bool = True):
+def _choose_topics(reader, rec: RecordingState, use_info: bool = True):
     """(depth connections, colour connections, info connections) by --*-topic, else by message
     type and encoding; several candidates without a choice are refused with the list."""
     images = [c for c in reader.connections if c.msgtype == "sensor_msgs/msg/Image"]
@@ -213,7 +210,7 @@ def _choose_topics(reader, rec: Recording, use_info: bool = True):
     return depth_c, rgb_c, info_c
 
 
-def _bag_events(rec: Recording, copy: bool = False, use_info: bool = True):
+def _bag_events(rec: RecordingState, copy: bool = False, use_info: bool = True):
     """Events of a bag in time order: ("raw", conn, t_ns, rawdata) for every message when ``copy``,
     ("frame", RecordedFrame) for each depth message paired with a colour one, and
     ("meta", dict) once the topics are chosen."""
@@ -296,7 +293,7 @@ def _transform_matrix(msg) -> np.ndarray:
 _RS_DEPTH_TOPIC = re.compile(r"^/device_0/sensor_\d+/Depth_0/image/data$")
 
 
-def bag_depth_count(rec: Recording) -> int | None:
+def bag_depth_count(rec: RecordingState) -> int | None:
     """The depth messages of a bag (the chosen depth topic), or of a RealSense recording's depth stream."""
     with _any_reader(rec.path) as reader:
         if rec.kind == "realsense":

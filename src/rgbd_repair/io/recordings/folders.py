@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING, Iterator
+from typing import Iterator
 
 import numpy as np
 
@@ -13,14 +13,11 @@ from ...core.errors import RgbdError
 from ...core.geometry import INTRINSICS_PRESETS, Intrinsics, load_intrinsics
 from ...io.depth import read_depth
 from ...io.images import read_rgb
-from .frame import RecordedFrame, _fit_intrinsics
+from .frame import RecordedFrame, RecordingState, _fit_intrinsics
 from .poses import POSE_MAX_DT, nearest_pose, read_trajectory
 
-if TYPE_CHECKING:  # annotations only: the Recording dispatches to this reader
-    from .open import Recording
 
-
-def _folder_defaults(rec: Recording, kind: str) -> tuple[str, Intrinsics]:
+def _folder_defaults(rec: RecordingState, kind: str) -> tuple[str, Intrinsics]:
     """Depth format and intrinsics of a folder: --depth-format / intrinsics given, else --camera's,
     else camera.json (written by ``repair`` into its output folders), else the dataset's own."""
 
@@ -125,7 +122,7 @@ def _read_pose_matrix(path: Path) -> np.ndarray:
     return T
 
 
-def _folder_frames(rec: Recording) -> Iterator[RecordedFrame]:
+def _folder_frames(rec: RecordingState) -> Iterator[RecordedFrame]:
     fmt, intr = _folder_defaults(rec, rec.kind)
     rec.depth_encoding = fmt
     if rec.kind == "tum":
@@ -149,6 +146,6 @@ def _folder_frames(rec: Recording) -> Iterator[RecordedFrame]:
                             {"rgb_path": r, "depth_path": d})
 
 
-def folder_frame_count(rec: Recording) -> int:
+def folder_frame_count(rec: RecordingState) -> int:
     """The frames of a TUM or 7-Scenes folder, without reading them."""
     return len(_tum_pairs(rec.path)) if rec.kind == "tum" else len(_7scenes_items(rec.path))

@@ -72,3 +72,24 @@ def _bag_storage(path: Path) -> str | None:
     if m.startswith(b"\x89MCAP"):
         return "mcap"
     return None
+
+
+class RecordingState:
+    """What a recording is and what reading it found: the path, ``kind`` and ``storage``, the
+    topics and the camera options asked for, and what the readers set (``depth_encoding``,
+    ``units``, ``skipped``, ``backend``). :class:`rgbd_repair.io.recordings.open.Recording` adds
+    the reading; the readers take this, below them all."""
+
+    def __init__(self, path, kind: str, storage: str | None, depth_topic=None, rgb_topic=None, info_topic=None,
+                 camera: str | None = None, depth_format: str | None = None, intrinsics: Intrinsics | None = None):
+        self.path, self.kind, self.storage = Path(path), kind, storage
+        self.depth_topic, self.rgb_topic, self.info_topic = depth_topic, rgb_topic, info_topic
+        self.camera, self.depth_format, self.intrinsics = camera, depth_format, intrinsics
+        self.skipped = 0
+        self.depth_encoding: str | None = None
+        self.nan_missing = False   # 32FC1 input marked missing pixels with NaN
+        self.units = RS_DEPTH_UNITS  # metres per 16-bit depth unit (ROS: millimetres; RealSense: its depth scale)
+        self.backend = None  # realsense: "pyrealsense2" or "rosbags"
+
+    def __repr__(self) -> str:
+        return f"Recording({str(self.path)!r}, kind={self.kind!r}, storage={self.storage!r})"

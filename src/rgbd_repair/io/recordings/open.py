@@ -37,7 +37,7 @@ from ...core.errors import RgbdError
 from ...core.geometry import Intrinsics
 from .bags import _any_reader, _bag_events, bag_depth_count
 from .folders import _folder_frames, folder_frame_count
-from .frame import RS_DEPTH_UNITS, RecordedFrame, _bag_storage
+from .frame import RecordedFrame, RecordingState, _bag_storage
 from .realsense import _realsense_frames
 
 
@@ -98,21 +98,11 @@ def _is_realsense_layout(path: Path, storage: str) -> bool:
         return False
 
 
-class Recording:
+class Recording(RecordingState):
     """A sequence to read: ``for frame in rec: ...`` (or :meth:`frames`). ``kind``, ``storage``,
     ``depth_encoding`` (bags: the depth topic's encoding; folders: the depth format's name) and,
-    after iteration, ``skipped`` (frames that could not be paired) are attributes."""
-
-    def __init__(self, path, kind: str, storage: str | None, depth_topic=None, rgb_topic=None, info_topic=None,
-                 camera: str | None = None, depth_format: str | None = None, intrinsics: Intrinsics | None = None):
-        self.path, self.kind, self.storage = Path(path), kind, storage
-        self.depth_topic, self.rgb_topic, self.info_topic = depth_topic, rgb_topic, info_topic
-        self.camera, self.depth_format, self.intrinsics = camera, depth_format, intrinsics
-        self.skipped = 0
-        self.depth_encoding: str | None = None
-        self.nan_missing = False   # 32FC1 input marked missing pixels with NaN
-        self.units = RS_DEPTH_UNITS  # metres per 16-bit depth unit (ROS: millimetres; RealSense: its depth scale)
-        self.backend = None  # realsense: "pyrealsense2" or "rosbags"
+    after iteration, ``skipped`` (frames that could not be paired) are attributes
+    (:class:`RecordingState`, what the readers fill in)."""
 
     def __iter__(self) -> Iterator[RecordedFrame]:
         return self.frames()
@@ -137,9 +127,6 @@ class Recording:
             return bag_depth_count(self)
         except (RgbdError, OSError, ValueError, KeyError):
             return None
-
-    def __repr__(self) -> str:
-        return f"Recording({str(self.path)!r}, kind={self.kind!r}, storage={self.storage!r})"
 
 
 def open_recording(path: str | os.PathLike, depth_topic: str | None = None, rgb_topic: str | None = None,

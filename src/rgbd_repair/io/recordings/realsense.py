@@ -6,7 +6,7 @@ import gc
 import os
 import re
 from pathlib import Path
-from typing import TYPE_CHECKING, Iterator
+from typing import Iterator
 
 import cv2
 import numpy as np
@@ -22,10 +22,7 @@ from .bags import (
     _transform_matrix,
     depth_from_metres,
 )
-from .frame import PAIR_MIN_DT, RS_DEPTH_UNITS, RecordedFrame, _reason
-
-if TYPE_CHECKING:  # annotations only: the Recording dispatches to this reader
-    from .open import Recording
+from .frame import PAIR_MIN_DT, RS_DEPTH_UNITS, RecordedFrame, RecordingState, _reason
 
 
 def align_depth_to_colour(depth: np.ndarray, K_depth: Intrinsics, K_colour: Intrinsics, T_colour_depth: np.ndarray,
@@ -56,7 +53,7 @@ _RS_TOPIC = re.compile(r"^/device_0/sensor_\d+/(Depth|Color)_0/(image/data|info/
 _RS_UNITS = re.compile(r"^/device_0/sensor_\d+/option/Depth[ _]Units/value$")
 
 
-def _realsense_frames(rec: Recording) -> Iterator[RecordedFrame]:
+def _realsense_frames(rec: RecordingState) -> Iterator[RecordedFrame]:
     """The SDK's playback where it opens the file, else the SDK's topic layout through rosbags."""
     rs = require("pyrealsense2")
     try:
@@ -99,7 +96,7 @@ def _rs_colour(frame, rs) -> np.ndarray:
     raise RgbdError(f"colour format {fmt} is not supported; record rgb8, bgr8, rgba8, bgra8 or yuyv")
 
 
-def _realsense_sdk_frames(rec: Recording, rs) -> Iterator[RecordedFrame]:
+def _realsense_sdk_frames(rec: RecordingState, rs) -> Iterator[RecordedFrame]:
     pipe, cfg = rs.pipeline(), rs.config()
     try:
         cfg.enable_device_from_file(str(rec.path), repeat_playback=False)
@@ -189,7 +186,7 @@ def _realsense_sdk_frames(rec: Recording, rs) -> Iterator[RecordedFrame]:
                 pass
 
 
-def _realsense_bag_frames(rec: Recording) -> Iterator[RecordedFrame]:
+def _realsense_bag_frames(rec: RecordingState) -> Iterator[RecordedFrame]:
     """A RealSense recording in the SDK's topic layout (ROS 1 .bag of SDK 2.x < 2.55) through rosbags;
     depth aligned to the colour here."""
     with _any_reader(rec.path) as reader:

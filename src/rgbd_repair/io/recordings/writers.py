@@ -7,7 +7,6 @@ import json
 import os
 import shutil
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -18,11 +17,8 @@ from ...io.depth import get_format, write_depth
 from ...io.images import write_rgb
 from ..confidence import write_error
 from .bags import depth_from_metres
-from .frame import RecordedFrame
+from .frame import RecordedFrame, RecordingState
 from .poses import write_trajectory
-
-if TYPE_CHECKING:  # annotations only: the Recording dispatches to this reader
-    from .open import Recording
 
 
 class _FolderOutput:
@@ -84,7 +80,7 @@ class _BagOutput:
     topic>_error``, 32FC1 metres). Written under a temporary name, renamed on close (also after a
     fault, holding what was read before it)."""
 
-    def __init__(self, out: Path, storage: str, meta: dict, rec: Recording, scale: int, grid: str,
+    def __init__(self, out: Path, storage: str, meta: dict, rec: RecordingState, scale: int, grid: str,
                  confidence: bool = False):
         self.out, self.rec, self.scale, self.grid = out, rec, scale, grid
         self.reader = meta["reader"]
