@@ -423,5 +423,5 @@ def test_zoomed_samples_and_their_validation_beside_the_key(tiny_dataset):
         TrainConfig(task="completion", arch="completion_guided", zoom=1.5).resolved()
     with pytest.raises(RgbdError, match="val_zoom is a magnification"):
         TrainConfig(task="completion", arch="completion_guided", val_zoom=0.5).resolved()
-    with pytest.raises(RgbdError, match="the error head's validator has neither"):
+    with pytest.raises(RgbdError, match="the error head's and the mixer's validators have neither"):
         TrainConfig(task="error", arch="error_head", completion="c.safetensors", val_zoom=2.0).resolved()

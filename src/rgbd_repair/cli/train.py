@@ -18,8 +18,9 @@ EPILOG = {
 
 def add_parsers(add) -> None:
     sp = add("train", "train the completion or super-resolution network on the shared frames", EPILOG["train"])
-    sp.add_argument("task", choices=["completion", "sr", "error"],
-                    help="completion, sr, or error (the error head of a completion network: config key completion)")
+    sp.add_argument("task", choices=["completion", "sr", "error", "mix"],
+                    help="completion, sr, error (the error head of a completion network: config key completion) "
+                         "or mix (the fill mixer of completion networks: config key networks)")
     sp.add_argument("--data", required=True, help="folder with index.csv (e.g. ../shared/data)")
     sp.add_argument("--out", required=True, help="run folder (config, checkpoint, log, best weights)")
     sp.add_argument("--config", help="JSON training config (see configs/)")

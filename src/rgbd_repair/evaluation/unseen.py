@@ -15,8 +15,7 @@ from ..core.errors import RgbdError
 from ..core.files import write_bytes_atomic
 from ..data.holes import HOLE_VARIANTS, fit_mask, variant_holes
 from ..data.sources import COMPLETION_FOLDS, COMPLETION_TRAIN, SOURCE_KINDS, fold_of
-from ..nn.completion import Refiner
-from ..nn.weights import get_weight_set, load_module
+from ..nn.weights import load_module
 from ..pipeline.repairer import Repairer
 from .metrics import BORDER_BAND_PX, DEPTH_EDGE_PX, ERROR_BOUNDS_M, border_band, depth_edges, error_calibration, near
 from .protocols import _hole_donors, spread_frames, task_sources
@@ -53,12 +52,14 @@ def _unseen_methods(weights: list[str], fold_weights: dict[str, str] | None, bac
         if missing:
             raise RgbdError(f"no network for fold {sorted(missing)[0]!r}: give --fold-weights {sorted(missing)[0]}=FILE "
                             "(a completion network trained with that fold held out) or leave its sources out")
-        recipe = weights[0] if weights and weights[0] in ("default", "realtime", "paper") else "default"
-        ws = get_weight_set(recipe)
-        reps = {fold: Repairer(load_module(path), refiner=Refiner(**ws.refiner), backend=backend, **ws.settings)
-                for fold, path in fold_weights.items()}
-        fns[f"{recipe}_folds"] = lambda rgb, d, source: _with_error(reps[fold_of(source)].repair(rgb, d))
-        seen[f"{recipe}_folds"] = []
+        # the first set's refiner, settings and fill mixer around each fold's network (a weight
+        # folder with a mixer measures that mixer over the fold networks)
+        recipe = weights[0] if weights else "default"
+        label = recipe if recipe in ("default", "realtime", "paper") else Path(recipe).name
+        outer = Repairer.from_pretrained(recipe, backend=backend)
+        reps = {fold: outer.with_completion(load_module(path)) for fold, path in fold_weights.items()}
+        fns[f"{label}_folds"] = lambda rgb, d, source: _with_error(reps[fold_of(source)].repair(rgb, d))
+        seen[f"{label}_folds"] = []
     return fns, seen
 
 

@@ -55,3 +55,24 @@ def _concat(a: Tensor, ma: Tensor, b: Tensor, mb: Tensor) -> tuple[Tensor, Tenso
 def _mean_measured(depth: Tensor, mask: Tensor) -> Tensor:
     """(B,1,1,1) mean measured depth of each image (metres, at least 1 cm)."""
     return ((depth * mask).sum((2, 3), keepdim=True) / mask.sum((2, 3), keepdim=True).clamp_min(1.0)).clamp_min(1e-2)
+
+
+def shuffle_pyramid(x: Tensor, down, mids, up, multiple: int) -> Tensor:
+    """The small pyramid of the error head and the fill mixer: ``x`` replicate-padded to a
+    multiple of ``multiple``, strided convolutions ``down`` (each kept as a skip), residual blocks
+    ``mids`` at the coarsest stage, 1x1 convolutions ``up`` each followed by a 2x2 pixel shuffle
+    and the skip of its stage; LeakyReLU(0.1) after each. Returns the features of the first
+    stage (half the padded input's size)."""
+    h, w = x.shape[-2:]
+    x = F.pad(x, (0, (-w) % multiple, 0, (-h) % multiple), mode="replicate")
+    act = lambda t: F.leaky_relu(t, _SLOPE)  # noqa: E731
+    feats = []
+    for conv in down:
+        x = act(conv(x))
+        feats.append(x)
+    g = feats[-1]
+    for mid in mids:
+        g = g + act(mid(g))
+    for i in reversed(range(len(up))):
+        g = act(F.pixel_shuffle(up[i](g), 2) + feats[i])
+    return g

@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .common import _SLOPE, _mean_measured
+from .common import _mean_measured, shuffle_pyramid
 
 ERROR_CHANNELS = 4  # ErrorHead: E|e| of the network's fill, of the nearest fill, then the 90th percentile of each
 
@@ -53,15 +53,6 @@ class ErrorHead(nn.Module):
         a, b = (fill - mu) / unit, (nearest - mu) / unit
         x = torch.cat([rgb / 255.0, mask, a, b, (a - b).clamp(-20, 20), (dist / 64.0).clamp(max=4.0),
                        (edge / 64.0).clamp(max=4.0)], 1)
-        ph, pw = (-h) % self.multiple, (-w) % self.multiple
-        x = F.pad(x, (0, pw, 0, ph), mode="replicate")
-        act = lambda t: F.leaky_relu(t, _SLOPE)  # noqa: E731
-        feats = []
-        for down in self.down:
-            x = act(down(x))
-            feats.append(x)
-        g = feats[-1] + act(self.mid(feats[-1]))
-        for i in reversed(range(len(self.up))):
-            g = act(F.pixel_shuffle(self.up[i](g), 2) + feats[i])
+        g = shuffle_pyramid(x, self.down, [self.mid], self.up, self.multiple)
         y = F.pixel_shuffle(self.out(g), 2)[:, :, :h, :w]
         return unit * F.softplus(y)

@@ -6,10 +6,11 @@ from torch import nn
 
 from .completion import CompletionNet, GuidedCompletion, Refiner
 from .error_head import ErrorHead
+from .mixer import FillMixer
 from .super_resolution import FastGuidedSR, GuidedSR, SuperResolutionNet
 
 _ARCHS = {"completion": CompletionNet, "completion_guided": GuidedCompletion, "sr": SuperResolutionNet, "sr_fast": FastGuidedSR, "sr_guided": GuidedSR,
-          "refiner": Refiner, "error_head": ErrorHead}
+          "refiner": Refiner, "error_head": ErrorHead, "mixer": FillMixer}
 
 
 def build_model(arch: str, **kwargs) -> nn.Module:

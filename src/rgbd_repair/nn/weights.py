@@ -134,7 +134,7 @@ def read_metadata(path: str | Path) -> dict:
 
 def folder_modules(path: str | Path) -> tuple[dict[Path, list[str]], dict, dict | None]:
     """A weight folder (or one ``.safetensors`` file): ``(files, settings, refiner)``, each file
-    with the module names it serves (``completion``, ``error_head``, ``sr_x4`` ...; a GuidedSR every
+    with the module names it serves (``completion``, ``error_head``, ``mixer``, ``sr_x4`` ...; a GuidedSR every
     scale of its grid, ``sr_x4_corner`` where ``sr_grid`` is ``corner`` in its config), the folder's
     ``settings.json`` (Repairer arguments) and its ``"refiner"`` (Refiner arguments; None: none given)."""
     p = Path(path)
@@ -146,8 +146,8 @@ def folder_modules(path: str | Path) -> tuple[dict[Path, list[str]], dict, dict 
         meta = read_metadata(f)
         if meta["arch"] in ("completion", "completion_guided"):
             roles[f] = ["completion"]
-        elif meta["arch"] == "error_head":
-            roles[f] = ["error_head"]
+        elif meta["arch"] in ("error_head", "mixer"):
+            roles[f] = [meta["arch"]]
         elif meta["arch"] == "sr_guided":  # one network for every scale
             grid = "corner" if meta["config"].get("sr_grid") == "corner" else "center"
             roles[f] = [sr_key(s, grid) for s in (2, 4, 8)]

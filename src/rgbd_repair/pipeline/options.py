@@ -46,7 +46,7 @@ def build_repairer(opts: RepairOptions, camera_kind: str | None = None) -> Repai
     rep = Repairer.from_pretrained(opts.weights, backend=opts.backend, device=opts.device,
                                    outliers="drop" if opts.drop_outliers else "keep", progress=opts.progress,
                                    **extra)
-    if opts.max_error is None and opts.default_max_error is not None and "error_head" in rep.modules:
+    if opts.max_error is None and opts.default_max_error is not None and rep.judged:
         rep = rep.with_max_error(opts.default_max_error)
     return rep
 

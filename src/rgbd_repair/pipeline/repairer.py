@@ -171,8 +171,8 @@ def drop_outliers(depth: np.ndarray, max_size: int | None = None, max_jump: floa
     return valid & (cleaned == 0)
 
 
-_NO_ERROR_HEAD = ("a confidence, the nearest-fill fallback and max_error need weights with an error head "
-                  "(--weights default); these weights have none")
+_NO_ERROR_HEAD = ("a confidence, the nearest-fill fallback and max_error need weights with an error head or a "
+                  "fill mixer (--weights default); these weights have neither")
 
 
 def _check_max_error(max_error: float, has_error_head: bool) -> None:
@@ -232,7 +232,8 @@ class Repairer:
                  completion_reference: tuple[int, int] | None = COMPLETION_REFERENCE,
                  sr_flip_average: bool = False, error_head: nn.Module | None = None,
                  confidence: bool | None = None, fallback: bool = False, max_error: float | None = None,
-                 bound_calibration: dict[str, list] | None = None, camera_kind: str | None = None) -> None:
+                 bound_calibration: dict[str, list] | None = None, camera_kind: str | None = None,
+                 mixer: nn.Module | None = None, mix: bool = True) -> None:
         torch.set_flush_denormal(True)
         self.bound_calibration = {}
         for kind, knots in (bound_calibration or {}).items():  # checked once; the kind is chosen per use
@@ -243,11 +244,18 @@ class Repairer:
                                 "increasing bounds from 0, non-decreasing calibrated values")
             self.bound_calibration[kind] = (b, g)
         self.camera_kind = camera_kind
-        self.confidence = (error_head is not None) if confidence is None else bool(confidence)
-        if (self.confidence or fallback) and error_head is None:
+        self.mix = bool(mix) and mixer is not None
+        judge = error_head is not None or self.mix  # a network that gives each fill its expected error
+        self.confidence = judge if confidence is None else bool(confidence)
+        if self.confidence and not judge:
+            raise RgbdError(_NO_ERROR_HEAD)
+        if fallback and self.mix:
+            raise RgbdError("fallback picks the nearest fill where the error head expects it better; a fill mixer "
+                            "already weighs the nearest fill at every pixel: pass mix=False to use the fallback")
+        if fallback and error_head is None:
             raise RgbdError(_NO_ERROR_HEAD)
         if max_error is not None:
-            _check_max_error(max_error, error_head is not None)
+            _check_max_error(max_error, judge)
         self.fallback, self.max_error = bool(fallback), max_error
         self.confidence = self.confidence or self.fallback or max_error is not None
         if outliers not in ("keep", "drop"):
@@ -265,6 +273,8 @@ class Repairer:
         self.modules = {"completion": completion, "refiner": refiner or Refiner()}
         if error_head is not None:
             self.modules["error_head"] = error_head
+        if mixer is not None:
+            self.modules["mixer"] = mixer
         self.modules.update({sr_key(s): m for s, m in (sr or {}).items()})
         for s, m in (sr_corner or {}).items():
             if sr_key(s) not in self.modules:
@@ -278,9 +288,20 @@ class Repairer:
     def with_max_error(self, max_error: float) -> "Repairer":
         """This Repairer (the same networks, nothing loaded again) leaving a hole where a fill's
         90 % error bound is above ``max_error`` metres."""
-        _check_max_error(max_error, "error_head" in self.modules)
+        _check_max_error(max_error, self.judged)
         rep = copy.copy(self)
         rep.max_error, rep.confidence = max_error, True
+        return rep
+
+    def with_completion(self, completion: nn.Module) -> "Repairer":
+        """This Repairer (its refiner, settings, mixer and super-resolution) with another completion
+        network, e.g. a fold network of the unseen-frame yardstick."""
+        rep = copy.copy(self)
+        rep.modules = {k: m for k, m in self.modules.items() if k not in ("completion", "completion_trunk", "error_head")}
+        rep.modules["completion"] = completion
+        rep._runners = {k: r for k, r in self._runners.items() if k in rep.modules and k != "completion"}
+        if not rep.judged:
+            rep.confidence, rep.max_error, rep.fallback = False, None, False
         return rep
 
     # ------------------------------------------------------------------ construction
@@ -314,7 +335,13 @@ class Repairer:
         sr = {p[0]: mods[k] for k, p in keys.items() if p and p[1] == "center"}
         corner = {p[0]: mods[k] for k, p in keys.items() if p and p[1] == "corner"}
         return cls(mods.get("completion"), sr, refiner, backend=backend, device=device, name=label,
-                   sr_corner=corner, error_head=mods.get("error_head"), **{**settings, **kwargs})
+                   sr_corner=corner, error_head=mods.get("error_head"), mixer=mods.get("mixer"),
+                   **{**settings, **kwargs})
+
+    @property
+    def judged(self) -> bool:
+        """Whether the fills get an expected error (an error head, or a fill mixer that mixes)."""
+        return "error_head" in self.modules or self.mix
 
     @property
     def scales(self) -> list[int]:
@@ -363,9 +390,11 @@ class Repairer:
         return self._completion().grid(shape)
 
     def _completion(self) -> Completion:
+        mixer = self._runner("mixer") if self.mix else None
+        head = self._runner("error_head") if self.confidence and mixer is None else None
         return Completion(self.modules["completion"], self._runner, self.completion_scale,
-                          self.completion_reference, self.flip_average,
-                          self._runner("error_head") if self.confidence else None, self.fallback)
+                          self.completion_reference, self.flip_average, head, self.fallback, mixer,
+                          getattr(self.modules.get("mixer"), "step", 4))
 
     # ------------------------------------------------------------------ stages
     def _complete(self, depth: np.ndarray, keep_measured: bool, rgb: np.ndarray, drop: bool = True):

@@ -25,6 +25,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from ..classical.candidates import classical_candidates, grid_distance
 from ..classical.fills import initial_fill, nearest_fill_distance
 from ..classical.upsampling import sr_base
 from ..core.sampling import regrid, upsample
@@ -73,7 +74,9 @@ class Fill:
     absolute error of each pixel's estimate where an :class:`rgbd_repair.nn.error_head.ErrorHead`
     ran (None otherwise); ``fallback`` (H, W) bool, where the nearest-valid-pixel fill replaced
     the network's because its expected error was lower (None: no fallback); ``bound`` (H, W)
-    float32 metres, the 90th percentile of that error (9 fills in 10 are within it)."""
+    float32 metres, the 90th percentile of that error (9 fills in 10 are within it). Where a
+    :class:`rgbd_repair.nn.mixer.FillMixer` ran, ``depth`` is the mix of the network's and the
+    classical fills, ``error`` and ``bound`` those of the mix."""
 
     depth: np.ndarray
     grid: int = 1
@@ -100,14 +103,19 @@ class Completion:
     also runs the network on the left-right mirrored inputs and averages the two estimates. A
     filled pixel is never closer than 0.9 x the 1st percentile of the measured depth of the grid
     the network saw (a percentile, not the minimum, so that a few spurious near readings do not
-    pull it down)."""
+    pull it down). ``mixer_runner`` (a :class:`rgbd_repair.nn.mixer.FillMixer`'s, of grid
+    ``mixer_step``) then mixes that fill with the classical ones (:func:`mixer_inputs`) and gives
+    the mix's expected error and bound; else ``error_runner`` (an :class:`rgbd_repair.nn.error_head.ErrorHead`'s) gives the
+    network fill's."""
 
     def __init__(self, net: nn.Module, runner_for: Callable[[str, Callable[[], nn.Module]], Runner],
                  completion_scale: int = 1, reference: tuple[int, int] | None = COMPLETION_REFERENCE,
-                 flip_average: bool = False, error_runner: Runner | None = None, fallback: bool = False) -> None:
+                 flip_average: bool = False, error_runner: Runner | None = None, fallback: bool = False,
+                 mixer_runner: Runner | None = None, mixer_step: int = 4) -> None:
         self.net, self.runner_for = net, runner_for
         self.completion_scale, self.reference, self.flip_average = completion_scale, reference, flip_average
         self.error_runner, self.fallback = error_runner, fallback
+        self.mixer_runner, self.mixer_step = mixer_runner, mixer_step
 
     @property
     def step(self) -> int:
@@ -144,6 +152,11 @@ class Completion:
         pts = seen[seen > 0]
         floor = 0.9 * float(np.percentile(pts if pts.size else depth[depth > 0], 1))
         pred = np.maximum(pred, np.float32(floor)).astype(np.float32, copy=False)
+        if self.mixer_runner is not None:
+            mixed, error, bound = self.mixer_runner(*mixer_inputs(depth, rgb, pred, self.mixer_step))[0]
+            zero = np.float32(0.0)
+            mask = depth > 0
+            return Fill(mixed.astype(np.float32), s, np.where(mask, zero, error), None, np.where(mask, zero, bound))
         if self.error_runner is None:
             return Fill(pred, s)
         return self._with_error(depth, rgb, pred, s)
@@ -159,6 +172,19 @@ class Completion:
         use = (err[1] < err[0]) & ~mask if self.fallback else np.zeros_like(mask)
         at = lambda i: np.where(mask, 0.0, np.where(use, err[i + 1], err[i])).astype(np.float32)  # noqa: E731
         return Fill(np.where(use, near, pred).astype(np.float32), s, at(0), use if self.fallback else None, at(2))
+
+
+def mixer_inputs(depth: np.ndarray, rgb: np.ndarray, fill: np.ndarray, step: int) -> tuple[np.ndarray, ...]:
+    """A :class:`rgbd_repair.nn.mixer.FillMixer`'s inputs for a frame (``depth`` metres with 0 in
+    the holes, ``rgb`` uint8 HxWx3, ``fill`` the network's estimate, H x W metres) and the mixer's
+    ``step``: ``(rgb, mask, candidates, dist)`` as (1,C,H,W) float32, the candidates the
+    network's fill (measured pixels put back) and the classical fills of
+    :func:`classical_candidates` on every ``step``-th pixel, ``dist`` on that grid
+    (:func:`grid_distance`). Training (:class:`rgbd_repair.training.mixing.MixPairs`) and the
+    Repairer both call it."""
+    mask = depth > 0
+    cands = np.concatenate([np.where(mask, depth, fill)[None].astype(np.float32), classical_candidates(depth, rgb, step)])
+    return nchw(rgb), nchw(mask), np.ascontiguousarray(cands)[None], nchw(grid_distance(depth, step))
 
 
 @dataclass

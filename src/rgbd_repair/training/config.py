@@ -18,7 +18,7 @@ from ..nn.weights import read_metadata
 from ..pipeline.stages import COMPLETION_STEPS
 
 TASK_ARCHS = {"completion": ("completion", "completion_guided"), "sr": ("sr", "sr_fast", "sr_guided"),
-              "error": ("error_head",)}  # the first is the task's default
+              "error": ("error_head",), "mix": ("mixer",)}  # the first is the task's default
 
 
 @dataclass
@@ -66,18 +66,19 @@ class TrainConfig:
     val_completion_scale: int = 1   # completion_guided: validate through the Repairer on every n-th pixel (realtime: 4)
     init: str = ""                  # a .safetensors file of the same architecture to start from (see init_from)
     completion: str = ""            # task error: the completion network (.safetensors) whose errors the head learns
+    networks: list = field(default_factory=list)  # task mix: [{"weights": FILE, "share": p, "holdout": FOLD, "name": s}]
     model: dict = field(default_factory=dict)
 
     def resolved(self) -> "TrainConfig":
         c = TrainConfig(**asdict(self))
         if c.task not in TASK_ARCHS:
-            raise RgbdError(f"unknown training task {c.task!r}; use completion or sr")
+            raise RgbdError(f"unknown training task {c.task!r}; use completion, sr, error or mix")
         c.arch = c.arch or TASK_ARCHS[c.task][0]
         if c.arch not in TASK_ARCHS[c.task]:
             raise RgbdError(f"architecture {c.arch!r} does not do {c.task}; use one of {TASK_ARCHS[c.task]}")
-        if c.grids and c.arch not in ("completion_guided", "error_head"):
+        if c.grids and c.arch not in ("completion_guided", "error_head", "mixer"):
             raise RgbdError(f"grids (sampling steps a training step) are for completion_guided, not {c.arch}; remove it")
-        completion_like = ("completion_guided", "error_head")
+        completion_like = ("completion_guided", "error_head", "mixer")
         completion_only = ("border", "sensor", "colour_dropout", "full_bands", "upside_down", "val_upside_down",
                            "zoom", "val_zoom", "holdout", "val_variants")
         if any(getattr(c, k) for k in completion_only) and c.arch not in completion_like:
@@ -91,15 +92,22 @@ class TrainConfig:
         for name in ("border", "sensor", "colour_dropout", "full_bands", "upside_down", "zoom"):
             if not 0.0 <= getattr(c, name) <= 1.0:
                 raise RgbdError(f"{name} is a probability, got {getattr(c, name)}; give 0..1")
-        if c.arch == "error_head" and (c.val_upside_down or c.val_zoom):
+        if c.arch in ("error_head", "mixer") and (c.val_upside_down or c.val_zoom):
             raise RgbdError("val_upside_down and val_zoom score a completion network's validation; the error "
-                            "head's validator has neither: remove them")
+                            "head's and the mixer's validators have neither: remove them")
+        if c.task == "mix" and not c.networks:
+            raise RgbdError("task mix needs the completion networks whose fills it mixes: set networks to a list of "
+                            "{\"weights\": FILE, \"share\": p, \"holdout\": FOLD}")
+        if c.networks and c.task != "mix":
+            raise RgbdError(f"networks are the fills a mixer learns to mix (task mix), not task {c.task}; remove them")
+        if c.arch == "mixer" and {int(g) for g in c.grids or {1: 1}} != {1}:
+            raise RgbdError("the mixer trains on full-resolution crops: grids {1: 1.0} or none")
         if c.val_zoom and c.val_zoom <= 1.0:
             raise RgbdError(f"val_zoom is a magnification, got {c.val_zoom}; give more than 1 (e.g. 2), or 0 for none")
         if set(c.val_variants) - set(VALIDATION_VARIANTS):
             raise RgbdError(f"unknown val_variants {sorted(set(c.val_variants) - set(VALIDATION_VARIANTS))}; "
                             f"use {', '.join(VALIDATION_VARIANTS)}")
-        if c.augment and c.arch not in ("completion_guided", "sr_guided", "error_head"):
+        if c.augment and c.arch not in ("completion_guided", "sr_guided", "error_head", "mixer"):
             raise RgbdError(f"augment is for completion_guided and sr_guided, not {c.arch}; remove it")
         if c.corner_point and c.arch != "sr_guided":
             raise RgbdError(f"corner_point is for sr_guided, not {c.arch}; remove it")

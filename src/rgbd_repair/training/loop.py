@@ -54,6 +54,7 @@ from ..nn.factory import build_model
 from ..nn.weights import load_module
 from .config import TASK_ARCHS, TrainConfig, _lr_at, init_from
 from .losses import completion_loss, error_head_loss, masked_loss, sr_loss
+from .mixing import MixPairs, MixValidator, mix_networks, mixer_loss
 from .validators import (
     CompletionValidator,
     ErrorValidator,
@@ -166,6 +167,18 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
                                       full_bands=cfg.full_bands, upside_down=cfg.upside_down, zoom=cfg.zoom,
                                       grids=cfg.grids or {1: 1.0})
         validator = ErrorValidator(val_frames, donors, frozen, variants=tuple(cfg.val_variants)) if rank == 0 else None
+    elif cfg.arch == "mixer":
+        nets = mix_networks(cfg.networks, str(device))
+        by_source, val_frames = completion_frames(cfg.data, cfg.holdout)
+        stores = {s: FrameStore(fs, progress and rank == 0) for s, fs in by_source.items()}
+        donors = completion_donors(stores)
+        geometry = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, cfg.crop, seed=cfg.seed,
+                                         augment=cfg.augment, border=cfg.border, sensor=cfg.sensor,
+                                         colour_dropout=cfg.colour_dropout, full_bands=cfg.full_bands,
+                                         upside_down=cfg.upside_down, zoom=cfg.zoom, grids={1: 1.0})
+        pairs = MixPairs(geometry, nets, model.step, cfg.seed)
+        validator = MixValidator(val_frames, donors, nets, model.step, variants=tuple(cfg.val_variants)) \
+            if rank == 0 else None
     elif cfg.arch == "completion_guided":
         by_source, val_frames = frames or completion_frames(cfg.data, cfg.holdout)
         stores = {s: FrameStore(fs, progress and rank == 0) for s, fs in by_source.items()}
@@ -224,7 +237,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         for g in opt.param_groups:
             g["lr"] = lr
         t_data = time.perf_counter()
-        if cfg.arch in ("completion_guided", "error_head"):
+        if cfg.arch in ("completion_guided", "error_head", "mixer"):
             g = pairs.grid(step)
             n = pairs.batch_at(g, cfg.batch)
             first = step * cfg.batch * pairs.MAX_BATCH_FACTOR
@@ -245,6 +258,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
             loss = masked_loss(diff, b["scored"], cfg.loss_norm)
         elif cfg.arch == "error_head":
             loss = error_head_loss(ddp, frozen, b)
+        elif cfg.arch == "mixer":
+            loss = mixer_loss(ddp, b)
         elif guided:
             diff = (ddp(b["x"], b["mu"]) - b["target"]) / DEPTH_SCALE_M
             loss = masked_loss(diff, b["valid"], cfg.loss_norm)

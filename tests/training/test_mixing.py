@@ -1,0 +1,105 @@
+"""Training the fill mixer: its loss overfits a small batch, its pairs come from the networks
+that serve each sample's source, and a run end to end on the generated stand-in dataset."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from rgbd_repair.core.errors import RgbdError
+from rgbd_repair.nn.completion import GuidedCompletion
+from rgbd_repair.nn.mixer import FillMixer
+from rgbd_repair.training.config import TrainConfig
+from rgbd_repair.training.loop import save_weights, train
+from rgbd_repair.training.mixing import mixer_loss
+
+
+def test_mixer_overfits_a_small_batch():
+    """Four candidates of which each is right on its own part of the frame: the mix learns which."""
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(1)
+    b, h, w = 4, 48, 48
+    target = 1 + torch.rand(b, 1, h, w, generator=g)
+    rgb = torch.rand(b, 3, h, w, generator=g) * 255
+    mask = (torch.rand(b, 1, h, w, generator=g) > 0.6).float()
+    part = torch.zeros(b, 3, h, w)
+    for k, xs in enumerate((slice(0, 16), slice(16, 32), slice(32, 48))):
+        part[:, k, :, xs] = 1
+    rgb[:, 0] = part.argmax(1).float() * 80  # the colour says which candidate is right
+    cands = target + (1 - part) * 0.5 * torch.randn(b, 3, h, w, generator=g).abs()
+    batch = {"rgb": rgb, "mask": mask, "candidates": cands, "dist": torch.zeros(b, 1, 12, 12),
+             "target": target, "scored": 1 - mask}
+    mixer = FillMixer(widths=(16, 16, 16))
+    opt = torch.optim.Adam(mixer.parameters(), 3e-3)
+
+    def rmse(x):
+        return float(torch.sqrt((((x - target) ** 2) * (1 - mask)).sum() / (1 - mask).sum()))
+
+    with torch.no_grad():
+        start = mixer(rgb, mask, cands, batch["dist"])
+    first, first_err = rmse(start[:, :1]), float(start[:, 1:2][mask == 0].mean())
+    for _ in range(200):
+        loss = mixer_loss(mixer, batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        out = mixer(rgb, mask, cands, batch["dist"])
+    assert rmse(out[:, :1]) < 0.3 * first
+    assert float(out[:, 1:2][mask == 0].mean()) < 0.3 * first_err  # the expected error follows the mix's down
+
+
+@pytest.fixture(scope="module")
+def two_networks(tmp_path_factory):
+    d = tmp_path_factory.mktemp("nets")
+    paths = []
+    for i, (step, fill) in enumerate(((2, "nearest+propagation"), (4, "nearest"))):
+        torch.manual_seed(i)
+        net = GuidedCompletion(widths=(8, 8, 8, 8, 8), mid_blocks=0, step=step, fill=fill)
+        p = d / f"net{i}.safetensors"
+        save_weights(net, p, TrainConfig(task="completion", arch="completion_guided", model=net.config), 0, {})
+        paths.append(str(p))
+    return paths
+
+
+def test_train_mixer_end_to_end(tiny_dataset, two_networks, tmp_path):
+    torch.manual_seed(0)
+    nets = [{"weights": two_networks[0], "share": 0.5, "name": "a"},
+            {"weights": two_networks[1], "share": 0.5, "holdout": "structured_light", "name": "b"}]
+    cfg = TrainConfig(task="mix", arch="mixer", networks=nets, data=str(tiny_dataset), out=str(tmp_path / "run"),
+                      steps=3, batch=2, crop=32, lr=1e-3, val_every=3, ckpt_every=3, log_every=1, border=0.5,
+                      augment=True, model={"widths": [8, 8, 8], "mid_blocks": 1})
+    res = train(cfg, progress=False)
+    assert {"ratio_to_telea", "a_ratio_to_telea", "b_network_ratio", "b_oracle_ratio", "kept_5cm"} <= set(res)
+    assert res["a_oracle_ratio"] <= res["a_ratio_to_telea"] + 1e-9
+    log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in log if r["kind"] == "val"] == [0, 3]
+    from rgbd_repair.nn.weights import load_module
+    from rgbd_repair.pipeline.repairer import Repairer
+
+    mixer = load_module(tmp_path / "run" / "best.safetensors")
+    assert isinstance(mixer, FillMixer)
+    res0 = [r for r in log if r["kind"] == "val"][0]  # the untrained mixer: within 1 % of the network alone
+    assert res0["a_ratio_to_telea"] == pytest.approx(res0["a_network_ratio"], rel=0.01)
+    from rgbd_repair.nn.weights import load_module as lm
+
+    rep = Repairer(lm(two_networks[0]), mixer=mixer)
+    from rgbd_repair.data.synthetic import demo_frame
+
+    f = demo_frame(96, 72)
+    out = rep.repair(f.rgb, f.depth_raw)
+    assert np.array_equal(out.depth[f.depth_raw > 0], f.depth_raw[f.depth_raw > 0])
+
+
+def test_mix_config_errors(two_networks):
+    with pytest.raises(RgbdError, match="networks"):
+        TrainConfig(task="mix").resolved()
+    with pytest.raises(RgbdError, match="task mix"):
+        TrainConfig(task="completion", networks=[{"weights": "x"}]).resolved()
+    from rgbd_repair.training.mixing import mix_networks
+
+    with pytest.raises(RgbdError, match="holdout"):
+        mix_networks([{"weights": two_networks[0], "holdout": "lidar"}])
+    with pytest.raises(RgbdError, match="entry"):
+        mix_networks([{"file": two_networks[0]}])
