@@ -83,16 +83,16 @@ def test_classical_candidates_are_the_fills_on_their_grid():
     rgb, depth = f.rgb, f.depth_raw
     fills = classical_candidates(depth, rgb, 1)
     assert fills.shape == (2, 72, 96) and fills.dtype == np.float32
-    np.testing.assert_array_equal(fills[0], inpaint_telea(rgb, depth))
+    np.testing.assert_array_equal(fills[0], inpaint_telea(rgb, depth, 2))
     np.testing.assert_allclose(fills[1], colour_propagation(rgb, depth, level=1, sweeps=0), rtol=1e-6)
     coarse = classical_candidates(depth, rgb, 4)
     m = depth > 0
     assert all(np.array_equal(c[m], depth[m]) for c in coarse)  # measured pixels kept at full resolution
     grid = depth[::4, ::4]
-    telea = inpaint_telea(rgb[::4, ::4], grid)
+    telea = inpaint_telea(rgb[::4, ::4], grid, 2)
     np.testing.assert_allclose(coarse[0][~m], grid_upsample(telea, 4, depth.shape)[~m], rtol=1e-6)
     empty = np.zeros_like(depth)
     empty[1, 1] = 2.0  # no measured pixel on the grid: solved at full resolution
-    assert np.allclose(classical_candidates(empty, rgb, 4), 2.0, atol=0.02)  # Telea works in millimetres
+    assert np.allclose(classical_candidates(empty, rgb, 4), 2.0, atol=0.05)  # Telea: millimetres and its gradient
     dist = grid_distance(depth, 4)
     assert dist.shape == grid.shape and (dist[grid > 0] == 0).all() and (dist[grid == 0] >= 4).all()

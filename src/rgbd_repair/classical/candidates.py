@@ -8,7 +8,7 @@ measured one. The
 same function serves training (:class:`rgbd_repair.training.mixing.MixPairs`) and the Repairer,
 so that the mixer reads at run time what it was trained on.
 
-Why on a grid: at 640x480 with 25 % holes (one thread), Telea costs 56 ms at full resolution, 16
+Why on a grid: at 640x480 with 14 % holes (one thread), Telea costs 56 ms at full resolution, 16
 ms on every 2nd pixel and 2 ms on every 4th; the propagation 42, 6 and 2 ms. On every 4th pixel
 the stage fits the speed targets of both weight sets (docs/METHOD.md, departure 30).
 """
@@ -26,6 +26,8 @@ MIX_CANDIDATES = ("network", "telea", "propagation")  # the mixer's candidates, 
 MIX_GRID = 4  # the classical candidates' and the mixer's grid step on a 640x480 frame (finer on a smaller one)
 
 MIX_LEVEL = 1  # the propagation's exact solve one halving below that grid: 80x60 cells, as ``default``'s channel
+
+MIX_TELEA_RADIUS = 2  # Telea's neighbourhood on that grid (8 pixels of the frame): 2-3x faster than 5 there
 
 
 def grid_upsample(a: np.ndarray, step: int, shape: tuple[int, int]) -> np.ndarray:
@@ -51,13 +53,13 @@ def grid_distance(depth: np.ndarray, step: int) -> np.ndarray:
 
 
 def classical_candidates(depth: np.ndarray, rgb: np.ndarray, step: int) -> np.ndarray:
-    """(2, H, W) float32 metres: Telea and the colour propagation (:data:`MIX_LEVEL`, no sweeps)
+    """(2, H, W) float32 metres: Telea (:data:`MIX_TELEA_RADIUS`) and the colour propagation (:data:`MIX_LEVEL`, no sweeps)
     of ``depth`` (metres, 0 = missing) guided by ``rgb`` (uint8 H x W x 3), solved on every
     ``step``-th pixel and up-sampled (:func:`grid_upsample`), measured pixels kept; at full
     resolution where that grid holds no measured pixel."""
     if step > 1 and not (depth[::step, ::step] > 0).any():
         step = 1
     grid, colour = depth[::step, ::step], rgb[::step, ::step]
-    fills = np.stack([inpaint_telea(colour, grid), colour_propagation(colour, grid, level=MIX_LEVEL, sweeps=0)], -1)
+    fills = np.stack([inpaint_telea(colour, grid, MIX_TELEA_RADIUS), colour_propagation(colour, grid, level=MIX_LEVEL, sweeps=0)], -1)
     up = grid_upsample(fills, step, depth.shape).transpose(2, 0, 1)
     return np.where(depth > 0, depth, up).astype(np.float32)

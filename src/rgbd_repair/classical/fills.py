@@ -60,9 +60,10 @@ def _inpaint(depth: np.ndarray, flag: int, radius: int = 5) -> np.ndarray:
     return np.where(valid, depth, out).astype(np.float32)
 
 
-def inpaint_telea(rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
-    """OpenCV's fast-marching inpainting (Telea 2004) on 16-bit millimetres."""
-    return _inpaint(depth, cv2.INPAINT_TELEA)
+def inpaint_telea(rgb: np.ndarray, depth: np.ndarray, radius: int = 5) -> np.ndarray:
+    """OpenCV's fast-marching inpainting (Telea 2004) on 16-bit millimetres, each pixel from the
+    known pixels within ``radius``."""
+    return _inpaint(depth, cv2.INPAINT_TELEA, radius)
 
 
 # a network's propagation channel: the level of colour_propagation it is solved on exactly (of

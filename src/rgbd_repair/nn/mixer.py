@@ -47,8 +47,7 @@ class FillMixer(nn.Module):
     The network runs on every ``step``-th pixel (4: 160x120 for a 640x480 frame, a sixteenth of
     the arithmetic) and its outputs, logits and errors, are up-sampled bilinearly
     (:func:`grid_upsample_torch`); the mix is formed at full resolution from the full-resolution
-    candidates. Depth enters in relative units ``(d - mu) / (0.1 mu)`` (``mu`` the mean measured
-    depth), each classical candidate also as its difference to the network's; distances to the
+    candidates. Depth enters in relative units ``(d - mu) / (0.1 mu)`` (:meth:`unit`), each classical candidate also as its difference to the network's; distances to the
     nearest measured pixel and to the image edge divided by 64 and clipped at 4. Strided stages to
     1/2**len(widths) of the grid, ``mid_blocks`` residual blocks there, pixel-shuffle decoding
     with skips. The untrained mixer gives the network's fill the weight
@@ -74,14 +73,22 @@ class FillMixer(nn.Module):
             self.out.bias.zero_()
             self.out.bias[:4] = start_logit
 
+    def unit(self, mask: Tensor, candidates: Tensor) -> Tensor:
+        """(B,1,1,1) the relative unit ``0.1 mu``: ``mu`` the mean measured depth of the grid the
+        network reads (at least 1 cm; the whole frame where that grid holds no measured pixel)."""
+        s = self.step
+        m = mask[:, :, ::s, ::s].to(candidates.dtype)
+        grid = _mean_measured(candidates[:, :1, ::s, ::s], m)
+        whole = _mean_measured(candidates[:, :1], mask.to(candidates.dtype))
+        return 0.1 * torch.where(m.sum((2, 3), keepdim=True) > 0, grid, whole)
+
     def logits(self, rgb: Tensor, mask: Tensor, candidates: Tensor, dist: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """``(logits (B,K,H,W), error outputs before the softplus (B,2,H,W), unit (B,1,1,1))``."""
         size = candidates.shape[-2:]
         s = self.step
-        mask = mask.to(candidates.dtype)
-        mu = _mean_measured(candidates[:, :1], mask)
-        unit = 0.1 * mu
-        m, c = mask[:, :, ::s, ::s], candidates[:, :, ::s, ::s]
+        m, c = mask[:, :, ::s, ::s].to(candidates.dtype), candidates[:, :, ::s, ::s]
+        unit = self.unit(mask, candidates)
+        mu = 10.0 * unit
         h, w = c.shape[-2:]
         ys = torch.arange(h, dtype=c.dtype, device=c.device).view(1, 1, h, 1) * s
         xs = torch.arange(w, dtype=c.dtype, device=c.device).view(1, 1, 1, w) * s

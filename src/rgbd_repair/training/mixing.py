@@ -20,7 +20,6 @@ from ..core.errors import RgbdError
 from ..data.pairs import GuidedCompletionPairs
 from ..data.sources import COMPLETION_FOLDS, COMPLETION_TRAIN, draw_frame
 from ..evaluation.metrics import error_calibration
-from ..nn.common import _mean_measured
 from ..nn.error_head import ERROR_QUANTILE
 from ..nn.weights import load_module
 from ..pipeline.repairer import Repairer
@@ -104,12 +103,12 @@ ERROR_WEIGHT = 0.1  # the error outputs' share of the mixer's loss (in the same 
 
 
 def mixer_loss(mixer, b: dict[str, torch.Tensor]) -> torch.Tensor:
-    """The mixer's loss on a batch, on the hidden measured pixels, in relative units (``0.1 mu``,
-    ``mu`` the mean measured depth): each sample's RMSE of the mix (the evaluation's measure),
+    """The mixer's loss on a batch, on the hidden measured pixels, in its relative units
+    (:meth:`rgbd_repair.nn.mixer.FillMixer.unit`): each sample's RMSE of the mix (the evaluation's measure),
     plus :data:`ERROR_WEIGHT` times the squared difference between the predicted and the mix's
     absolute error and the pinball loss of the bound at ``ERROR_QUANTILE``."""
     out = mixer(b["rgb"], b["mask"], b["candidates"], b["dist"])
-    unit = 0.1 * _mean_measured(b["candidates"][:, :1], b["mask"])
+    unit = getattr(mixer, "module", mixer).unit(b["mask"], b["candidates"])  # DistributedDataParallel or not
     w = b["scored"]
     mix = masked_loss((out[:, :1] - b["target"]) / unit, w, "rmse")
     err = (out[:, :1].detach() - b["target"]).abs()
