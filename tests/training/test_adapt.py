@@ -203,3 +203,35 @@ def test_adapt_reads_a_recording(tmp_path, small_set):
     rc, stdout, err = run("adapt", "--input", tum, "--every", 2, "--steps", 1, "--threads", 1,
                           "--weights", small_set, "--out", tmp_path / "few", "--quiet")
     assert_one_line_error(rc, err, "at least 8 frames")  # 6 of the 12 frames
+
+
+def test_adapt_fine_tunes_the_mixer_on_the_adapted_fills(tmp_path, camera_frames, small_set):
+    """A set with a fill mixer: the folder holds a mixer fine-tuned on the adapted network's fills
+    of the same frames (chosen on the held-out ones), no error head, and the mix's bound calibrated."""
+    import shutil
+
+    from rgbd_repair.nn.mixer import FillMixer
+    from rgbd_repair.training.adapt import adapt
+    from rgbd_repair.training.config import TrainConfig
+    from rgbd_repair.training.loop import save_weights
+
+    with_mixer = tmp_path / "with_mixer"
+    shutil.copytree(small_set, with_mixer)
+    torch.manual_seed(1)
+    mixer = FillMixer(widths=(8, 8, 8), mid_blocks=1)
+    save_weights(mixer, with_mixer / "mixer.safetensors",
+                 TrainConfig(task="mix", arch="mixer", networks=[{"weights": "x"}], model=mixer.config, batch=2,
+                             border=0.5, augment=True), 0, {})
+    out = tmp_path / "mine"
+    summary = adapt(str(with_mixer), _frames(camera_frames), out, steps=4, threads=1, progress=False)
+    assert (out / "mixer.safetensors").is_file() and not (out / "error_head.safetensors").exists()
+    mixed = summary["mixer"]
+    assert mixed["steps"] == 2 and mixed["best_step"] in (0, 1, 2)
+    assert {"before", "after", "network"} <= set(mixed["held_out_ratio_to_telea"])
+    assert mixed["held_out_ratio_to_telea"]["after"] <= mixed["held_out_ratio_to_telea"]["before"]
+    assert summary["error_head"]["pixels"] > 0  # the mix's bound, calibrated on the held-out frames
+    rep = Repairer.from_pretrained(out)
+    assert rep.mix and "mixer" in rep.modules
+    f = demo_frame(128, 96, seed=42)
+    res = rep.repair(f.rgb, f.depth_raw)
+    assert np.array_equal(res.depth[f.depth_raw > 0], f.depth_raw[f.depth_raw > 0])

@@ -98,16 +98,22 @@ def cmd_adapt(args) -> int:
     if summary["best_step"] == 0:
         print("no step did better than the network it started from on the held-out frames: the folder holds that "
               "network unchanged (more frames or --steps may help)")
+    mix = summary.get("mixer")
+    if mix:
+        m = mix["held_out_ratio_to_telea"]
+        print(f"its fill mixer fine-tuned too ({mix['steps']} steps): the mix {m['before']:.3f}x -> {m['after']:.3f}x "
+              f"Telea's on the held-out frames (step {mix['best_step']}; the adapted network alone {m['network']:.3f}x)")
+    judge = "fill mixer" if mix else "error head"
     cal = summary.get("error_head")
     if cal and cal.get("kept_starting"):
-        print(f"its error head keeps the bound calibration of {summary['adapted_from']} ({cal['kept_starting']}); "
+        print(f"its {judge} keeps the bound calibration of {summary['adapted_from']} ({cal['kept_starting']}); "
               "pass --camera at repair time for that camera kind's bound")
     elif cal and len(cal["knots"][0]) > 1:
         a = cal["5cm_after"]
-        print(f"its error head's bound calibrated on the held-out frames ({cal['pixels']} hidden pixels): --max-error "
+        print(f"its {judge}'s bound calibrated on the held-out frames ({cal['pixels']} hidden pixels): --max-error "
               f"0.05 keeps {a['kept']:.0%} of their fills, {a['within']:.0%} of those within 5 cm")
     elif cal:
-        print("its error head's bound could not be calibrated on the held-out frames (too few of their fills within "
-              "any bound); --max-error reads the head's own bound")
+        print(f"its {judge}'s bound could not be calibrated on the held-out frames (too few of their fills within "
+              "any bound); --max-error reads its own bound")
     return 0
 

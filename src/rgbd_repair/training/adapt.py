@@ -15,7 +15,6 @@ from ..data.sources import HOLE_BANK_MISSING, OWN_HOLES_MIN, sensor_hole_maps
 from ..nn.weights import (
     folder_modules,
     get_weight_set,
-    load_module,
     parse_sr_key,
     read_metadata,
 )
@@ -42,14 +41,15 @@ def bound_samples(rep: Repairer, validator: CompletionValidator):
         yield key, np.abs(res.depth[h] - ref[h]), res.error_bound[h]
 
 
-def _adapted_bound_calibration(completion: Path, head: Path, frames, donors, settings: dict) -> dict:
-    """The error head's bound calibrated for an adapted network on ``frames`` (held out from its
-    adaptation): the validator's holes (the SPEC protocol, the yardstick's border and bands
-    geometries) in the camera's raw frames, the head's bound and the true error of every hidden
-    pixel the adapted network fills; the knots, and the calibration at 5 cm before and after."""
+def _adapted_bound_calibration(folder: Path, frames, donors) -> dict:
+    """The bound of the error head or mixer of the adapted weight ``folder`` calibrated on
+    ``frames`` (held out from its adaptation): the validator's holes (the SPEC protocol, the
+    yardstick's border and bands geometries) in the camera's raw frames, the 90 % bound and the
+    true error of every hidden pixel the adapted networks fill; the knots, and the calibration at 5
+    cm before and after."""
 
-    keep = {k: v for k, v in settings.items() if k not in ("bound_calibration", "confidence", "max_error", "fallback")}
-    rep = Repairer(load_module(completion), error_head=load_module(head), confidence=True, **keep)
+    rep = Repairer.from_pretrained(folder, confidence=True, bound_calibration=None, max_error=None, camera_kind=None,
+                                   fallback=False)
     samples = list(bound_samples(rep, CompletionValidator(frames, donors, seed=1, variants=("border", "bands"))))
     e, b = (np.concatenate([x[i] for x in samples]) for i in (1, 2))
     knots = fit_bound_calibration(e, b)
@@ -58,6 +58,30 @@ def _adapted_bound_calibration(completion: Path, head: Path, frames, donors, set
         kept = x <= 0.05
         out[f"5cm_{tag}"] = {"kept": float(kept.mean()), "within": float((e[kept] <= 0.05).mean()) if kept.any() else None}
     return out
+
+
+def _adapt_mixer(mixer: Path, work: Path, used: list, held: list, steps: int, lr: float, crop: int, threads: int,
+                 progress: bool) -> dict:
+    """Fine-tune ``mixer`` on the camera's ``used`` frames filled by the adapted network
+    (``work/completion.safetensors``), its recipe's crop and batch, the step of the lowest
+    held-out ratio kept as ``work/mixer.safetensors``; what was measured."""
+    meta = read_metadata(mixer)
+    known = {f.name for f in fields(TrainConfig)}
+    recipe = {k: v for k, v in (meta.get("config") or {}).items() if k in known}
+    run = work / "mix_run"
+    cfg = TrainConfig(**{**recipe, "task": "mix", "arch": "mixer", "init": str(mixer), "model": meta["arch_args"],
+                         "networks": [{"weights": str(work / "completion.safetensors"), "name": "adapted"}],
+                         "steps": steps, "lr": lr, "lr_schedule": "cosine", "lr_min_factor": 0.1, "ema": 0.0,
+                         "val_every": max(steps // 4, 1), "ckpt_every": max(steps // 4, 1), "log_every": 10,
+                         "threads": threads, "max_minutes": 0.0, "holdout": "", "crop": crop, "out": str(run)})
+    train(cfg, progress=progress, frames=({"adapt": used}, held))
+    vals = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+    vals = [v for v in vals if v.get("kind") == "val"]
+    best = min(vals, key=lambda v: v["ratio_to_telea"])
+    shutil.copyfile(run / "best.safetensors", work / "mixer.safetensors")
+    shutil.rmtree(run)
+    return {"steps": steps, "best_step": best["step"], "held_out_ratio_to_telea": {
+        "before": vals[0]["ratio_to_telea"], "after": best["ratio_to_telea"], "network": best["adapted_network_ratio"]}}
 
 
 def adapt(weights: str, frames: list, out: str | Path, steps: int = ADAPT_STEPS, lr: float = 1e-4,
@@ -72,8 +96,10 @@ def adapt(weights: str, frames: list, out: str | Path, steps: int = ADAPT_STEPS,
     Telea's, at step 0 and four times during the run) are kept. Writes ``out``: a weight folder for
     ``Repairer.from_pretrained`` / ``--weights`` (``completion.safetensors``, the set's other
     networks, its refiner and settings in ``settings.json``) and ``adapted.json`` (what was done
-    and measured). A set with an error head keeps it (it reads the fill, not the network), its
-    90 % bound calibrated afresh on the held-out frames' hidden pixels against the adapted
+    and measured). A set with a fill mixer has it fine-tuned too, ``steps // 2`` steps on the
+    adapted network's fills of the same frames (its own recipe; the held-out step kept as for the
+    network). A set with an error head keeps it (it reads the fill, not the network); either's
+    90 % bound is calibrated afresh on the held-out frames' hidden pixels against the adapted
     network's fills (:func:`rgbd_repair.pipeline.calibration.fit_bound_calibration`, key ``"*"``: this
     camera), so ``--max-error`` and ``--save-confidence`` work on the folder. The work lies in
     ``<out>.partial`` until it is done, so ``out`` is never half-written."""
@@ -94,6 +120,7 @@ def adapt(weights: str, frames: list, out: str | Path, steps: int = ADAPT_STEPS,
         source = completion[-1]  # the one Repairer.from_pretrained runs
         others = {f.name: f for f, keys in roles.items() if any(parse_sr_key(k) for k in keys)}
         head = next((f for f, keys in roles.items() if "error_head" in keys), None)
+        mixer = next((f for f, keys in roles.items() if "mixer" in keys), None)
         refiner = given or {}
         label = str(p)
     else:
@@ -103,16 +130,20 @@ def adapt(weights: str, frames: list, out: str | Path, steps: int = ADAPT_STEPS,
         source = ws.files["completion"].path
         others = {wf.path.name: wf.path for k, wf in ws.files.items() if k.startswith("sr_x")}
         head = ws.files["error_head"].path if "error_head" in ws.files else None
+        mixer = ws.files["mixer"].path if "mixer" in ws.files else None
         refiner, settings = dict(ws.refiner), dict(ws.settings)
         label = f"{ws.name} v{ws.version}"
     meta = read_metadata(source)
     if meta["arch"] != "completion_guided":
         raise RgbdError(f"{source}: a {meta['arch']} network; adapt fine-tunes a GuidedCompletion (the default and "
                         "realtime sets)")
-    # the error head's settings: its bound is calibrated below for this camera; without a head none apply
+    # the error head's (or mixer's) settings: its bound is calibrated below for this camera; without either none apply
+    judge = head or mixer
+    if mixer:
+        settings.pop("fallback", None)  # the mixer weighs the nearest-like fills itself
     starting_calibration = settings.get("bound_calibration")
-    for k in ("bound_calibration", "camera_kind") if head else ("bound_calibration", "confidence", "max_error",
-                                                                 "camera_kind", "fallback"):
+    for k in ("bound_calibration", "camera_kind") if judge else ("bound_calibration", "confidence", "max_error",
+                                                                  "camera_kind", "fallback"):
         settings.pop(k, None)
     known = {f.name for f in fields(TrainConfig)}
     recipe = {k: v for k, v in (meta.get("config") or {}).items() if k in known}
@@ -149,10 +180,15 @@ def adapt(weights: str, frames: list, out: str | Path, steps: int = ADAPT_STEPS,
     shutil.copyfile(run / "best.safetensors", work / "completion.safetensors")
     for name, path in others.items():
         shutil.copyfile(path, work / name)
-    calibration = None
-    if head:
+    mixed = None
+    if mixer:  # the mixer fine-tuned on the adapted network's fills of the same frames
+        mixed = _adapt_mixer(Path(mixer), work, used, held, max(steps // 2, 1), lr, crop, threads, progress)
+    if head and not mixer:
         shutil.copyfile(head, work / "error_head.safetensors")
-        calibration = _adapted_bound_calibration(work / "completion.safetensors", head, held, donors, settings)
+    (work / "settings.json").write_text(json.dumps(settings) + "\n")  # for the calibration's Repairer
+    calibration = None
+    if judge:
+        calibration = _adapted_bound_calibration(work, held, donors)
         reason = None
         if best["step"] == 0:
             reason = "the network is the one it started from"
@@ -172,7 +208,7 @@ def adapt(weights: str, frames: list, out: str | Path, steps: int = ADAPT_STEPS,
     summary = {"adapted_from": label, "file": str(source), "frames": len(used), "held_out": len(held),
                "held_out_with_own_holes": own, "steps": steps, "lr": lr, "crop": crop, "best_step": best["step"],
                "held_out_ratio_to_telea": {"before": vals[0]["ratio_to_telea"], "after": best["ratio_to_telea"]},
-               "error_head": calibration,
+               "error_head": calibration, "mixer": mixed,
                "frames_used": [f.key for f in used], "frames_held_out": [f.key for f in held]}
     (work / "adapted.json").write_text(json.dumps(summary, indent=2) + "\n")
     shutil.rmtree(run)

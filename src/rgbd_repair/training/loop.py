@@ -100,7 +100,7 @@ def save_weights(model: torch.nn.Module, path: Path, cfg: TrainConfig, step: int
 def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_model: bool = False, frames=None):
     """Run (or resume) training as configured; returns the last validation metrics (or, with
     ``return_model``, the trained module). ``frames``: ``(train frames by source, validation
-    frames)`` in place of the shared data's (guided completion; :func:`adapt`)."""
+    frames)`` in place of the shared data's (guided completion and the mixer; :func:`adapt`)."""
     cfg = cfg.resolved()
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
@@ -169,7 +169,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         validator = ErrorValidator(val_frames, donors, frozen, variants=tuple(cfg.val_variants)) if rank == 0 else None
     elif cfg.arch == "mixer":
         nets = mix_networks(cfg.networks, str(device))
-        by_source, val_frames = completion_frames(cfg.data, cfg.holdout)
+        by_source, val_frames = frames or completion_frames(cfg.data, cfg.holdout)
         stores = {s: FrameStore(fs, progress and rank == 0) for s, fs in by_source.items()}
         donors = completion_donors(stores)
         geometry = GuidedCompletionPairs(stores, HoleGenerator(donors), donors, cfg.crop, seed=cfg.seed,
@@ -177,8 +177,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
                                          colour_dropout=cfg.colour_dropout, full_bands=cfg.full_bands,
                                          upside_down=cfg.upside_down, zoom=cfg.zoom, grids={1: 1.0})
         pairs = MixPairs(geometry, nets, model.step, cfg.seed)
-        validator = MixValidator(val_frames, donors, nets, model.step, variants=tuple(cfg.val_variants)) \
-            if rank == 0 else None
+        # a camera's own held-out frames (adapt) are few: every one of them validates
+        validator = MixValidator(val_frames, donors, nets, model.step, variants=tuple(cfg.val_variants),
+                                 every=1 if frames else 4) if rank == 0 else None
     elif cfg.arch == "completion_guided":
         by_source, val_frames = frames or completion_frames(cfg.data, cfg.holdout)
         stores = {s: FrameStore(fs, progress and rank == 0) for s, fs in by_source.items()}
