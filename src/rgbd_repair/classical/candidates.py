@@ -10,7 +10,7 @@ so that the mixer reads at run time what it was trained on.
 
 Why on a grid: at 640x480 with 14 % holes (one thread), Telea costs 56 ms at full resolution, 16
 ms on every 2nd pixel and 2 ms on every 4th; the propagation 42, 6 and 2 ms. On every 4th pixel
-the stage fits the speed targets of both weight sets (docs/METHOD.md, departure 30).
+the stage fits the speed targets of both weight sets (docs/METHOD.md, departure 31).
 """
 
 from __future__ import annotations

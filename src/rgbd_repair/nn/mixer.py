@@ -26,7 +26,7 @@ def grid_upsample_torch(x: Tensor, step: int, size) -> Tensor:
 
 
 class FillMixer(nn.Module):
-    """A per-pixel softmax over candidate fills (docs/METHOD.md, departure 30): a network's fill
+    """A per-pixel softmax over candidate fills (docs/METHOD.md, departure 31): a network's fill
     and the classical fills of :func:`rgbd_repair.classical.candidates.classical_candidates`
     (Telea, colour propagation) err in different places (on frames of cameras the networks never
     saw, the better of the network and Telea at each pixel is 24-38 % better than either), so a

@@ -4,7 +4,7 @@ A mixer learns where each candidate fill goes wrong, so its pairs come from seve
 networks (``TrainConfig.networks``): the shipped ones on every train source, and the fold
 networks of the unseen-frame yardstick on the sources of the camera kind they never saw, so that
 it sees a network fail as it fails on a camera outside its training (docs/METHOD.md, departure
-30). Each network's fill is made as the Repairer makes it, on a crop of a
+31). Each network's fill is made as the Repairer makes it, on a crop of a
 :class:`rgbd_repair.data.pairs.GuidedCompletionPairs` sample; the candidates are those the
 Repairer gives the mixer (:func:`rgbd_repair.pipeline.stages.mixer_inputs`).
 """
