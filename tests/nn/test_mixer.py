@@ -14,38 +14,42 @@ from rgbd_repair.nn.mixer import FillMixer, grid_upsample_torch
 
 def _inputs(h, w, b=2, seed=0, step=4):
     g = torch.Generator().manual_seed(seed)
-    mask = (torch.rand(b, 1, h, w, generator=g) > 0.4).float()
-    cands = 1 + torch.rand(b, 3, h, w, generator=g)
-    dist = torch.rand(b, 1, -(-h // step), -(-w // step), generator=g) * 30
-    return torch.rand(b, 3, h, w, generator=g) * 255, mask, cands, dist
+    gh, gw = -(-h // step), -(-w // step)
+    mask = (torch.rand(b, 1, gh, gw, generator=g) > 0.4).float()
+    fill = 1 + torch.rand(b, 1, h, w, generator=g)
+    classical = 1 + torch.rand(b, 2, gh, gw, generator=g)
+    dist = torch.rand(b, 1, gh, gw, generator=g) * 30
+    return torch.rand(b, 3, gh, gw, generator=g) * 255, mask, fill, classical, dist
 
 
-def test_mix_is_the_softmax_of_the_logits_over_the_candidates():
+def test_mix_is_the_softmax_mix_of_the_candidates_at_full_resolution():
     torch.manual_seed(0)
     mixer = FillMixer()
     for p in mixer.parameters():  # away from the start, so that every candidate has a share
         p.data += 0.05 * torch.randn_like(p)
     for h, w in ((37, 53), (64, 64), (9, 130)):
-        rgb, mask, cands, dist = _inputs(h, w)
-        out = mixer(rgb, mask, cands, dist)
+        x = _inputs(h, w)
+        out = mixer(*x)
         assert out.shape == (2, 3, h, w) and (out[:, 1:] >= 0).all()
-        logits, _, _ = mixer.logits(rgb, mask, cands, dist)
-        e = np.exp(logits.detach().double().numpy())
-        ref = (e / e.sum(1, keepdims=True) * cands.double().numpy()).sum(1)
-        ref = np.where(mask[:, 0].numpy() > 0, cands[:, 0].numpy(), ref)
+        weights, errors, _ = mixer.grid_outputs(*x)
+        assert weights.shape == (2, 3, -(-h // 4), -(-w // 4)) and torch.allclose(weights.sum(1), torch.ones(1))
+        # the reference: weights, errors and classical fills bilinear on the grid positions, then the mix
+        up = lambda t: np.stack([[grid_upsample(c, 4, (h, w)) for c in b] for b in t.detach().numpy()])  # noqa: E731
+        wu, cu = up(weights), up(x[3])
+        ref = wu[:, 0] * x[2][:, 0].numpy() + (wu[:, 1:] * cu).sum(1)
         np.testing.assert_allclose(out[:, 0].detach().numpy(), ref, rtol=1e-5)
-        lo, hi = cands.min(1).values, cands.max(1).values  # a convex mix stays within the candidates
-        assert (out[:, 0] >= lo - 1e-5).all() and (out[:, 0] <= hi + 1e-5).all()
-        assert torch.equal(out[:, 0][mask[:, 0] > 0], cands[:, 0][mask[:, 0] > 0])  # measured: as given
+        np.testing.assert_allclose(out[:, 1:].detach().numpy(), up(errors), rtol=1e-5, atol=1e-7)
+        cands = np.concatenate([x[2].numpy(), cu], 1)  # a convex mix stays within the candidates
+        assert (out[:, 0].detach().numpy() >= cands.min(1) - 1e-5).all()
+        assert (out[:, 0].detach().numpy() <= cands.max(1) + 1e-5).all()
 
 
 def test_untrained_mixer_starts_at_the_network_fill():
     torch.manual_seed(0)
     mixer = FillMixer()
-    rgb, mask, cands, dist = _inputs(48, 64)
-    logits, _, _ = mixer.logits(rgb, mask, cands, dist)
-    share = torch.softmax(logits, 1)[:, 0]
-    torch.testing.assert_close(share, torch.full_like(share, 1 / (1 + 2 * np.exp(-6.0))))  # the same everywhere
+    x = _inputs(48, 64)
+    weights, _, _ = mixer.grid_outputs(*x)
+    torch.testing.assert_close(weights[:, 0], torch.full_like(weights[:, 0], 1 / (1 + 2 * np.exp(-6.0))))
     assert len(MIX_CANDIDATES) == mixer.k == 3
 
 
@@ -53,9 +57,9 @@ def test_error_outputs_are_in_relative_units_and_gradients_reach_every_layer():
     torch.manual_seed(0)
     mixer = FillMixer()
     mixer.out.weight.data.normal_(0, 0.05)  # away from its zero start, so that gradients pass it
-    rgb, mask, cands, dist = _inputs(40, 56, b=1)
-    a = mixer(rgb, mask, cands, dist)
-    b = mixer(rgb, mask, 3 * cands, dist)  # the same frame 3x farther: 3x the mix and its error
+    rgb, mask, fill, classical, dist = _inputs(40, 56, b=1)
+    a = mixer(rgb, mask, fill, classical, dist)
+    b = mixer(rgb, mask, 3 * fill, 3 * classical, dist)  # the same frame 3x farther: 3x the mix and its error
     assert torch.allclose(3 * a, b, rtol=1e-4, atol=1e-6)
     (a[:, 0].sum() + a[:, 1:].sum()).backward()
     assert all(p.grad is not None and torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0
@@ -81,18 +85,16 @@ def test_grid_upsample_reads_each_pixel_at_its_grid_position():
 def test_classical_candidates_are_the_fills_on_their_grid():
     f = demo_frame(96, 72)
     rgb, depth = f.rgb, f.depth_raw
-    fills = classical_candidates(depth, rgb, 1)
-    assert fills.shape == (2, 72, 96) and fills.dtype == np.float32
-    np.testing.assert_array_equal(fills[0], inpaint_telea(rgb, depth, 2))
-    np.testing.assert_allclose(fills[1], colour_propagation(rgb, depth, level=1, sweeps=0), rtol=1e-6)
-    coarse = classical_candidates(depth, rgb, 4)
-    m = depth > 0
-    assert all(np.array_equal(c[m], depth[m]) for c in coarse)  # measured pixels kept at full resolution
-    grid = depth[::4, ::4]
-    telea = inpaint_telea(rgb[::4, ::4], grid, 2)
-    np.testing.assert_allclose(coarse[0][~m], grid_upsample(telea, 4, depth.shape)[~m], rtol=1e-6)
+    for step in (1, 4):
+        fills = classical_candidates(depth, rgb, step)
+        grid, colour = depth[::step, ::step], rgb[::step, ::step]
+        assert fills.shape == (2, *grid.shape) and fills.dtype == np.float32
+        np.testing.assert_array_equal(fills[0], inpaint_telea(colour, grid, 2))
+        np.testing.assert_allclose(fills[1], colour_propagation(colour, grid, level=1, sweeps=0), rtol=1e-6)
+        assert all(np.array_equal(c[grid > 0], grid[grid > 0]) for c in fills)  # measured grid pixels kept
     empty = np.zeros_like(depth)
-    empty[1, 1] = 2.0  # no measured pixel on the grid: solved at full resolution
-    assert np.allclose(classical_candidates(empty, rgb, 4), 2.0, atol=0.05)  # Telea: millimetres and its gradient
+    empty[1, 1] = 2.0  # no measured pixel on the grid: the frame's mean measured depth
+    assert np.array_equal(classical_candidates(empty, rgb, 4), np.full((2, 18, 24), 2.0, np.float32))
     dist = grid_distance(depth, 4)
+    grid = depth[::4, ::4]
     assert dist.shape == grid.shape and (dist[grid > 0] == 0).all() and (dist[grid == 0] >= 4).all()

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from rgbd_repair.classical.candidates import grid_upsample
 from rgbd_repair.core.errors import RgbdError
 from rgbd_repair.nn.completion import GuidedCompletion
 from rgbd_repair.nn.mixer import FillMixer
@@ -44,15 +45,17 @@ def test_repairer_mixes_the_network_fill_with_the_classical_ones(mix_folder, sma
     assert not alone.mix and not alone.confidence
     net_fill = alone.complete(rgb, depth).depth
     res = rep.complete(rgb, depth)
-    inputs = mixer_inputs(depth, rgb, net_fill, rep.modules["mixer"].step)
+    mixer = rep.modules["mixer"]
+    inputs = mixer_inputs(depth, rgb, net_fill, mixer.step)
     with torch.no_grad():
-        ref = rep.modules["mixer"](*(torch.from_numpy(a) for a in inputs))[0].numpy()
+        ref = mixer(*(torch.from_numpy(a) for a in inputs))[0].numpy()
     m = depth > 0
     np.testing.assert_allclose(res.depth[~m], ref[0][~m], rtol=1e-5, atol=1e-6)
     assert np.array_equal(res.depth[m], depth[m])  # measured depth kept
     np.testing.assert_allclose(res.error[~m], ref[1][~m], rtol=1e-5, atol=1e-7)
     assert (res.error[m] == 0).all() and (res.error_bound[m] == 0).all() and (res.error[~m] > 0).all()
-    cands = inputs[2][0]
+    up = np.stack([grid_upsample(c, mixer.step, depth.shape) for c in inputs[3][0]])
+    cands = np.concatenate([net_fill[None], up])
     assert not np.allclose(res.depth[~m], net_fill[~m])  # the mix moved the fills, within the candidates
     assert (res.depth[~m] >= cands.min(0)[~m] - 1e-5).all() and (res.depth[~m] <= cands.max(0)[~m] + 1e-5).all()
     full = rep.repair(rgb, depth)  # then the refiner; measured depth still kept

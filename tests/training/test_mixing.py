@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
 from rgbd_repair.core.errors import RgbdError
 from rgbd_repair.nn.completion import GuidedCompletion
@@ -16,38 +17,43 @@ from rgbd_repair.training.mixing import mixer_loss
 
 
 def test_mixer_overfits_a_small_batch():
-    """Four candidates of which each is right on its own part of the frame: the mix learns which."""
+    """Three candidates of which each is right on its own third of the frame: the mix learns which."""
     torch.manual_seed(0)
     g = torch.Generator().manual_seed(1)
-    b, h, w = 4, 48, 48
-    target = 1 + torch.rand(b, 1, h, w, generator=g)
+    b, h, w, s = 4, 45, 45, 4  # the grid's last sample on the last pixel: a plane is interpolated exactly
+    ys, xs = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+    target = (1 + torch.rand(b, 1, 1, 1, generator=g) + 0.01 * xs + 0.02 * ys).float()
+    third = torch.zeros(b, 3, h, w)
+    for k, cols in enumerate((slice(0, 15), slice(15, 30), slice(30, 45))):
+        third[:, k, :, cols] = 1
     rgb = torch.rand(b, 3, h, w, generator=g) * 255
-    mask = (torch.rand(b, 1, h, w, generator=g) > 0.6).float()
-    part = torch.zeros(b, 3, h, w)
-    for k, xs in enumerate((slice(0, 16), slice(16, 32), slice(32, 48))):
-        part[:, k, :, xs] = 1
-    rgb[:, 0] = part.argmax(1).float() * 80  # the colour says which candidate is right
-    cands = target + (1 - part) * 0.5 * torch.randn(b, 3, h, w, generator=g).abs()
-    batch = {"rgb": rgb, "mask": mask, "candidates": cands, "dist": torch.zeros(b, 1, 12, 12),
-             "target": target, "scored": 1 - mask}
-    mixer = FillMixer(widths=(16, 16, 16))
+    rgb[:, 0] = third.argmax(1).float() * 80  # the colour says which candidate is right
+    off = (1 - third) * 0.5 * torch.rand(b, 3, 1, 1, generator=g)  # each wrong candidate off by a constant
+    fill = target + off[:, :1]
+    classical = (target + off[:, 1:])[:, :, ::s, ::s]
+    mask = (torch.rand(b, 1, 12, 12, generator=g) > 0.7).float()
+    scored = 1 - F.interpolate(mask, scale_factor=s, mode="nearest")[:, :, :h, :w]
+    batch = {"rgb": rgb[:, :, ::s, ::s], "mask": mask, "fill": fill, "classical": classical,
+             "dist": torch.zeros(b, 1, 12, 12), "target": target, "scored": scored}
+    mixer = FillMixer(widths=(16, 16), mid_blocks=1)
     opt = torch.optim.Adam(mixer.parameters(), 3e-3)
+    x = [batch[k] for k in ("rgb", "mask", "fill", "classical", "dist")]
 
-    def rmse(x):
-        return float(torch.sqrt((((x - target) ** 2) * (1 - mask)).sum() / (1 - mask).sum()))
+    def rmse(t):
+        return float(torch.sqrt((((t - target) ** 2) * scored).sum() / scored.sum()))
 
     with torch.no_grad():
-        start = mixer(rgb, mask, cands, batch["dist"])
-    first, first_err = rmse(start[:, :1]), float(start[:, 1:2][mask == 0].mean())
+        start = mixer(*x)
+    first, first_err = rmse(start[:, :1]), float(start[:, 1:2][scored > 0].mean())
     for _ in range(200):
         loss = mixer_loss(mixer, batch)
         opt.zero_grad()
         loss.backward()
         opt.step()
     with torch.no_grad():
-        out = mixer(rgb, mask, cands, batch["dist"])
+        out = mixer(*x)
     assert rmse(out[:, :1]) < 0.3 * first
-    assert float(out[:, 1:2][mask == 0].mean()) < 0.3 * first_err  # the expected error follows the mix's down
+    assert float(out[:, 1:2][scored > 0].mean()) < 0.3 * first_err  # the expected error follows the mix's down
 
 
 @pytest.fixture(scope="module")

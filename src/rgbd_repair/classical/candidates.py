@@ -2,9 +2,9 @@
 
 :func:`classical_candidates` solves OpenCV Telea and the colour-affinity propagation on every
 ``step``-th pixel (the corner grid of :mod:`rgbd_repair.core.sampling`: sample ``i`` at pixel
-``i * step``), brings both back to full resolution bilinearly (:func:`grid_upsample`) with the
-measured pixels kept; :func:`grid_distance` gives the distance of each grid pixel to the nearest
-measured one. The
+``i * step``), which the mixer brings back to full resolution bilinearly (as :func:`grid_upsample`
+does); :func:`grid_distance` gives the distance of each grid pixel to the nearest measured one.
+The
 same function serves training (:class:`rgbd_repair.training.mixing.MixPairs`) and the Repairer,
 so that the mixer reads at run time what it was trained on.
 
@@ -53,13 +53,13 @@ def grid_distance(depth: np.ndarray, step: int) -> np.ndarray:
 
 
 def classical_candidates(depth: np.ndarray, rgb: np.ndarray, step: int) -> np.ndarray:
-    """(2, H, W) float32 metres: Telea (:data:`MIX_TELEA_RADIUS`) and the colour propagation (:data:`MIX_LEVEL`, no sweeps)
-    of ``depth`` (metres, 0 = missing) guided by ``rgb`` (uint8 H x W x 3), solved on every
-    ``step``-th pixel and up-sampled (:func:`grid_upsample`), measured pixels kept; at full
-    resolution where that grid holds no measured pixel."""
-    if step > 1 and not (depth[::step, ::step] > 0).any():
-        step = 1
+    """(2, h, w) float32 metres on every ``step``-th pixel (h = ceil(H / step)): Telea
+    (:data:`MIX_TELEA_RADIUS`) and the colour propagation (:data:`MIX_LEVEL`, no sweeps) of that
+    grid of ``depth`` (metres, 0 = missing) guided by the same grid of ``rgb`` (uint8 H x W x
+    3), measured grid pixels kept; a grid without a measured pixel gets the frame's mean
+    measured depth everywhere (:class:`rgbd_repair.nn.mixer.FillMixer` up-samples them)."""
     grid, colour = depth[::step, ::step], rgb[::step, ::step]
-    fills = np.stack([inpaint_telea(colour, grid, MIX_TELEA_RADIUS), colour_propagation(colour, grid, level=MIX_LEVEL, sweeps=0)], -1)
-    up = grid_upsample(fills, step, depth.shape).transpose(2, 0, 1)
-    return np.where(depth > 0, depth, up).astype(np.float32)
+    if not (grid > 0).any():
+        return np.full((2, *grid.shape), float(depth[depth > 0].mean()) if (depth > 0).any() else 0.0, np.float32)
+    return np.stack([inpaint_telea(colour, grid, MIX_TELEA_RADIUS), colour_propagation(colour, grid, level=MIX_LEVEL,
+                                                                                         sweeps=0)]).astype(np.float32)

@@ -11,9 +11,9 @@ Graphs (inputs -> outputs, batch 1 or more, any H and W):
 * ``refiner``: ``depth`` (B,1,H,W) metres, ``rgb`` (B,3,H,W) 0..255 -> ``depth``
 * ``error_head``: ``rgb`` (B,3,H,W) 0..255, ``mask``, ``fill`` and ``nearest`` (B,1,H,W) metres,
   ``dist`` (B,1,H,W) pixels (``baselines.nearest_fill_distance``) -> ``error`` (B,2,H,W) metres
-* ``mixer``: ``rgb`` (B,3,H,W) 0..255, ``mask``, ``candidates`` (B,K,H,W) metres, ``dist`` (B,1,h,w)
-  pixels on the mixer's grid (``pipeline.stages.mixer_inputs``) -> ``mixed`` (B,3,H,W): the mixed fill, its expected
-  absolute error and its 90 % bound, metres
+* ``mixer``: ``fill`` (B,1,H,W) metres; on the mixer's grid ``rgb`` (B,3,h,w) 0..255, ``mask``,
+  ``classical`` (B,K-1,h,w) metres, ``dist`` (B,1,h,w) pixels (``pipeline.stages.mixer_inputs``) ->
+  ``mixed`` (B,3,H,W): the mixed fill, its expected absolute error and its 90 % bound, metres
 * ``sr``: ``rgbd`` (B,4,h,w) normalised, ``base`` (B,4,s*h,s*w) the estimate it corrects
   (``baselines.sr_base``) -> ``rgbd`` (B,4,s*h,s*w)
 * ``sr_guided``: ``x`` (B,6,H,W; 7 channels for base joint_bilateral+bicubic), ``mu`` (B,1,1,1)
@@ -79,9 +79,11 @@ def _example(kind: str, model: nn.Module) -> tuple[tuple[Tensor, ...], list[str]
     if kind == "error_head":
         return (rgb, m, d, d, torch.rand(1, 1, h, w) * 20), ["rgb", "mask", "fill", "nearest", "dist"], ["error"]
     if kind == "mixer":
-        cands = torch.cat([d, d + 0.1 * torch.randn(1, model.k - 1, h, w)], 1)
-        grid = torch.rand(1, 1, -(-h // model.step), -(-w // model.step)) * 20
-        return (rgb, m, cands, grid), ["rgb", "mask", "candidates", "dist"], ["mixed"]
+        s = model.step
+        grid = (1, 1, -(-h // s), -(-w // s))
+        classical = d[:, :, ::s, ::s] + 0.1 * torch.randn(1, model.k - 1, *grid[2:])
+        return ((rgb[:, :, ::s, ::s], m[:, :, ::s, ::s], d, classical, torch.rand(*grid) * 20),
+                ["rgb", "mask", "fill", "classical", "dist"], ["mixed"])
     if kind == "sr_guided":
         x = torch.rand(1, sr_input_channels(model.base), 64, 96)
         return (x, torch.full((1, 1, 1, 1), 2.0)), ["x", "mu"], ["depth_out"]

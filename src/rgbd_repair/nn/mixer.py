@@ -35,24 +35,27 @@ class FillMixer(nn.Module):
     confidence the Repairer reports and ``max_error`` compares: it replaces the
     :class:`rgbd_repair.nn.error_head.ErrorHead` in a weight set that has a mixer).
 
-    ``forward(rgb, mask, candidates, dist) -> (B,3,H,W)`` metres: the mixed fill (a convex
-    combination of the candidates at each pixel, so never outside their range; measured pixels
-    as given), its expected absolute error and its 90 % bound. ``rgb`` (B,3,H,W) 0..255, ``mask``
-    the validity, ``candidates`` (B,K,H,W) metres in
-    :data:`rgbd_repair.classical.candidates.MIX_CANDIDATES` order, the network's first (measured
-    pixels put back); ``dist`` (B,1,h,w) on the network's grid (every ``step``-th pixel, h =
-    ceil(H / step)): each grid pixel's distance to the nearest measured grid pixel, in
-    full-resolution pixels (:func:`rgbd_repair.classical.candidates.grid_distance`).
+    ``forward(rgb, mask, fill, classical, dist) -> (B,3,H,W)`` metres: the mixed fill, its
+    expected absolute error and its 90 % bound, at the size of ``fill`` (B,1,H,W), the network's
+    estimate in metres (measured pixels put back). Everything else is on the mixer's grid, every
+    ``step``-th pixel of the frame (h = ceil(H / step)): ``rgb`` (B,3,h,w) 0..255, ``mask``
+    (B,1,h,w) the validity, ``classical`` (B,K-1,h,w) metres the classical fills solved on that
+    grid (:data:`rgbd_repair.classical.candidates.MIX_CANDIDATES` order after the network's),
+    ``dist`` (B,1,h,w) each grid pixel's distance to the nearest measured grid pixel in frame
+    pixels (:func:`rgbd_repair.classical.candidates.grid_distance`).
 
-    The network runs on every ``step``-th pixel (4: 160x120 for a 640x480 frame, a sixteenth of
-    the arithmetic) and its outputs, logits and errors, are up-sampled bilinearly
-    (:func:`grid_upsample_torch`); the mix is formed at full resolution from the full-resolution
-    candidates. Depth enters in relative units ``(d - mu) / (0.1 mu)`` (:meth:`unit`), each classical candidate also as its difference to the network's; distances to the
-    nearest measured pixel and to the image edge divided by 64 and clipped at 4. Strided stages to
-    1/2**len(widths) of the grid, ``mid_blocks`` residual blocks there, pixel-shuffle decoding
-    with skips. The untrained mixer gives the network's fill the weight
-    ``1 / (1 + (K-1) exp(-start_logit))`` (0.995) at every pixel (its output layer starts at zero,
-    the network's logit at ``start_logit``): it starts where the network alone is."""
+    The network runs on the grid (4: 160x120 for a 640x480 frame, a sixteenth of the arithmetic);
+    its softmax weights and error outputs and the classical fills are up-sampled bilinearly
+    (:func:`grid_upsample_torch`), and the mix is formed at full resolution, ``w_0 fill + sum_k
+    w_k classical_k``: a convex combination at each pixel, never outside the candidates' range.
+    Measured pixels get the mix too: the Repairer puts the measured depth back. Depth enters in
+    relative units ``(d - mu) / (0.1 mu)`` (:meth:`unit`), each classical fill also as its
+    difference to the network's; distances to the nearest measured pixel and to the image edge
+    divided by 64 and clipped at 4. Strided stages to 1/2**len(widths) of the grid,
+    ``mid_blocks`` residual blocks there, pixel-shuffle decoding with skips. The untrained mixer
+    gives the network's fill the weight ``1 / (1 + (K-1) exp(-start_logit))`` (0.995) at every
+    pixel (its output layer starts at zero, the network's logit at ``start_logit``): it starts
+    where the network alone is."""
 
     graph_kind = "mixer"
 
@@ -73,35 +76,35 @@ class FillMixer(nn.Module):
             self.out.bias.zero_()
             self.out.bias[:4] = start_logit
 
-    def unit(self, mask: Tensor, candidates: Tensor) -> Tensor:
-        """(B,1,1,1) the relative unit ``0.1 mu``: ``mu`` the mean measured depth of the grid the
-        network reads (at least 1 cm; the whole frame where that grid holds no measured pixel)."""
+    def unit(self, mask: Tensor, fill: Tensor) -> Tensor:
+        """(B,1,1,1) the relative unit ``0.1 mu``: ``mu`` the mean measured depth of the grid
+        (``mask`` on the grid, ``fill`` at full resolution), at least 1 cm."""
         s = self.step
-        m = mask[:, :, ::s, ::s].to(candidates.dtype)
-        grid = _mean_measured(candidates[:, :1, ::s, ::s], m)
-        whole = _mean_measured(candidates[:, :1], mask.to(candidates.dtype))
-        return 0.1 * torch.where(m.sum((2, 3), keepdim=True) > 0, grid, whole)
+        return 0.1 * _mean_measured(fill[:, :, ::s, ::s], mask.to(fill.dtype))
 
-    def logits(self, rgb: Tensor, mask: Tensor, candidates: Tensor, dist: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """``(logits (B,K,H,W), error outputs before the softplus (B,2,H,W), unit (B,1,1,1))``."""
-        size = candidates.shape[-2:]
+    def grid_outputs(self, rgb: Tensor, mask: Tensor, fill: Tensor, classical: Tensor,
+                     dist: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """On the grid: ``(weights (B,K,h,w) softmax, errors (B,2,h,w) metres, unit (B,1,1,1))``."""
+        size = fill.shape[-2:]
         s = self.step
-        m, c = mask[:, :, ::s, ::s].to(candidates.dtype), candidates[:, :, ::s, ::s]
-        unit = self.unit(mask, candidates)
+        m = mask.to(fill.dtype)
+        unit = self.unit(m, fill)
         mu = 10.0 * unit
+        c = torch.cat([fill[:, :, ::s, ::s], classical], 1)
         h, w = c.shape[-2:]
         ys = torch.arange(h, dtype=c.dtype, device=c.device).view(1, 1, h, 1) * s
         xs = torch.arange(w, dtype=c.dtype, device=c.device).view(1, 1, 1, w) * s
         edge = torch.minimum(torch.minimum(ys, size[0] - 1 - ys), torch.minimum(xs, size[1] - 1 - xs)).expand_as(m)
         rel = (c - mu) / unit
-        x = torch.cat([rgb[:, :, ::s, ::s] / 255.0, m, rel, (rel[:, 1:] - rel[:, :1]).clamp(-20, 20),
+        x = torch.cat([rgb / 255.0, m, rel, (rel[:, 1:] - rel[:, :1]).clamp(-20, 20),
                        (dist / 64.0).clamp(max=4.0), (edge / 64.0).clamp(max=4.0)], 1)
         g = shuffle_pyramid(x, self.down, self.mid, self.up, self.multiple)
-        y = grid_upsample_torch(F.pixel_shuffle(self.out(g), 2)[:, :, :h, :w], s, size)
-        return y[:, : self.k], y[:, self.k :], unit
+        y = F.pixel_shuffle(self.out(g), 2)[:, :, :h, :w]
+        return torch.softmax(y[:, : self.k], 1), unit * F.softplus(y[:, self.k :]), unit
 
-    def forward(self, rgb: Tensor, mask: Tensor, candidates: Tensor, dist: Tensor) -> Tensor:
-        logits, err, unit = self.logits(rgb, mask, candidates, dist)
-        mixed = (torch.softmax(logits, 1) * candidates).sum(1, keepdim=True)
-        mixed = torch.where(mask > 0, candidates[:, :1], mixed)
-        return torch.cat([mixed, unit * F.softplus(err)], 1)
+    def forward(self, rgb: Tensor, mask: Tensor, fill: Tensor, classical: Tensor, dist: Tensor) -> Tensor:
+        weights, errors, _ = self.grid_outputs(rgb, mask, fill, classical, dist)
+        up = grid_upsample_torch(torch.cat([weights, errors, classical], 1), self.step, fill.shape[-2:])
+        k = self.k
+        mixed = up[:, :1] * fill + (up[:, 1:k] * up[:, k + 2 :]).sum(1, keepdim=True)
+        return torch.cat([mixed, up[:, k : k + 2]], 1)

@@ -177,14 +177,13 @@ class Completion:
 def mixer_inputs(depth: np.ndarray, rgb: np.ndarray, fill: np.ndarray, step: int) -> tuple[np.ndarray, ...]:
     """A :class:`rgbd_repair.nn.mixer.FillMixer`'s inputs for a frame (``depth`` metres with 0 in
     the holes, ``rgb`` uint8 HxWx3, ``fill`` the network's estimate, H x W metres) and the mixer's
-    ``step``: ``(rgb, mask, candidates, dist)`` as (1,C,H,W) float32, the candidates the
-    network's fill (measured pixels put back) and the classical fills of
-    :func:`classical_candidates` on every ``step``-th pixel, ``dist`` on that grid
-    (:func:`grid_distance`). Training (:class:`rgbd_repair.training.mixing.MixPairs`) and the
-    Repairer both call it."""
-    mask = depth > 0
-    cands = np.concatenate([np.where(mask, depth, fill)[None].astype(np.float32), classical_candidates(depth, rgb, step)])
-    return nchw(rgb), nchw(mask), np.ascontiguousarray(cands)[None], nchw(grid_distance(depth, step))
+    grid ``step``: ``(rgb, mask, fill, classical, dist)`` as (1,C,.,.) float32, ``fill`` at full
+    resolution with the measured pixels put back, the rest on every ``step``-th pixel: the colour,
+    the validity, the classical fills (:func:`classical_candidates`) and :func:`grid_distance`.
+    Training (:class:`rgbd_repair.training.mixing.MixPairs`) and the Repairer both call it."""
+    grid = depth[::step, ::step]
+    return (nchw(rgb[::step, ::step]), nchw(grid > 0), nchw(np.where(depth > 0, depth, fill)),
+            np.ascontiguousarray(classical_candidates(depth, rgb, step))[None], nchw(grid_distance(depth, step)))
 
 
 @dataclass

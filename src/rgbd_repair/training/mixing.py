@@ -21,6 +21,7 @@ from ..data.pairs import GuidedCompletionPairs
 from ..data.sources import COMPLETION_FOLDS, COMPLETION_TRAIN, draw_frame
 from ..evaluation.metrics import error_calibration
 from ..nn.error_head import ERROR_QUANTILE
+from ..nn.mixer import grid_upsample_torch
 from ..nn.weights import load_module
 from ..pipeline.repairer import Repairer
 from ..pipeline.stages import mixer_inputs
@@ -63,9 +64,9 @@ def _uint8(rgb) -> np.ndarray:
 class MixPairs:
     """Mixer training pairs: sample ``n`` is ``pairs``' sample ``n`` (full resolution), filled by
     one of ``networks`` drawn from its own stream with their ``share`` among those that serve the
-    sample's source, the classical candidates on the mixer's grid ``step``. ``sample(n)``:
-    ``rgb`` (3,c,c) 0..255, ``mask``, ``candidates`` (K,c,c) metres, ``dist`` (1,c/step,c/step)
-    pixels, ``target`` and ``scored`` (1,c,c)."""
+    sample's source, on the mixer's grid ``step``. ``sample(n)``: the mixer's inputs
+    (:func:`rgbd_repair.pipeline.stages.mixer_inputs`: ``fill`` (1,c,c) metres, ``rgb``, ``mask``,
+    ``classical`` and ``dist`` on the grid), ``target`` and ``scored`` (1,c,c)."""
 
     MAX_BATCH_FACTOR = GuidedCompletionPairs.MAX_BATCH_FACTOR
 
@@ -95,8 +96,9 @@ class MixPairs:
         b = self.pairs.sample(n, 1)
         rgb, depth = _uint8(b["rgb"]), b["depth"][0].numpy()
         fill = self.network_of(n).fill(rgb, depth)
-        rgb_t, mask, cands, dist = (torch.from_numpy(a[0]) for a in mixer_inputs(depth, rgb, fill, self.step))
-        return {"rgb": rgb_t, "mask": mask, "candidates": cands, "dist": dist, "target": b["target"], "scored": b["scored"]}
+        keys = ("rgb", "mask", "fill", "classical", "dist")
+        x = {k: torch.from_numpy(a[0]) for k, a in zip(keys, mixer_inputs(depth, rgb, fill, self.step))}
+        return {**x, "target": b["target"], "scored": b["scored"]}
 
 
 ERROR_WEIGHT = 0.1  # the error outputs' share of the mixer's loss (in the same relative units)
@@ -107,8 +109,8 @@ def mixer_loss(mixer, b: dict[str, torch.Tensor]) -> torch.Tensor:
     (:meth:`rgbd_repair.nn.mixer.FillMixer.unit`): each sample's RMSE of the mix (the evaluation's measure),
     plus :data:`ERROR_WEIGHT` times the squared difference between the predicted and the mix's
     absolute error and the pinball loss of the bound at ``ERROR_QUANTILE``."""
-    out = mixer(b["rgb"], b["mask"], b["candidates"], b["dist"])
-    unit = getattr(mixer, "module", mixer).unit(b["mask"], b["candidates"])  # DistributedDataParallel or not
+    out = mixer(b["rgb"], b["mask"], b["fill"], b["classical"], b["dist"])
+    unit = getattr(mixer, "module", mixer).unit(b["mask"], b["fill"])  # DistributedDataParallel or not
     w = b["scored"]
     mix = masked_loss((out[:, :1] - b["target"]) / unit, w, "rmse")
     err = (out[:, :1].detach() - b["target"]).abs()
@@ -148,7 +150,8 @@ class MixValidator:
         preds, errs = [], []
         for name, key, inputs, ref, hidden, telea in self.items:
             out = model(*(a.to(device) for a in inputs))[0].cpu().numpy()
-            cands = inputs[2][0].numpy()
+            up = grid_upsample_torch(inputs[3], model.step, ref.shape)[0].numpy()
+            cands = np.concatenate([inputs[2][0].numpy(), up])
             best = cands[np.abs(cands - ref[None]).argmin(0)[None], *np.indices(ref.shape)][0]
             per.setdefault(name, {}).setdefault(key.split("@")[0], []).append(
                 (_rmse(out[0], ref, hidden), _rmse(cands[0], ref, hidden), _rmse(best, ref, hidden), telea))
