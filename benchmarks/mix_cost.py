@@ -9,7 +9,8 @@ size (the cost does not depend on the weights). Also the stage's parts on one fr
 candidates (Telea and propagation on every 4th pixel) and the mixer network alone. Real
 test frames of every source (``--frames`` each), a 300x400 hole cut into a TUM frame (the
 candidates' cost grows with the holes) and sensor noise of 1e-39 m (denormal floats); the median of
-``--runs`` calls after 3 warm-up calls, the matmul peak before and after. Do not run it beside a
+``--runs`` calls of each, the two Repairers called in turn, after 3 warm-up calls; the matmul
+peak before and after. Do not run it beside a
 training job.
 """
 
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -29,8 +31,17 @@ from rgbd_repair.nn import FillMixer, load_module
 from rgbd_repair.pipeline.stages import mixer_inputs
 
 
-def _median_ms(fn, runs: int) -> float:
-    return time_call(fn, 3, runs)
+def _interleaved_ms(fa, fb, runs: int) -> tuple[float, float]:
+    """The medians of ``fa`` and ``fb`` timed in turn (the machine's speed moves within minutes)."""
+    for _ in range(3):
+        fa(), fb()
+    ta, tb = [], []
+    for _ in range(runs):
+        for fn, ts in ((fa, ta), (fb, tb)):
+            t = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t)
+    return 1e3 * float(np.median(ta)), 1e3 * float(np.median(tb))
 
 
 def main() -> None:
@@ -62,8 +73,7 @@ def main() -> None:
         mixed = Repairer(rep.modules["completion"], refiner=rep.modules["refiner"], name=rep.name, mixer=mixer,
                          completion_scale=rep.completion_scale, flip_average=rep.flip_average)
         for src, rgb, d in inputs:
-            t0 = _median_ms(lambda: plain.repair(rgb, d), a.runs)
-            t1 = _median_ms(lambda: mixed.repair(rgb, d), a.runs)
+            t0, t1 = _interleaved_ms(lambda: plain.repair(rgb, d), lambda: mixed.repair(rgb, d), a.runs)
             print(f"| {rep.name} | {src} | {100 * (d == 0).mean():.1f} | {t0:.1f} | {t1:.1f} | {t1 / t0:.2f} |")
     src, rgb, d = tum
     step = mixer.step
@@ -71,8 +81,8 @@ def main() -> None:
     x = [torch.from_numpy(v) for v in mixer_inputs(d, rgb, fill, step)]
     net = FillMixer(**cfg["model"]).eval()
     with torch.inference_mode():
-        t_net = _median_ms(lambda: net(*x), a.runs)
-    t_cand = _median_ms(lambda: classical_candidates(d, rgb, step), a.runs)
+        t_net = time_call(lambda: net(*x), 3, a.runs)
+    t_cand = time_call(lambda: classical_candidates(d, rgb, step), 3, a.runs)
     print(f"\nparts on a {src} frame ({100 * (d == 0).mean():.1f} % holes): classical candidates {t_cand:.1f} ms, "
           f"mixer network {t_net:.1f} ms")
     print(f"matmul peak after: {measure_peak_gflops():.0f} GFLOP/s")
