@@ -251,7 +251,7 @@ class Repairer:
             raise RgbdError(_NO_ERROR_HEAD)
         if fallback and self.mix:
             raise RgbdError("fallback picks the nearest fill where the error head expects it better; a fill mixer "
-                            "already weighs the nearest fill at every pixel: pass mix=False to use the fallback")
+                            "already weighs the classical fills at every pixel: pass mix=False to use the fallback")
         if fallback and error_head is None:
             raise RgbdError(_NO_ERROR_HEAD)
         if max_error is not None:

@@ -105,8 +105,8 @@ class Completion:
     the network saw (a percentile, not the minimum, so that a few spurious near readings do not
     pull it down). ``mixer_runner`` (a :class:`rgbd_repair.nn.mixer.FillMixer`'s, of grid
     ``mixer_step``) then mixes that fill with the classical ones (:func:`mixer_inputs`) and gives
-    the mix's expected error and bound; else ``error_runner`` (an :class:`rgbd_repair.nn.error_head.ErrorHead`'s) gives the
-    network fill's."""
+    the mix's expected error and bound; else ``error_runner`` (an
+    :class:`rgbd_repair.nn.error_head.ErrorHead`'s) gives the network fill's."""
 
     def __init__(self, net: nn.Module, runner_for: Callable[[str, Callable[[], nn.Module]], Runner],
                  completion_scale: int = 1, reference: tuple[int, int] | None = COMPLETION_REFERENCE,
