@@ -66,7 +66,7 @@ class TrainConfig:
     val_completion_scale: int = 1   # completion_guided: validate through the Repairer on every n-th pixel (realtime: 4)
     init: str = ""                  # a .safetensors file of the same architecture to start from (see init_from)
     completion: str = ""            # task error: the completion network (.safetensors) whose errors the head learns
-    networks: list = field(default_factory=list)  # task mix: [{"weights": FILE, "share": p, "holdout": FOLD, "name": s}]
+    networks: list = field(default_factory=list)  # task mix: [{"weights": FILE, "share": p, "holdout": FOLD}, ...]
     model: dict = field(default_factory=dict)
 
     def resolved(self) -> "TrainConfig":

@@ -38,7 +38,7 @@ class MixNetwork:
     def __init__(self, entry: dict, device: str = "cpu") -> None:
         unknown = set(entry) - {"weights", "share", "holdout", "name"}
         if "weights" not in entry or unknown:
-            raise RgbdError(f"a mixer network entry is {{'weights': FILE, 'share': p, 'holdout': FOLD, 'name': label}}, "
+            raise RgbdError("a mixer network entry is {'weights': FILE, 'share': p, 'holdout': FOLD, 'name': label}, "
                             f"got {entry}")
         self.weights, self.share = str(entry["weights"]), float(entry.get("share", 1.0))
         self.holdout = entry.get("holdout", "")
@@ -164,7 +164,8 @@ class MixValidator:
                 res[f"{name}_{what}"] = float(np.mean([np.mean([v[i] for v in vs]) / np.mean([v[3] for v in vs])
                                                        for vs in sources.values()]))
             for source, vs in sources.items():
-                res[f"{name}_{source}_ratio_to_telea"] = float(np.mean([v[0] for v in vs]) / np.mean([v[3] for v in vs]))
+                ours, telea = np.mean([v[0] for v in vs]), np.mean([v[3] for v in vs])
+                res[f"{name}_{source}_ratio_to_telea"] = float(ours / telea)
         res["ratio_to_telea"] = float(np.mean([res[f"{n}_ratio_to_telea"] for n in per]))
         res.update(error_calibration(np.concatenate(preds), np.concatenate(errs)))
         return res
