@@ -49,7 +49,7 @@ def test_untrained_mixer_starts_at_the_network_fill():
     mixer = FillMixer()
     x = _inputs(48, 64)
     weights, _, _ = mixer.grid_outputs(*x)
-    torch.testing.assert_close(weights[:, 0], torch.full_like(weights[:, 0], 1 / (1 + 2 * np.exp(-6.0))))
+    torch.testing.assert_close(weights[:, 0], torch.full_like(weights[:, 0], 1 / (1 + 2 * np.exp(-3.0))))
     assert len(MIX_CANDIDATES) == mixer.k == 3
 
 

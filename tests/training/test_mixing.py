@@ -75,7 +75,7 @@ def test_train_mixer_end_to_end(tiny_dataset, two_networks, tmp_path):
             {"weights": two_networks[1], "share": 0.5, "holdout": "structured_light", "name": "b"}]
     cfg = TrainConfig(task="mix", arch="mixer", networks=nets, data=str(tiny_dataset), out=str(tmp_path / "run"),
                       steps=3, batch=2, crop=32, lr=1e-3, val_every=3, ckpt_every=3, log_every=1, border=0.5,
-                      augment=True, model={"widths": [8, 8, 8], "mid_blocks": 1})
+                      augment=True, model={"widths": [8, 8, 8], "mid_blocks": 1, "start_logit": 8.0})
     res = train(cfg, progress=False)
     assert {"ratio_to_telea", "a_ratio_to_telea", "b_network_ratio", "b_oracle_ratio", "kept_5cm"} <= set(res)
     assert res["a_oracle_ratio"] <= res["a_ratio_to_telea"] + 1e-9
@@ -86,7 +86,7 @@ def test_train_mixer_end_to_end(tiny_dataset, two_networks, tmp_path):
 
     mixer = load_module(tmp_path / "run" / "best.safetensors")
     assert isinstance(mixer, FillMixer)
-    res0 = [r for r in log if r["kind"] == "val"][0]  # the untrained mixer: within 1 % of the network alone
+    res0 = [r for r in log if r["kind"] == "val"][0]  # untrained, logit 8: within 1 % of the network alone
     assert res0["a_ratio_to_telea"] == pytest.approx(res0["a_network_ratio"], rel=0.01)
     from rgbd_repair.nn.weights import load_module as lm
 

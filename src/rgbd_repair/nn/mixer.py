@@ -53,14 +53,15 @@ class FillMixer(nn.Module):
     difference to the network's; distances to the nearest measured pixel and to the image edge
     divided by 64 and clipped at 4. Strided stages to 1/2**len(widths) of the grid,
     ``mid_blocks`` residual blocks there, pixel-shuffle decoding with skips. The untrained mixer
-    gives the network's fill the weight ``1 / (1 + (K-1) exp(-start_logit))`` (0.995) at every
+    gives the network's fill the weight ``1 / (1 + (K-1) exp(-start_logit))`` (0.91) at every
     pixel (its output layer starts at zero, the network's logit at ``start_logit``): it starts
-    where the network alone is."""
+    near the network alone, not so near that the softmax is saturated (at 0.995, logit 6, the
+    weights barely moved in 1,000 steps)."""
 
     graph_kind = "mixer"
 
     def __init__(self, widths=(16, 24, 32), mid_blocks: int = 2, candidates: int = 3, step: int = 4,
-                 start_logit: float = 6.0) -> None:
+                 start_logit: float = 3.0) -> None:
         super().__init__()
         self.config = dict(widths=list(widths), mid_blocks=mid_blocks, candidates=candidates, step=step,
                            start_logit=start_logit)

@@ -15,6 +15,7 @@ import copy
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from ..core.errors import RgbdError
 from ..data.pairs import GuidedCompletionPairs
@@ -101,22 +102,26 @@ class MixPairs:
         return {**x, "target": b["target"], "scored": b["scored"]}
 
 
-ERROR_WEIGHT = 0.1  # the error outputs' share of the mixer's loss (in the same relative units)
+ERROR_WEIGHT = 0.05  # the error outputs' share of the mixer's loss
 
 
 def mixer_loss(mixer, b: dict[str, torch.Tensor]) -> torch.Tensor:
-    """The mixer's loss on a batch, on the hidden measured pixels, in its relative units
-    (:meth:`rgbd_repair.nn.mixer.FillMixer.unit`): each sample's RMSE of the mix (the evaluation's measure),
-    plus :data:`ERROR_WEIGHT` times the squared difference between the predicted and the mix's
-    absolute error and the pinball loss of the bound at ``ERROR_QUANTILE``."""
+    """The mixer's loss on a batch, on the hidden measured pixels: each sample's RMSE of the mix in
+    metres (the evaluation's measure, as the completion networks train on it), plus
+    :data:`ERROR_WEIGHT` times the error outputs' losses in its relative units
+    (:meth:`rgbd_repair.nn.mixer.FillMixer.unit`): the Huber loss (1 unit) between the predicted
+    and the mix's absolute error, and the pinball loss of the bound at ``ERROR_QUANTILE``. Robust
+    losses there: a crop of near measurements over a far hole makes errors of a hundred units,
+    whose squares swamped the batch (seen: batch losses of 500-1,500 against about 1)."""
     out = mixer(b["rgb"], b["mask"], b["fill"], b["classical"], b["dist"])
     unit = getattr(mixer, "module", mixer).unit(b["mask"], b["fill"])  # DistributedDataParallel or not
     w = b["scored"]
-    mix = masked_loss((out[:, :1] - b["target"]) / unit, w, "rmse")
+    mix = masked_loss(out[:, :1] - b["target"], w, "rmse")
     err = (out[:, :1].detach() - b["target"]).abs()
-    mean = masked_loss((out[:, 1:2] - err) / unit, w, "l2")
+    n = w.sum().clamp_min(1.0)
+    mean = (F.smooth_l1_loss(out[:, 1:2] / unit, err / unit, reduction="none", beta=1.0) * w).sum() / n
     q = (err - out[:, 2:3]) / unit  # > 0: the bound was too low
-    pinball = (torch.maximum(ERROR_QUANTILE * q, (ERROR_QUANTILE - 1.0) * q) * w).sum() / w.sum().clamp_min(1.0)
+    pinball = (torch.maximum(ERROR_QUANTILE * q, (ERROR_QUANTILE - 1.0) * q) * w).sum() / n
     return mix + ERROR_WEIGHT * (mean + pinball)
 
 
