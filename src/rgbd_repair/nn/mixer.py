@@ -103,8 +103,18 @@ class FillMixer(nn.Module):
         y = F.pixel_shuffle(self.out(g), 2)[:, :, :h, :w]
         return torch.softmax(y[:, : self.k], 1), unit * F.softplus(y[:, self.k :]), unit
 
-    def forward(self, rgb: Tensor, mask: Tensor, fill: Tensor, classical: Tensor, dist: Tensor) -> Tensor:
-        weights, errors, _ = self.grid_outputs(rgb, mask, fill, classical, dist)
+    def forward(self, rgb: Tensor, mask: Tensor, fill: Tensor, classical: Tensor, dist: Tensor,
+                grid: bool = False) -> Tensor | tuple[Tensor, Tensor, Tensor]:
+        """(B,3,H,W): the mix, its expected absolute error and its bound; with ``grid``,
+        :meth:`grid_outputs` (training reads the weights there, through the module's call)."""
+        weights, errors, unit = self.grid_outputs(rgb, mask, fill, classical, dist)
+        if grid:
+            return weights, errors, unit
+        return self.compose(weights, errors, fill, classical)
+
+    def compose(self, weights: Tensor, errors: Tensor, fill: Tensor, classical: Tensor) -> Tensor:
+        """The full-resolution ``(mix, expected error, bound)`` from :meth:`grid_outputs`' weights
+        and errors: they and the classical fills up-sampled bilinearly, the network's fill as it is."""
         up = grid_upsample_torch(torch.cat([weights, errors, classical], 1), self.step, fill.shape[-2:])
         k = self.k
         mixed = up[:, :1] * fill + (up[:, 1:k] * up[:, k + 2 :]).sum(1, keepdim=True)

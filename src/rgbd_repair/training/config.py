@@ -67,6 +67,7 @@ class TrainConfig:
     init: str = ""                  # a .safetensors file of the same architecture to start from (see init_from)
     completion: str = ""            # task error: the completion network (.safetensors) whose errors the head learns
     networks: list = field(default_factory=list)  # task mix: [{"weights": FILE, "share": p, "holdout": FOLD}, ...]
+    choice_weight: float = 0.0      # task mix: the choice loss's weight (training.mixing.mixer_loss; 0: none)
     model: dict = field(default_factory=dict)
 
     def resolved(self) -> "TrainConfig":
@@ -98,6 +99,8 @@ class TrainConfig:
         if c.task == "mix" and not c.networks:
             raise RgbdError("task mix needs the completion networks whose fills it mixes: set networks to a list of "
                             "{\"weights\": FILE, \"share\": p, \"holdout\": FOLD}")
+        if c.choice_weight and c.task != "mix":
+            raise RgbdError(f"choice_weight weighs a mixer's choice loss (task mix), not task {c.task}; remove it")
         if c.networks and c.task != "mix":
             raise RgbdError(f"networks are the fills a mixer learns to mix (task mix), not task {c.task}; remove them")
         if c.arch == "mixer" and {int(g) for g in c.grids or {1: 1}} != {1}:

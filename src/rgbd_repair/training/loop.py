@@ -260,7 +260,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, return_
         elif cfg.arch == "error_head":
             loss = error_head_loss(ddp, frozen, b)
         elif cfg.arch == "mixer":
-            loss = mixer_loss(ddp, b)
+            loss = mixer_loss(ddp, b, cfg.choice_weight)
         elif guided:
             diff = (ddp(b["x"], b["mu"]) - b["target"]) / DEPTH_SCALE_M
             loss = masked_loss(diff, b["valid"], cfg.loss_norm)

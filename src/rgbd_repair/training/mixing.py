@@ -104,17 +104,27 @@ class MixPairs:
 
 ERROR_WEIGHT = 0.05  # the error outputs' share of the mixer's loss
 
+CHOICE_TAU = 0.5  # the choice loss's temperature, in relative units (0.05 mu)
 
-def mixer_loss(mixer, b: dict[str, torch.Tensor]) -> torch.Tensor:
+
+def mixer_loss(mixer, b: dict[str, torch.Tensor], choice_weight: float = 0.0) -> torch.Tensor:
     """The mixer's loss on a batch, on the hidden measured pixels: each sample's RMSE of the mix in
     metres (the evaluation's measure, as the completion networks train on it), plus
     :data:`ERROR_WEIGHT` times the error outputs' losses in its relative units
     (:meth:`rgbd_repair.nn.mixer.FillMixer.unit`): the Huber loss (1 unit) between the predicted
     and the mix's absolute error, and the pinball loss of the bound at ``ERROR_QUANTILE``. Robust
     losses there: a crop of near measurements over a far hole makes errors of a hundred units,
-    whose squares swamped the batch (seen: batch losses of 500-1,500 against about 1)."""
-    out = mixer(b["rgb"], b["mask"], b["fill"], b["classical"], b["dist"])
-    unit = getattr(mixer, "module", mixer).unit(b["mask"], b["fill"])  # DistributedDataParallel or not
+    whose squares swamped the batch (seen: batch losses of 500-1,500 against about 1).
+
+    Plus ``choice_weight`` times the choice loss: at each hidden grid pixel, the cross-entropy of
+    the softmax weights against a soft choice of the candidates by their own errors there,
+    ``softmax(-|c_k - target| / (CHOICE_TAU unit))``. The mix's RMSE alone tells a pixel only how
+    far the mix is off, in a batch where one network's fill is right and another's wrong on
+    similar inputs; the choice tells it which candidate was right, densely (docs/METHOD.md,
+    departure 31)."""
+    m = getattr(mixer, "module", mixer)  # DistributedDataParallel or not
+    weights, errors, unit = mixer(b["rgb"], b["mask"], b["fill"], b["classical"], b["dist"], grid=True)
+    out = m.compose(weights, errors, b["fill"], b["classical"])
     w = b["scored"]
     mix = masked_loss(out[:, :1] - b["target"], w, "rmse")
     err = (out[:, :1].detach() - b["target"]).abs()
@@ -122,7 +132,16 @@ def mixer_loss(mixer, b: dict[str, torch.Tensor]) -> torch.Tensor:
     mean = (F.smooth_l1_loss(out[:, 1:2] / unit, err / unit, reduction="none", beta=1.0) * w).sum() / n
     q = (err - out[:, 2:3]) / unit  # > 0: the bound was too low
     pinball = (torch.maximum(ERROR_QUANTILE * q, (ERROR_QUANTILE - 1.0) * q) * w).sum() / n
-    return mix + ERROR_WEIGHT * (mean + pinball)
+    loss = mix + ERROR_WEIGHT * (mean + pinball)
+    if choice_weight > 0:
+        s = m.step
+        h, wd = weights.shape[-2:]
+        wg = w[:, :, ::s, ::s][:, :, :h, :wd]
+        cands = torch.cat([b["fill"][:, :, ::s, ::s], b["classical"]], 1)[:, :, :h, :wd]
+        cost = (cands - b["target"][:, :, ::s, ::s][:, :, :h, :wd]).abs() / (CHOICE_TAU * unit)
+        ce = -(torch.softmax(-cost, 1) * torch.log(weights.clamp_min(1e-8))).sum(1, keepdim=True)
+        loss = loss + choice_weight * (ce * wg).sum() / wg.sum().clamp_min(1.0)
+    return loss
 
 
 class MixValidator:
