@@ -46,7 +46,7 @@ def test_mixer_overfits_a_small_batch():
         start = mixer(*x)
     first, first_err = rmse(start[:, :1]), float(start[:, 1:2][scored > 0].mean())
     for _ in range(200):
-        loss = mixer_loss(mixer, batch)
+        loss = mixer_loss(mixer, batch, choice_weight=0.05)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -54,6 +54,41 @@ def test_mixer_overfits_a_small_batch():
         out = mixer(*x)
     assert rmse(out[:, :1]) < 0.3 * first
     assert float(out[:, 1:2][scored > 0].mean()) < 0.3 * first_err  # the expected error follows the mix's down
+
+
+def test_choice_loss_is_the_cross_entropy_against_the_candidates_errors_by_the_formula():
+    """The choice term of mixer_loss against a by-hand reference: at each hidden grid pixel,
+    -sum_k softmax(-|c_k - t| / (tau unit))_k log w_k, averaged over those pixels; with odd sizes."""
+    from rgbd_repair.training.mixing import CHOICE_TAU
+
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(2)
+    b, h, w, s = 2, 37, 29, 4
+    gh, gw = -(-h // s), -(-w // s)
+    mixer = FillMixer(widths=(8, 8), mid_blocks=1)
+    for p in mixer.parameters():
+        p.data += 0.1 * torch.randn_like(p)
+    mask = (torch.rand(b, 1, gh, gw, generator=g) > 0.5).float()
+    batch = {"rgb": torch.rand(b, 3, gh, gw, generator=g) * 255, "mask": mask,
+             "fill": 1 + torch.rand(b, 1, h, w, generator=g), "classical": 1 + torch.rand(b, 2, gh, gw, generator=g),
+             "dist": torch.rand(b, 1, gh, gw, generator=g) * 20, "target": 1 + torch.rand(b, 1, h, w, generator=g),
+             "scored": (torch.rand(b, 1, h, w, generator=g) > 0.3).float()}
+    with torch.no_grad():
+        extra = mixer_loss(mixer, batch, 0.7) - mixer_loss(mixer, batch, 0.0)
+        x = [batch[k] for k in ("rgb", "mask", "fill", "classical", "dist")]
+        weights, _, unit = (a.numpy() for a in mixer.grid_outputs(*x))
+    c = np.concatenate([batch["fill"][:, :, ::s, ::s].numpy(), batch["classical"].numpy()], 1)
+    t, sc = batch["target"][:, :, ::s, ::s].numpy(), batch["scored"][:, 0, ::s, ::s].numpy()
+    total = count = 0.0
+    for i in range(b):
+        for y in range(gh):
+            for x_ in range(gw):
+                if sc[i, y, x_]:
+                    e = -np.abs(c[i, :, y, x_] - t[i, 0, y, x_]) / (CHOICE_TAU * unit[i, 0, 0, 0])
+                    q = np.exp(e - e.max()) / np.exp(e - e.max()).sum()
+                    total += -(q * np.log(weights[i, :, y, x_])).sum()
+                    count += 1
+    assert float(extra) == pytest.approx(0.7 * total / count, rel=1e-4)
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +110,7 @@ def test_train_mixer_end_to_end(tiny_dataset, two_networks, tmp_path):
             {"weights": two_networks[1], "share": 0.5, "holdout": "structured_light", "name": "b"}]
     cfg = TrainConfig(task="mix", arch="mixer", networks=nets, data=str(tiny_dataset), out=str(tmp_path / "run"),
                       steps=3, batch=2, crop=32, lr=1e-3, val_every=3, ckpt_every=3, log_every=1, border=0.5,
-                      augment=True, model={"widths": [8, 8, 8], "mid_blocks": 1, "start_logit": 8.0})
+                      augment=True, choice_weight=0.05, model={"widths": [8, 8, 8], "mid_blocks": 1, "start_logit": 8.0})
     res = train(cfg, progress=False)
     assert {"ratio_to_telea", "a_ratio_to_telea", "b_network_ratio", "b_oracle_ratio", "kept_5cm"} <= set(res)
     assert res["a_oracle_ratio"] <= res["a_ratio_to_telea"] + 1e-9
@@ -103,6 +138,8 @@ def test_mix_config_errors(two_networks):
         TrainConfig(task="mix").resolved()
     with pytest.raises(RgbdError, match="task mix"):
         TrainConfig(task="completion", networks=[{"weights": "x"}]).resolved()
+    with pytest.raises(RgbdError, match="choice_weight"):
+        TrainConfig(task="completion", choice_weight=0.05).resolved()
     from rgbd_repair.training.mixing import mix_networks
 
     with pytest.raises(RgbdError, match="holdout"):
