@@ -134,11 +134,10 @@ def mixer_loss(mixer, b: dict[str, torch.Tensor], choice_weight: float = 0.0) ->
     pinball = (torch.maximum(ERROR_QUANTILE * q, (ERROR_QUANTILE - 1.0) * q) * w).sum() / n
     loss = mix + ERROR_WEIGHT * (mean + pinball)
     if choice_weight > 0:
-        s = m.step
-        h, wd = weights.shape[-2:]
-        wg = w[:, :, ::s, ::s][:, :, :h, :wd]
-        cands = torch.cat([b["fill"][:, :, ::s, ::s], b["classical"]], 1)[:, :, :h, :wd]
-        cost = (cands - b["target"][:, :, ::s, ::s][:, :, :h, :wd]).abs() / (CHOICE_TAU * unit)
+        s = m.step  # every s-th pixel: the grid the weights are on
+        wg = w[:, :, ::s, ::s]
+        cands = torch.cat([b["fill"][:, :, ::s, ::s], b["classical"]], 1)
+        cost = (cands - b["target"][:, :, ::s, ::s]).abs() / (CHOICE_TAU * unit)
         ce = -(torch.softmax(-cost, 1) * torch.log(weights.clamp_min(1e-8))).sum(1, keepdim=True)
         loss = loss + choice_weight * (ce * wg).sum() / wg.sum().clamp_min(1.0)
     return loss
