@@ -6,7 +6,7 @@ For each weight set, ``Repairer.repair`` (complete + refine, 640x480) as it ship
 networks with a :class:`rgbd_repair.nn.FillMixer` after completion: the set's own mixer where it
 has one, else ``--mixer`` (a trained file) or an untrained mixer of ``configs/default/mixer.json``'s
 size (the cost does not depend on the weights). Also the stage's parts on one frame: the classical
-candidates (Telea and propagation on every 4th pixel) and the mixer network alone. Real
+candidates (Telea and propagation on the mixer's grid) and the mixer alone (the one timed in the table, at its own grid step). Real
 test frames of every source (``--frames`` each), a 300x400 hole cut into a TUM frame (the
 candidates' cost grows with the holes) and sensor noise of 1e-39 m (denormal floats); the median of
 ``--runs`` calls of each, the two Repairers called in turn, after 3 warm-up calls; the matmul
@@ -79,9 +79,8 @@ def main() -> None:
     step = mixer.step
     fill = plain.complete(rgb, d).depth
     x = [torch.from_numpy(v) for v in mixer_inputs(d, rgb, fill, step)]
-    net = FillMixer(**cfg["model"]).eval()
-    with torch.inference_mode():
-        t_net = time_call(lambda: net(*x), 3, a.runs)
+    with torch.inference_mode():  # the mixer the table timed (its own grid step)
+        t_net = time_call(lambda: mixer(*x), 3, a.runs)
     t_cand = time_call(lambda: classical_candidates(d, rgb, step), 3, a.runs)
     print(f"\nparts on a {src} frame ({100 * (d == 0).mean():.1f} % holes): classical candidates {t_cand:.1f} ms, "
           f"mixer network {t_net:.1f} ms")
