@@ -95,3 +95,24 @@ def test_cli_repairs_with_a_mixer_folder(mix_folder, frame_files, tmp_path):
     raw, fixed = read_depth(depth, "uint16_mm"), read_depth(out, "uint16_mm")
     assert np.array_equal(fixed[raw > 0], raw[raw > 0]) and (fixed > 0).mean() > (raw > 0).mean()
     assert (tmp_path / "error.png").is_file()
+
+
+def test_the_yardstick_reports_the_mix_confidence(mix_folder, tiny_dataset, tmp_path):
+    """A weight folder with a mixer has a confidence even where its settings leave it off: the
+    yardstick reads it, as it reads an error head's."""
+    import json
+    import shutil
+
+    from rgbd_repair.evaluation.unseen import evaluate_unseen
+
+    folder = tmp_path / "w"
+    shutil.copytree(mix_folder, folder)
+    (folder / "settings.json").write_text(json.dumps({"confidence": False}))  # as the shipped default's
+    assert not Repairer.from_pretrained(folder).confidence
+    out = tmp_path / "u"
+    evaluate_unseen(tiny_dataset, out, [str(folder)], None, ("tum_fr1_xyz",), ["protocol"], 1, ["nearest"],
+                    progress=False)
+    cal = json.loads((out / "results.json").read_text())["calibration"][str(folder)]["all sources"]
+    assert 0.0 <= cal["kept_5cm"] <= cal["kept_20cm"] <= 1.0
+    assert all(0.0 <= cal[k] <= 1.0 for k in cal if k.startswith("within") and cal[k] == cal[k])
+    assert f"### confidence of {folder}" in (out / "results.md").read_text()

@@ -36,7 +36,7 @@ def _unseen_methods(weights: list[str], fold_weights: dict[str, str] | None, bac
     fns, seen = {}, {}
     for w in weights:
         rep = Repairer.from_pretrained(w, backend=backend)
-        if "error_head" in rep.modules and not rep.confidence:  # its confidence, to read its calibration
+        if rep.judged and not rep.confidence:  # its confidence (error head or fill mixer), to read its calibration
             rep = Repairer.from_pretrained(w, backend=backend, confidence=True)
 
         def run(rgb, d, source, rep=rep):
