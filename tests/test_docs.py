@@ -6,9 +6,9 @@ import pytest
 from tests.support import ROOT
 
 # what the README states of the shipped weights: each must stand in RESULTS.md as it stands in the README
-SHARED = ["0.770x", "0.1529", "0.1986", "0.927x", "0.783x", "0.79-0.91x", "65-78 ms",
-          "1.06-1.10x", "1.00-1.13x", "0.860x", "0.69-0.71x", "26-27 ms", "37-39 fps", "26-47 ms", "21-38 fps",
-          "0.943x", "90.8 %", "69.9 %", "0.952x", "0.783x"]
+SHARED = ["0.759x", "0.1508", "0.1986", "0.928x", "0.775x", "0.907x", "0.79-0.91x", "59-98 ms", "1.20-1.30x",
+          "65-78 ms", "0.860x", "0.69-0.71x", "26-27 ms", "37-39 fps", "26-47 ms", "21-38 fps",
+          "0.943x", "91.5 %", "68.0 %"]
 
 
 @pytest.mark.parametrize("number", sorted(set(SHARED)))
