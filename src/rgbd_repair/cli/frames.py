@@ -77,7 +77,8 @@ def add_parsers(add) -> None:
                             help="also write the expected absolute error of each fill: .png (16-bit mm), .npy or "
                                  ".pfm (float metres); 0 at measured pixels (folder mode: any value turns it on, "
                                  "<stem>_error.png; --input: any value, on <depth topic>_error in a bag, "
-                                 "error/NAME.png in a folder, and in the --rerun log); needs weights with an error head")
+                                 "error/NAME.png in a folder, and in the --rerun log); needs weights with an error head "
+                                 "or a fill mixer")
             sp.add_argument("--max-error", type=float, metavar="METRES",
                             help="leave a hole where a fill may be off by more than this: its 90%% error bound is above it (e.g. 0.05)")
         sp.add_argument("--quiet", action="store_true", help="no progress bar")

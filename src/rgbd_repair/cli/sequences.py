@@ -34,7 +34,7 @@ def add_parsers(add) -> None:
     sp.add_argument("--max-error", type=float, metavar="METRES",
                     help=f"fuse only the fills whose 90%% error bound is at most this (default {FUSE_MAX_ERROR:g} "
                          "where the weights have an error head; 0.05: a map as accurate as the raw frames, less "
-                         "complete); needs weights with an error head")
+                         "complete); needs weights with an error head or a fill mixer")
     sp.add_argument("--all-fills", action="store_true",
                     help="fuse every fill, whatever its error bound (no default --max-error)")
     sp.add_argument("--fills", choices=("apart", "together"), default="apart",
