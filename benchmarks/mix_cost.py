@@ -6,12 +6,11 @@ For each weight set, ``Repairer.repair`` (complete + refine, 640x480) as it ship
 networks with a :class:`rgbd_repair.nn.FillMixer` after completion: the set's own mixer where it
 has one, else ``--mixer`` (a trained file) or an untrained mixer of ``configs/default/mixer.json``'s
 size (the cost does not depend on the weights). Also the stage's parts on one frame: the classical
-candidates (Telea and propagation on the mixer's grid) and the mixer alone (the one timed in the table, at its own grid step). Real
-test frames of every source (``--frames`` each), a 300x400 hole cut into a TUM frame (the
-candidates' cost grows with the holes) and sensor noise of 1e-39 m (denormal floats); the median of
-``--runs`` calls of each, the two Repairers called in turn, after 3 warm-up calls; the matmul
-peak before and after. Do not run it beside a
-training job.
+candidates (Telea and propagation on the mixer's grid) and the mixer alone (the one the table timed,
+on its own grid step). Real test frames of every source (``--frames`` each), a 300x400 hole cut
+into a TUM frame (the candidates' cost grows with the holes) and sensor noise of 1e-39 m (denormal
+floats); the median of ``--runs`` calls of each, the two Repairers called in turn, after 3 warm-up
+calls; the matmul peak before and after. Do not run it beside a training job.
 """
 
 from __future__ import annotations

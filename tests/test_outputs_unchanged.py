@@ -128,7 +128,7 @@ def compute(tmp: Path) -> dict[str, str]:
     run("fuse_default", "fuse", "--input", seq, "--weights", "realtime", "--voxel", "0.02", "--out", t / "d.ply",
         files=[t / "d.ply", t / "d_cloud.ply"])
     run("fuse_default_bound", "fuse", "--input", seq, "--voxel", "0.02", "--out", t / "b.ply",
-        files=[t / "b.ply", t / "b_cloud.ply"])  # default's error head: the fills within fuse's default bound
+        files=[t / "b.ply", t / "b_cloud.ply"])  # default's fill mixer: the fills within fuse's default bound
     run("evaluate", "evaluate", "--task", "completion", "--data", DATA, "--source", "tum_fr1_xyz", "--limit", "2",
         "--methods", "nearest,opencv_telea,ours_complete", "--out", t / "ev", files=[t / "ev" / "per_frame.csv"])
     # the metric columns only: per_frame.csv also holds timings

@@ -2,12 +2,16 @@
 mix's confidence and bound, max_error on it, mix=False the network alone, onnxruntime, a weight
 folder and the command line."""
 
+import json
+import shutil
+
 import numpy as np
 import pytest
 import torch
 
 from rgbd_repair.classical.candidates import grid_upsample
 from rgbd_repair.core.errors import RgbdError
+from rgbd_repair.evaluation.unseen import evaluate_unseen
 from rgbd_repair.nn.completion import GuidedCompletion
 from rgbd_repair.nn.mixer import FillMixer
 from rgbd_repair.pipeline.repairer import Repairer
@@ -100,11 +104,6 @@ def test_cli_repairs_with_a_mixer_folder(mix_folder, frame_files, tmp_path):
 def test_the_yardstick_reports_the_mix_confidence(mix_folder, tiny_dataset, tmp_path):
     """A weight folder with a mixer has a confidence even where its settings leave it off: the
     yardstick reads it, as it reads an error head's."""
-    import json
-    import shutil
-
-    from rgbd_repair.evaluation.unseen import evaluate_unseen
-
     folder = tmp_path / "w"
     shutil.copytree(mix_folder, folder)
     (folder / "settings.json").write_text(json.dumps({"confidence": False}))  # as the shipped default's

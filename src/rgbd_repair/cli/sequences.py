@@ -33,7 +33,7 @@ def add_parsers(add) -> None:
                     help="track the camera with Open3D's RGB-D odometry even where the input has poses")
     sp.add_argument("--max-error", type=float, metavar="METRES",
                     help=f"fuse only the fills whose 90%% error bound is at most this (default {FUSE_MAX_ERROR:g} "
-                         "where the weights have an error head; 0.05: a map as accurate as the raw frames, less "
+                         "where the weights have an error head or a fill mixer; 0.05: a map as accurate as the raw frames, less "
                          "complete); needs weights with an error head or a fill mixer")
     sp.add_argument("--all-fills", action="store_true",
                     help="fuse every fill, whatever its error bound (no default --max-error)")
